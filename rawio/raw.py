@@ -1,0 +1,362 @@
+"""Opening camera raw files into a typed record.
+
+Conventions for the whole module:
+
+- ``cfa``: (H, W) uint16 Bayer mosaic of the *active area* (sensor margins and
+  optical-black columns cropped off), in digital numbers (DN), as stored.
+- ``cfa_pattern``: the 2x2 Bayer tile as four letters in row-major order, e.g.
+  ``"RGGB"`` means cfa[0, 0] is red, cfa[0, 1] and cfa[1, 0] are green and
+  cfa[1, 1] is blue. It is given for the active area's origin, so a crop by an odd
+  number of rows or columns never shifts the phase silently.
+- ``black_level``: (2, 2) float32 DN, the black of each site of the tile, at the
+  same positions as ``cfa_pattern`` (LibRaw reports it per *colour index*; it is
+  remapped to positions here).
+- ``white_level``: DN at or above which a site is saturated (some cameras store
+  values a little above it; they count as saturated too).
+
+Pixels, pattern and levels come from LibRaw (rawpy). For DNGs the metadata comes
+from the file's own tags (:mod:`rawnerf.rawio.dng`); for other LibRaw formats
+(ARW, NEF, CR2, RAF, ...) exposure comes from ``raw.other`` and the colour matrix
+from LibRaw's built-in table, and ``Metadata.matrix_source`` says which.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from typing import Any, Literal
+
+import numpy as np
+
+from .dng import COMPRESSION_JPEG_XL, PHOTOMETRIC_LINEAR_RAW, DngTags, read_dng_tags
+from .errors import RawnerfError
+
+#: Refuse files that declare more pixels than this before decoding (0.5 Gpix).
+DEFAULT_MAX_PIXELS = 500_000_000
+#: DNG CalibrationIlluminant code of D65, which LibRaw's table is measured for.
+ILLUMINANT_D65 = 21
+
+MatrixSource = Literal["dng", "libraw-table", "none"]
+_BAYER_PATTERNS = ("RGGB", "BGGR", "GRBG", "GBRG")
+_LIBRAW_FLIP_TO_EXIF = {0: 1, 3: 3, 5: 8, 6: 6}
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Metadata:
+    """Capture metadata; None where the file does not say.
+
+    Matrices are (3, 3) float32 (rows are output channels): ``color_matrix_*`` map
+    XYZ -> camera RGB, ``forward_matrix_*`` map white-balanced camera RGB ->
+    XYZ(D50), ``camera_calibration_*`` are per-unit corrections of the camera space.
+    Illuminants are EXIF LightSource codes (17 standard A, 21 D65, ...).
+    """
+
+    make: str | None = None
+    model: str | None = None
+    unique_camera_model: str | None = None
+    exposure_time_s: float | None = None
+    iso: float | None = None
+    f_number: float | None = None
+    focal_length_mm: float | None = None
+    orientation: int = 1
+    baseline_exposure: float = 0.0
+    as_shot_neutral: np.ndarray | None = None  # (3,) camera RGB of the white
+    as_shot_white_xy: np.ndarray | None = None  # (2,) CIE xy of the white
+    color_matrix_1: np.ndarray | None = None
+    color_matrix_2: np.ndarray | None = None
+    calibration_illuminant_1: int | None = None
+    calibration_illuminant_2: int | None = None
+    forward_matrix_1: np.ndarray | None = None
+    forward_matrix_2: np.ndarray | None = None
+    camera_calibration_1: np.ndarray | None = None
+    camera_calibration_2: np.ndarray | None = None
+    analog_balance: np.ndarray | None = None  # (3,)
+    noise_profile: tuple[tuple[float, float], ...] | None = None
+    matrix_source: MatrixSource = "none"
+    is_dng: bool = False
+
+    def require_exposure_time(self, path: str) -> float:
+        """The shutter time in seconds, or a clear error saying how to supply it."""
+        if self.exposure_time_s is None:
+            raise RawnerfError(
+                path,
+                "no exposure time in the file (EXIF ExposureTime is missing); supply it with "
+                "--exposure-time SECONDS (or exposure_time_s=...) or fix the file with "
+                "`exiftool -ExposureTime=1/100 FILE`",
+            )
+        return self.exposure_time_s
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-ready dict (arrays as nested lists)."""
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, np.ndarray):
+                v = v.tolist()
+            elif isinstance(v, tuple):
+                v = [list(p) for p in v]
+            out[f.name] = v
+        return out
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> Metadata:
+        kwargs: dict[str, Any] = {}
+        for f in dataclasses.fields(cls):
+            if f.name not in d:
+                continue
+            v = d[f.name]
+            if f.name == "noise_profile" and v is not None:
+                v = tuple((float(s), float(o)) for s, o in v)
+            elif isinstance(v, list):
+                v = np.asarray(v, dtype=np.float32)
+            kwargs[f.name] = v
+        return cls(**kwargs)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class RawImage:
+    """One raw frame: the active-area mosaic, its layout, levels and metadata."""
+
+    cfa: np.ndarray  # (H, W) uint16 DN
+    cfa_pattern: str  # e.g. "RGGB", for cfa[0:2, 0:2]
+    black_level: np.ndarray  # (2, 2) float32 DN, per site of the tile
+    white_level: float  # DN
+    metadata: Metadata
+    source: str = ""  # the file it came from, "" when made in memory
+
+    def __post_init__(self) -> None:
+        if self.cfa.ndim != 2 or self.cfa.dtype != np.uint16:
+            raise ValueError(f"cfa must be (H, W) uint16, got {self.cfa.shape} {self.cfa.dtype}")
+        if self.cfa_pattern not in _BAYER_PATTERNS:
+            raise ValueError(f"cfa_pattern must be one of {_BAYER_PATTERNS}, got {self.cfa_pattern!r}")
+        if self.black_level.shape != (2, 2):
+            raise ValueError(f"black_level must be (2, 2), got {self.black_level.shape}")
+        if not np.all(self.black_level < self.white_level):
+            raise ValueError(f"black levels {self.black_level.ravel().tolist()} must be below white {self.white_level}")
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (int(self.cfa.shape[0]), int(self.cfa.shape[1]))
+
+    def summary(self) -> dict[str, Any]:
+        """The record without the pixels, JSON-ready."""
+        return {
+            "source": self.source,
+            "shape": list(self.shape),
+            "cfa_pattern": self.cfa_pattern,
+            "black_level": self.black_level.tolist(),
+            "white_level": self.white_level,
+            "metadata": self.metadata.to_json(),
+        }
+
+
+def _check_dng_before_decode(path: str, tags: DngTags, max_pixels: int) -> None:
+    if tags.raw_compression == COMPRESSION_JPEG_XL:
+        raise RawnerfError(
+            path,
+            "JPEG XL compressed DNG (Compression 52546) is not supported by the bundled LibRaw; "
+            "re-save it without JPEG XL (e.g. Adobe DNG Converter, compatibility 'DNG 1.6' or older)",
+        )
+    if tags.raw_photometric == PHOTOMETRIC_LINEAR_RAW:
+        raise RawnerfError(
+            path,
+            "non-Bayer sensor data: LinearRaw DNG (already demosaiced RGB), rawnerf needs the Bayer mosaic",
+        )
+    if tags.raw_width is not None and tags.raw_height is not None:
+        _check_dimensions(path, tags.raw_height, tags.raw_width, max_pixels)
+
+
+def _check_dimensions(path: str, height: int, width: int, max_pixels: int) -> None:
+    if height < 2 or width < 2 or height * width > max_pixels or max(height, width) > 1_000_000:
+        raise RawnerfError(
+            path, f"absurd image dimensions {width}x{height} (limit {max_pixels} pixels); the file is damaged"
+        )
+
+
+def _pattern_of(raw: Any, path: str) -> tuple[str, np.ndarray]:
+    """The 2x2 pattern as letters and as LibRaw colour indices (2, 2)."""
+    import rawpy
+
+    if raw.raw_type != rawpy.RawType.Flat:
+        raise RawnerfError(path, "non-Bayer sensor data: LinearRaw/stacked image (already demosaiced)")
+    pattern = raw.raw_pattern
+    desc = raw.color_desc.decode("ascii", "replace")
+    if pattern is None:
+        raise RawnerfError(path, "non-Bayer sensor (no CFA pattern: Foveon or monochrome sensor)")
+    pattern = np.asarray(pattern)
+    if pattern.shape == (6, 6):
+        raise RawnerfError(path, "non-Bayer sensor: Fujifilm X-Trans 6x6 CFA")
+    if pattern.shape != (2, 2) or desc[:3] != "RGB" or raw.num_colors != 3:
+        raise RawnerfError(
+            path, f"non-Bayer sensor: {pattern.shape[0]}x{pattern.shape[1]} CFA with colours {desc!r}"
+        )
+    letters = "".join(desc[int(c)] for c in pattern.ravel())
+    if letters not in _BAYER_PATTERNS:
+        raise RawnerfError(path, f"non-Bayer sensor: CFA tile {letters!r}")
+    return letters, pattern
+
+
+def _neutral_from_libraw(raw: Any) -> np.ndarray | None:
+    # camera_whitebalance is not normalised for non-DNG files (ARW: [2528, 1024, ...]).
+    wb = np.asarray(raw.camera_whitebalance, dtype=np.float64)
+    if wb.size < 3 or not np.all(np.isfinite(wb[:3])) or np.any(wb[:3] <= 0):
+        return None
+    gains = wb[:3] / wb[1]
+    return (1.0 / gains).astype(np.float32)
+
+
+def _metadata_from_libraw(raw: Any) -> Metadata:
+    other = raw.other
+    xyz_to_cam = np.asarray(raw.rgb_xyz_matrix, dtype=np.float32)[:3, :3]
+    has_matrix = bool(np.any(xyz_to_cam != 0)) and bool(np.all(np.isfinite(xyz_to_cam)))
+
+    def positive(v: float) -> float | None:
+        return float(v) if v is not None and np.isfinite(v) and v > 0 else None
+
+    return Metadata(
+        exposure_time_s=positive(other.shutter_speed),
+        iso=positive(other.iso_speed),
+        f_number=positive(other.aperture),
+        focal_length_mm=positive(other.focal_length),
+        orientation=_LIBRAW_FLIP_TO_EXIF.get(int(raw.sizes.flip), 1),
+        as_shot_neutral=_neutral_from_libraw(raw),
+        # LibRaw's table holds Adobe's D65 ColorMatrix for the model.
+        color_matrix_1=xyz_to_cam if has_matrix else None,
+        calibration_illuminant_1=ILLUMINANT_D65 if has_matrix else None,
+        matrix_source="libraw-table" if has_matrix else "none",
+    )
+
+
+def _with_tiff_exif(tags: DngTags, meta: Metadata) -> Metadata:
+    """LibRaw's metadata, with the exact EXIF rationals of a TIFF-based raw where present."""
+    return dataclasses.replace(
+        meta,
+        make=tags.make or meta.make,
+        model=tags.model or meta.model,
+        unique_camera_model=tags.unique_camera_model or meta.unique_camera_model,
+        exposure_time_s=tags.exposure_time_s or meta.exposure_time_s,
+        iso=tags.iso or meta.iso,
+        f_number=tags.f_number or meta.f_number,
+        focal_length_mm=tags.focal_length_mm or meta.focal_length_mm,
+    )
+
+
+def _metadata_from_dng(tags: DngTags, fallback: Metadata) -> Metadata:
+    has_matrix = tags.color_matrix_1 is not None or tags.color_matrix_2 is not None
+    return Metadata(
+        make=tags.make,
+        model=tags.model,
+        unique_camera_model=tags.unique_camera_model,
+        exposure_time_s=tags.exposure_time_s or fallback.exposure_time_s,
+        iso=tags.iso or fallback.iso,
+        f_number=tags.f_number or fallback.f_number,
+        focal_length_mm=tags.focal_length_mm or fallback.focal_length_mm,
+        orientation=tags.orientation or fallback.orientation,
+        baseline_exposure=tags.baseline_exposure or 0.0,
+        as_shot_neutral=tags.as_shot_neutral,
+        as_shot_white_xy=tags.as_shot_white_xy,
+        color_matrix_1=tags.color_matrix_1,
+        color_matrix_2=tags.color_matrix_2,
+        calibration_illuminant_1=tags.calibration_illuminant_1,
+        calibration_illuminant_2=tags.calibration_illuminant_2,
+        forward_matrix_1=tags.forward_matrix_1,
+        forward_matrix_2=tags.forward_matrix_2,
+        camera_calibration_1=tags.camera_calibration_1,
+        camera_calibration_2=tags.camera_calibration_2,
+        analog_balance=tags.analog_balance,
+        noise_profile=tags.noise_profile,
+        matrix_source="dng" if has_matrix else "none",
+        is_dng=True,
+    )
+
+
+def _is_tiff(path: str) -> bool:
+    """True for files with a TIFF or BigTIFF header (DNG, ARW, NEF, ... are TIFFs)."""
+    with open(path, "rb") as f:
+        head = f.read(4)
+    return head in (b"II*\x00", b"MM\x00*", b"II+\x00", b"MM\x00+")
+
+
+def read_raw(
+    path: str | os.PathLike[str],
+    *,
+    exposure_time_s: float | None = None,
+    max_pixels: int = DEFAULT_MAX_PIXELS,
+) -> RawImage:
+    """Opens a camera raw file (DNG, ARW, NEF, CR2, RAF, ...) into a :class:`RawImage`.
+
+    Args:
+        path: the raw file; it is only read.
+        exposure_time_s: overrides (or supplies a missing) shutter time, seconds.
+        max_pixels: refuse files declaring more pixels than this, before decoding.
+
+    Raises:
+        RawnerfError: missing, unreadable, non-raw, damaged or unsupported file,
+            or a non-Bayer sensor; the message names the file and the reason.
+    """
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise RawnerfError(path, "no such file")
+    if os.path.isdir(path):
+        raise RawnerfError(path, "is a directory, expected a raw file")
+    try:
+        size = os.path.getsize(path)
+        if size == 0:
+            raise RawnerfError(path, "empty file (0 bytes)")
+        dng_tags = read_dng_tags(path) if _is_tiff(path) else None
+        if dng_tags is not None and dng_tags.is_dng:
+            _check_dng_before_decode(path, dng_tags, max_pixels)
+        return _read_with_libraw(path, dng_tags, exposure_time_s, max_pixels)
+    except PermissionError:
+        raise RawnerfError(path, "permission denied (cannot read the file)") from None
+    except OSError as exc:
+        raise RawnerfError(path, f"cannot read the file ({exc.strerror or exc})") from None
+
+
+def _read_with_libraw(
+    path: str, dng_tags: DngTags | None, exposure_time_s: float | None, max_pixels: int
+) -> RawImage:
+    import rawpy
+
+    raw = rawpy.RawPy()
+    try:
+        try:
+            raw.open_file(path)
+        except rawpy.LibRawFileUnsupportedError:
+            raise RawnerfError(path, "not a raw file LibRaw can read (unknown or unsupported format)") from None
+        except rawpy.LibRawError as exc:
+            raise RawnerfError(path, f"damaged raw file ({type(exc).__name__}: {exc})") from None
+        s = raw.sizes
+        _check_dimensions(path, int(s.raw_height), int(s.raw_width), max_pixels)
+        try:
+            letters, pattern = _pattern_of(raw, path)
+            # Accessing the mosaic unpacks (decodes) it; copy before LibRaw frees it.
+            if dng_tags is not None and dng_tags.is_dng and dng_tags.active_area is not None:
+                top, left, bottom, right = dng_tags.active_area
+                cfa = np.array(raw.raw_image[top:bottom, left:right], dtype=np.uint16, copy=True)
+            else:
+                cfa = np.array(raw.raw_image_visible, dtype=np.uint16, copy=True)
+        except rawpy.LibRawError as exc:
+            raise RawnerfError(path, f"damaged or truncated raw data ({type(exc).__name__}: {exc})") from None
+        if cfa.ndim != 2 or cfa.shape[0] < 2 or cfa.shape[1] < 2:
+            raise RawnerfError(path, f"raw image has unusable shape {cfa.shape}")
+        per_colour = np.asarray(raw.black_level_per_channel, dtype=np.float32)
+        black = per_colour[pattern].astype(np.float32)
+        white = float(raw.white_level)
+        if dng_tags is not None and dng_tags.is_dng:
+            # LibRaw mis-anchors patterns at an odd ActiveArea origin: the tags are exact.
+            letters = dng_tags.cfa_pattern or letters
+            black = dng_tags.black_level if dng_tags.black_level is not None else black
+            white = dng_tags.white_level or white
+        if not np.all(black < white):
+            raise RawnerfError(path, f"black levels {black.ravel().tolist()} are not below the white level {white}")
+        meta = _metadata_from_libraw(raw)
+    finally:
+        raw.close()
+    if dng_tags is not None:
+        meta = _metadata_from_dng(dng_tags, meta) if dng_tags.is_dng else _with_tiff_exif(dng_tags, meta)
+    if exposure_time_s is not None:
+        if not (np.isfinite(exposure_time_s) and exposure_time_s > 0):
+            raise RawnerfError(path, f"exposure time override {exposure_time_s} s must be positive")
+        meta = dataclasses.replace(meta, exposure_time_s=float(exposure_time_s))
+    return RawImage(cfa=cfa, cfa_pattern=letters, black_level=black, white_level=white, metadata=meta, source=path)
