@@ -1,0 +1,293 @@
+"""Benchmark: the half-size develop against LibRaw, for speed and for colour agreement.
+
+Speed (interleaved rounds, median), on ../shared/data/sony_ilce7rm3.arw or the file
+given as the first argument; output 16-bit sRGB arrays of the same size:
+
+- ``libraw file -> uint16``: ``rawpy.imread`` + ``postprocess(half_size=True,
+  use_camera_wb=True, no_auto_bright=True, gamma=(2.4, 12.92), output_bps=16)``;
+- ``rawnerf file -> uint16``: ``read_raw`` + ``bin_bayer`` + ``plan_develop``
+  (as-shot white, auto-exposure 97th percentile) + ``develop_display_codes(16)``;
+- the same two from an already decoded file (LibRaw's ``postprocess`` alone on an
+  unpacked RawPy; our bin + plan + develop on a read RawImage): the develop
+  itself, without the LibRaw decode both share;
+- ``rawnerf file -> PNG`` (8 and 16 bit): the whole command's work, file written.
+
+Agreement with LibRaw (mean and 95th-percentile CIEDE2000 and PSNR of the sRGB
+images, Lab under D65, colour's ``delta_E``), for the real ARW and three
+synthetic DNGs written with ``write_dng`` from a colour chart
+(:mod:`rawnerf.isp.synthetic`):
+
+- ``syn-d65``: one ColorMatrix (the ARW's LibRaw table matrix, D65), D65 white;
+- ``syn-dual-3200K``: ColorMatrix1 for illuminant A (a made-up variation of the
+  D65 one) and ColorMatrix2 for D65, a 3200 K white: the DNG path interpolates
+  in mired and adapts with Bradford, LibRaw uses the D65 matrix as is;
+- ``syn-forward-5500K``: as above plus ForwardMatrix1/2 (fitted differently,
+  as real profiles are), a 5500 K white: the DNG path uses the ForwardMatrix,
+  LibRaw ignores it.
+
+Each is developed twice: with LibRaw's own matrix (``rgb_cam`` from
+``raw.color_matrix`` for DNGs, from ``rgb_xyz_matrix`` the dcraw way for the ARW)
+passed in as the colour transform, which must agree with LibRaw (target mean
+dE2000 <= 1), and with the DNG-spec transform, whose difference is the measured
+cost of LibRaw's shortcuts. For the synthetic files the chart itself is the
+ground truth of the DNG model, so both are also compared with it.
+
+Run: ``.venv/bin/python bench/develop.py`` (writes bench/results/develop.json).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import tempfile
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rawpy
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import print_table, time_interleaved, write_json  # noqa: E402
+
+from rawnerf.isp import (  # noqa: E402
+    DevelopParams,
+    OutputOptions,
+    colour_transform_from_matrix,
+    develop_display_codes,
+    plan_develop,
+    srgb_to_linear,
+    write_developed,
+)
+from rawnerf.isp.colour_dng import D65_XY, load_colour, neutral_from_white_xy, profile_from_metadata  # noqa: E402
+from rawnerf.isp.synthetic import colour_chart, raw_from_rec709  # noqa: E402
+from rawnerf.rawio import Metadata, bin_bayer, read_raw, write_dng  # noqa: E402
+
+DEFAULT = Path(__file__).resolve().parents[2] / "shared" / "data" / "sony_ilce7rm3.arw"
+LIBRAW_ARGS = dict(half_size=True, use_camera_wb=True, no_auto_bright=True, gamma=(2.4, 12.92), output_bps=16)
+#: A fixed, plausible variation turning the D65 ColorMatrix into one for illuminant A.
+_A_FROM_D65 = np.array([[1.06, 0.03, -0.02], [0.02, 0.96, 0.015], [-0.03, 0.05, 1.12]])
+#: How the synthetic ForwardMatrices deviate from the ColorMatrix-consistent ones (a different fit).
+_FM_TWEAK = np.array([[1.0, 0.02, -0.01], [-0.01, 1.0, 0.012], [0.01, -0.03, 1.0]])
+
+
+def libraw_develop(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """LibRaw's half-size sRGB develop, (H, W, 3) uint16, and the rgb_cam matrix it used."""
+    with rawpy.imread(str(path)) as r:
+        image = r.postprocess(**LIBRAW_ARGS)
+        rgb_cam = np.array(r.color_matrix, dtype=np.float64)[:, :3]
+        if not np.any(rgb_cam):
+            rgb_cam = rgb_cam_from_table(np.array(r.rgb_xyz_matrix, dtype=np.float64)[:3])
+    return image, rgb_cam
+
+
+def rgb_cam_from_table(cam_xyz: np.ndarray) -> np.ndarray:
+    """dcraw's camera -> sRGB matrix from an XYZ -> camera table matrix: rows of cam_xyz . rgb->xyz summed to 1, inverted."""
+    colour = load_colour()
+    srgb = colour.RGB_COLOURSPACES["sRGB"]
+    xyz_from_rgb = np.asarray(colour.normalised_primary_matrix(srgb.primaries, srgb.whitepoint), dtype=np.float64)
+    cam_rgb = cam_xyz @ xyz_from_rgb
+    cam_rgb /= cam_rgb.sum(axis=1, keepdims=True)
+    return np.linalg.inv(cam_rgb)
+
+
+def develop_codes(path: Path, colour_tx: Any = None) -> np.ndarray:
+    """Our half-size develop of ``path`` as LibRaw is asked for it: as-shot white, no auto-exposure, 16 bit."""
+    raw = read_raw(path)
+    rgb, saturated = bin_bayer(raw)
+    params = DevelopParams(auto_exposure_percentile=None)
+    plan = plan_develop(rgb, raw.metadata, params, saturated=saturated, colour=colour_tx, source=str(path))
+    return develop_display_codes(rgb, plan, 16, saturated)
+
+
+def lab_of_codes(codes: np.ndarray) -> np.ndarray:
+    colour = load_colour()
+    linear = srgb_to_linear(codes.astype(np.float32) / np.float32(65535)).astype(np.float64)
+    return colour.XYZ_to_Lab(colour.RGB_to_XYZ(linear, "sRGB"), np.array(D65_XY))
+
+
+def agreement(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
+    """Mean and p95 CIEDE2000 and PSNR (dB, sRGB in [0, 1]) between two uint16 sRGB images."""
+    colour = load_colour()
+    de = colour.delta_E(lab_of_codes(a), lab_of_codes(b), method="CIE 2000")
+    mse = float(np.mean((a.astype(np.float64) / 65535 - b.astype(np.float64) / 65535) ** 2))
+    return {
+        "mean_dE2000": float(np.mean(de)),
+        "p95_dE2000": float(np.percentile(de, 95)),
+        "max_dE2000": float(np.max(de)),
+        "psnr_db": float(10 * np.log10(1.0 / max(mse, 1e-20))),
+    }
+
+
+def _consistent_forward_matrix(color_matrix: np.ndarray, illuminant_xy: np.ndarray) -> np.ndarray:
+    """The ForwardMatrix that agrees with ``color_matrix`` at its own illuminant (before the tweak)."""
+    from rawnerf.isp.colour_dng import D50_XY, bradford
+
+    xyz_white = np.array([illuminant_xy[0] / illuminant_xy[1], 1.0, (1 - illuminant_xy.sum()) / illuminant_xy[1]])
+    neutral = color_matrix @ xyz_white
+    return bradford(illuminant_xy, D50_XY) @ np.linalg.inv(color_matrix) @ np.diag(neutral)
+
+
+def synthetic_metadata(cm65: np.ndarray) -> dict[str, Metadata]:
+    """The three synthetic cameras and whites (see the module docstring)."""
+    colour = load_colour()
+    cm_a = cm65 @ _A_FROM_D65
+    base = dict(make="rawnerf", model="bench", matrix_source="dng", is_dng=True, iso=100.0, exposure_time_s=0.01)
+    single = Metadata(color_matrix_1=cm65.astype(np.float32), calibration_illuminant_1=21, **base)
+    dual = Metadata(
+        color_matrix_1=cm_a.astype(np.float32),
+        calibration_illuminant_1=17,
+        color_matrix_2=cm65.astype(np.float32),
+        calibration_illuminant_2=21,
+        **base,
+    )
+    xy_3200 = np.asarray(colour.CCT_to_xy(3200, method="Kang 2002"), dtype=np.float64)
+    xy_a = np.asarray(colour.CCS_ILLUMINANTS["CIE 1931 2 Degree Standard Observer"]["A"], dtype=np.float64)
+    fm1 = _consistent_forward_matrix(cm_a, xy_a) @ _FM_TWEAK
+    fm2 = _consistent_forward_matrix(cm65, np.array(D65_XY)) @ _FM_TWEAK.T
+    forward = Metadata(
+        color_matrix_1=cm_a.astype(np.float32),
+        calibration_illuminant_1=17,
+        color_matrix_2=cm65.astype(np.float32),
+        calibration_illuminant_2=21,
+        forward_matrix_1=fm1.astype(np.float32),
+        forward_matrix_2=fm2.astype(np.float32),
+        **base,
+    )
+    xy_5500 = np.asarray(colour.temperature.CCT_to_xy_CIE_D(5500), dtype=np.float64)
+
+    def with_white(meta: Metadata, xy: np.ndarray) -> Metadata:
+        neutral = neutral_from_white_xy(profile_from_metadata(meta), xy)
+        return dataclasses.replace(meta, as_shot_neutral=neutral.astype(np.float32))
+
+    return {
+        "syn-d65": with_white(single, np.array(D65_XY)),
+        "syn-dual-3200K": with_white(dual, xy_3200),
+        "syn-forward-5500K": with_white(forward, xy_5500),
+    }
+
+
+def agreement_rows(arw: Path, workdir: Path) -> list[dict[str, Any]]:
+    rows: list[dict[str, Any]] = []
+    cm65 = np.asarray(read_raw(arw).metadata.color_matrix_1, dtype=np.float64)
+    chart = colour_chart(192, 288)
+    cases: list[tuple[str, Path, np.ndarray | None]] = [("sony-arw", arw, None)]
+    for name, meta in synthetic_metadata(cm65).items():
+        path = workdir / f"{name}.dng"
+        write_dng(path, raw_from_rec709(chart, meta))
+        truth = np.floor(np.clip(np.asarray(srgb_code_of(chart)), 0, 65535)).astype(np.uint16)
+        cases.append((name, path, truth))
+    for name, path, truth in cases:
+        reference, rgb_cam = libraw_develop(path)
+        meta = read_raw(path).metadata
+        same_matrix = colour_transform_from_matrix(rgb_cam, meta.as_shot_neutral, white_balance="as-shot")
+        ours_libraw = develop_codes(path, same_matrix)
+        ours_dng = develop_codes(path, None)
+        row: dict[str, Any] = {
+            "case": name,
+            "libraw_matrix_vs_libraw": agreement(ours_libraw, reference),
+            "dng_vs_libraw": agreement(ours_dng, reference),
+        }
+        if truth is not None:
+            row["dng_vs_truth"] = agreement(ours_dng, truth)
+            row["libraw_vs_truth"] = agreement(reference, truth)
+        rows.append(row)
+    return rows
+
+
+def srgb_code_of(linear: np.ndarray) -> np.ndarray:
+    """16-bit sRGB codes of a linear Rec.709 image, rounded (the ground truth of a chart)."""
+    from rawnerf.isp import linear_to_srgb, quantize
+
+    return quantize(linear_to_srgb(np.clip(linear, 0, 1).astype(np.float32)), 16)
+
+
+def speed(path: Path, workdir: Path) -> dict[str, dict[str, float]]:
+    params = DevelopParams()
+    options8, options16 = OutputOptions(png_bits=8), OutputOptions(png_bits=16)
+
+    def libraw_file() -> None:
+        with rawpy.imread(str(path)) as r:
+            r.postprocess(**LIBRAW_ARGS)
+
+    def ours_file() -> None:
+        raw = read_raw(path)
+        rgb, sat = bin_bayer(raw)
+        develop_display_codes(rgb, plan_develop(rgb, raw.metadata, params, saturated=sat), 16, sat)
+
+    def ours_png(options: OutputOptions, name: str):
+        def run() -> None:
+            raw = read_raw(path)
+            rgb, sat = bin_bayer(raw)
+            plan = plan_develop(rgb, raw.metadata, params, saturated=sat)
+            write_developed(workdir / name, rgb, plan, saturated=sat, options=options, orientation=raw.metadata.orientation)
+
+        return run
+
+    unpacked = rawpy.imread(str(path))
+    unpacked.unpack()
+    decoded = read_raw(path)
+
+    def libraw_develop_only() -> None:
+        unpacked.postprocess(**LIBRAW_ARGS)
+
+    def ours_develop_only() -> None:
+        rgb, sat = bin_bayer(decoded)
+        develop_display_codes(rgb, plan_develop(rgb, decoded.metadata, params, saturated=sat), 16, sat)
+
+    try:
+        return time_interleaved(
+            {
+                "libraw file -> uint16": libraw_file,
+                "rawnerf file -> uint16": ours_file,
+                "libraw postprocess only": libraw_develop_only,
+                "rawnerf bin+develop only": ours_develop_only,
+                "rawnerf file -> PNG 8-bit": ours_png(options8, "a8.png"),
+                "rawnerf file -> PNG 16-bit": ours_png(options16, "a16.png"),
+            },
+            rounds=7,
+        )
+    finally:
+        unpacked.close()
+
+
+def main() -> None:
+    warnings.filterwarnings("ignore", message=".*Matplotlib.*")
+    path = Path(sys.argv[1]) if len(sys.argv) > 1 else DEFAULT
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        times = speed(path, work)
+        rows = agreement_rows(path, work)
+    with rawpy.imread(str(path)) as r:
+        megapixels = r.sizes.iheight * r.sizes.iwidth / 4e6
+    speed_rows = [
+        [name, t["median_s"], t["min_s"], megapixels / t["median_s"]] for name, t in times.items()
+    ]
+    print_table(f"speed: {path.name}, {megapixels:.2f} Mpix output (median of {next(iter(times.values()))['rounds']})",
+                ["variant", "median s", "min s", "Mpix/s"], speed_rows)  # fmt: skip
+    ratio_file = times["libraw file -> uint16"]["median_s"] / times["rawnerf file -> uint16"]["median_s"]
+    ratio_dev = times["libraw postprocess only"]["median_s"] / times["rawnerf bin+develop only"]["median_s"]
+    print(f"\nspeed-up vs LibRaw: file -> array x{ratio_file:.2f}, develop alone x{ratio_dev:.2f} (target x2)")
+    table = []
+    for row in rows:
+        for key in ("libraw_matrix_vs_libraw", "dng_vs_libraw", "dng_vs_truth", "libraw_vs_truth"):
+            if key in row:
+                m = row[key]
+                table.append([row["case"], key, m["mean_dE2000"], m["p95_dE2000"], m["max_dE2000"], m["psnr_db"]])
+    print_table("agreement (sRGB 16-bit, half size)", ["case", "comparison", "mean dE00", "p95 dE00", "max dE00", "PSNR dB"], table)
+    write_json(
+        "develop",
+        {
+            "file": str(path),
+            "output_megapixels": megapixels,
+            "libraw_args": {k: list(v) if isinstance(v, tuple) else v for k, v in LIBRAW_ARGS.items()},
+            "speed": {name: {**t, "mpix_per_s": megapixels / t["median_s"]} for name, t in times.items()},
+            "speedup_file_to_array": ratio_file,
+            "speedup_develop_only": ratio_dev,
+            "agreement": rows,
+        },
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,264 @@
+"""``rawnerf-develop``: develop camera raw files (or linear EXRs) to PNG, JPEG, TIFF or linear EXR.
+
+    rawnerf-develop IMG_0001.dng -o IMG_0001.png
+    rawnerf-develop shoot/ -o developed/ --format png exr --ev 1 --tonemap reinhard
+
+A thin wrapper over :mod:`rawnerf.isp`: each input is classified and loaded
+(:func:`rawnerf.isp.expand_inputs`, :func:`rawnerf.isp.load_input`), its develop
+resolved (:func:`rawnerf.isp.plan_develop`) and written
+(:func:`rawnerf.isp.write_developed`). While one image develops, the next one is
+decoded in a background thread (LibRaw releases the GIL). A bad input is
+reported on one line and skipped; the exit status is 1 if any input failed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+import warnings
+from concurrent.futures import Future, ThreadPoolExecutor
+from pathlib import Path
+from typing import Annotated, Literal
+
+import tyro
+
+from ..rawio import RawnerfError
+
+PROG = "rawnerf-develop"
+FormatName = Literal["png", "jpg", "tif", "exr"]
+
+
+DESCRIPTION = """\
+Develop camera raw files (DNG, ARW, NEF, CR2, ...) or linear EXRs into viewable or HDR images.
+
+The pipeline follows the DNG specification: white balance; camera RGB -> XYZ -> linear Rec.709
+through the file's own colour matrices (interpolated for the white's colour temperature,
+ForwardMatrix when present, Bradford adaptation); highlight clipping; exposure; an optional
+tone map; the sRGB curve. Raw files are developed at half resolution: each 2x2 Bayer tile
+becomes one pixel, nothing is interpolated. EXR inputs are linear Rec.709 already: only
+exposure, tone map and encoding apply. Pixels are rotated upright by the EXIF orientation.
+
+With one input, OUTPUT may be a file whose suffix picks the format: .png (8 or 16 bit, see the
+option --bit-depth), .jpg, .tif (16 bit) or .exr (linear and unclipped, Rec.709 chromaticities;
+see the option --exr-pixel). With several inputs or a folder, OUTPUT is a folder and each input
+is written as NAME.FORMAT for every --format given. Existing outputs are replaced, inputs are
+never touched. A bad input is reported on one line and skipped; the exit status is then 1.
+
+Examples:
+
+  rawnerf-develop IMG_0001.dng -o IMG_0001.png
+  rawnerf-develop shoot/ -o developed/ --format png exr --ev 1 --tonemap reinhard
+  rawnerf-develop night.arw -o night.exr --auto-exposure-percentile 0 --exr-pixel float
+  rawnerf-develop IMG_0001.dng -o IMG_0001.tif --white-balance custom --wb-gains 2.1 1 1.6
+"""
+
+
+@dataclasses.dataclass(frozen=True)
+class DevelopConfig:
+    """Options of ``rawnerf-develop`` (see ``DESCRIPTION``)."""
+
+    inputs: Annotated[tyro.conf.Positional[tuple[Path, ...]], tyro.conf.arg(metavar="INPUT...")]
+    """Raw files, linear EXR files, or folders of them (not searched recursively)."""
+    output: Annotated[Path, tyro.conf.arg(aliases=("-o",))]
+    """Output file (one input; suffix .png, .jpg, .tif or .exr) or output folder."""
+    format: tuple[FormatName, ...] = ("png",)
+    """Format(s) written into an output folder, e.g. --format png exr."""
+    ev: float = 0.0
+    """Exposure offset in stops, on top of auto-exposure (or of BaselineExposure when it is off)."""
+    white_balance: Literal["as-shot", "daylight", "auto", "custom"] = "as-shot"
+    """as-shot: the camera's white; daylight: CIE D65; auto: gray world; custom: --wb-gains."""
+    wb_gains: tuple[float, float, float] | None = None
+    """Camera R G B multipliers for --white-balance custom, e.g. 2.1 1 1.6."""
+    auto_exposure_percentile: float = 97.0
+    """Map this percentile of the linear image to white; 0 turns auto-exposure off."""
+    tonemap: Literal["none", "reinhard", "aces"] = "none"
+    """Global tone map: none (clip at white), reinhard (luminance, keeps hue), aces (filmic S-curve)."""
+    tonemap_white: float = 4.0
+    """For reinhard: the (exposed) luminance that becomes white."""
+    bit_depth: Literal[8, 16] = 8
+    """Bits per channel of PNG outputs (TIFF is always 16, JPEG 8)."""
+    jpeg_quality: int = 95
+    """JPEG quality, 1-100."""
+    exr_pixel: Literal["half", "float"] = "half"
+    """EXR pixel type; half values beyond 65504 are written as float (with a warning)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Job:
+    """One input and the files it becomes."""
+
+    source: Path
+    kind: str
+    outputs: tuple[Path, ...]
+
+
+@dataclasses.dataclass(frozen=True)
+class JobResult:
+    job: Job
+    seconds: float
+    megapixels: float = 0.0
+    note: str = ""
+    error: str = ""
+
+
+def plan_jobs(config: DevelopConfig) -> list[Job]:
+    """Expands the inputs and names every output (see ``DevelopConfig``).
+
+    Raises:
+        RawnerfError: missing inputs, an unknown output suffix, an output file for
+            several inputs, two inputs with the same name, or an output that is an input.
+    """
+    from ..isp import expand_inputs
+    from ..isp.output import SUFFIX_FORMATS
+
+    if not config.inputs:
+        raise RawnerfError(None, "no inputs given")
+    files = expand_inputs(list(config.inputs))
+    out = config.output
+    inputs = {p.resolve() for p, _ in files}
+    if out.resolve() in inputs:
+        raise RawnerfError(out, "output would overwrite an input")
+    suffix = out.suffix.lower()
+    single_file = (
+        len(files) == 1 and not any(p.is_dir() for p in config.inputs) and suffix in SUFFIX_FORMATS and not out.is_dir()
+    )
+    if single_file:
+        jobs = [Job(files[0][0], files[0][1], (out,))]
+    else:
+        if out.exists() and not out.is_dir():
+            raise RawnerfError(out, "exists and is not a folder; several inputs need an output folder")
+        if suffix in SUFFIX_FORMATS and not out.is_dir():
+            raise RawnerfError(out, f"{len(files)} inputs need an output folder, not a {suffix} file")
+        if suffix and suffix not in SUFFIX_FORMATS and not out.is_dir():
+            raise RawnerfError(out, f"unknown output format {suffix!r}; use .png, .jpg, .tif or .exr (or a folder)")
+        formats = tuple(dict.fromkeys(config.format))
+        jobs = [Job(path, kind, tuple(out / f"{path.stem}.{fmt}" for fmt in formats)) for path, kind in files]
+    seen: dict[Path, Path] = {}
+    for job in jobs:
+        for target in job.outputs:
+            key = target.resolve()
+            if key in inputs:
+                raise RawnerfError(target, "output would overwrite an input")
+            if key in seen:
+                raise RawnerfError(job.source, f"has the same name as {seen[key]}: both would write {target}")
+            seen[key] = job.source
+    return jobs
+
+
+def _params(config: DevelopConfig):
+    from ..isp import DevelopParams, OutputOptions
+
+    params = DevelopParams(
+        white_balance=config.white_balance,
+        wb_gains=config.wb_gains,
+        ev=config.ev,
+        auto_exposure_percentile=config.auto_exposure_percentile or None,
+        tonemap=config.tonemap,
+        tonemap_white=config.tonemap_white,
+    )
+    options = OutputOptions(png_bits=config.bit_depth, jpeg_quality=config.jpeg_quality, exr_pixel=config.exr_pixel)
+    return params, options
+
+
+def develop_job(job: Job, loaded, params, options) -> str:
+    """Develops one loaded input into its outputs; returns a short note (white, exposure)."""
+    from ..isp import plan_develop, write_developed
+
+    plan = plan_develop(
+        loaded.rgb, loaded.metadata, params, saturated=loaded.saturated, colour=loaded.colour, source=str(job.source)
+    )
+    for target in job.outputs:
+        write_developed(
+            target,
+            loaded.rgb,
+            plan,
+            saturated=loaded.saturated,
+            orientation=loaded.orientation,
+            options=options,
+            metadata=loaded.metadata,
+            source=str(job.source),
+        )
+    colour = plan.colour
+    white = f"{colour.white_balance}" + (f" {colour.cct_k:.0f} K" if colour.cct_k else "")
+    return f"{white}; exposure x{plan.exposure_gain:.3g}"
+
+
+def run(config: DevelopConfig) -> int:
+    """Develops every input with a progress bar, prints a summary; returns the exit status."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    err = Console(stderr=True, highlight=False)
+    try:
+        params, options = _params(config)
+        jobs = plan_jobs(config)
+    except RawnerfError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 1
+
+    from ..isp import load_input
+
+    results: list[JobResult] = []
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    with Progress(*columns, console=err, transient=True) as progress, ThreadPoolExecutor(1) as reader:
+        task = progress.add_task("developing", total=len(jobs))
+        pending: Future | None = reader.submit(load_input, jobs[0].source, jobs[0].kind)
+        for i, job in enumerate(jobs):
+            progress.update(task, description=f"developing {job.source.name}")
+            start = time.perf_counter()
+            current, pending = pending, None
+            if i + 1 < len(jobs):
+                # Decode the next input while this one develops.
+                pending = reader.submit(load_input, jobs[i + 1].source, jobs[i + 1].kind)
+            try:
+                with warnings.catch_warnings(record=True) as caught:
+                    warnings.simplefilter("always")
+                    loaded = current.result()
+                    note = develop_job(job, loaded, params, options)
+                for w in caught:
+                    progress.console.print(f"{PROG}: warning: {w.message}", markup=False)
+                results.append(JobResult(job, time.perf_counter() - start, loaded.megapixels, note))
+            except RawnerfError as exc:
+                progress.console.print(f"{PROG}: error: {exc} (skipped)", markup=False)
+                results.append(JobResult(job, time.perf_counter() - start, error=str(exc)))
+            progress.advance(task)
+    print_summary(results)
+    return 1 if any(r.error for r in results) else 0
+
+
+def print_summary(results: list[JobResult]) -> None:
+    """A table of every input: outputs, size, time and throughput, and the totals."""
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"{PROG}: {len(results)} input(s)", title_justify="left")
+    for name, justify in (("input", "left"), ("output", "left"), ("Mpix", "right"), ("s", "right"), ("Mpix/s", "right")):
+        table.add_column(name, justify=justify)
+    table.add_column("white; exposure", overflow="fold")
+    for r in results:
+        outputs = ", ".join(str(p) for p in r.job.outputs)
+        if r.error:
+            table.add_row(r.job.source.name, outputs, "-", f"{r.seconds:.2f}", "-", f"FAILED: {r.error}")
+        else:
+            rate = r.megapixels / r.seconds if r.seconds > 0 else float("inf")
+            table.add_row(r.job.source.name, outputs, f"{r.megapixels:.1f}", f"{r.seconds:.2f}", f"{rate:.1f}", r.note)
+    ok = [r for r in results if not r.error]
+    if len(results) > 1:
+        total_s = sum(r.seconds for r in results)
+        total_mp = sum(r.megapixels for r in ok)
+        per = total_s / max(len(results), 1)
+        table.add_row(
+            "total", f"{len(ok)} ok, {len(results) - len(ok)} failed", f"{total_mp:.1f}", f"{total_s:.2f}",
+            f"{total_mp / total_s:.1f}" if total_s > 0 else "-", f"{per:.2f} s per image",
+        )  # fmt: skip
+    Console(highlight=False, width=max(100, Console().width)).print(table)
+
+
+def main(argv: list[str] | None = None) -> None:
+    config = tyro.cli(DevelopConfig, args=argv, prog=PROG, description=DESCRIPTION)
+    sys.exit(run(config))
+
+
+if __name__ == "__main__":
+    main()

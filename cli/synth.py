@@ -1,0 +1,121 @@
+"""``rawnerf-synth``: write a synthetic raw capture with exact ground truth.
+
+    rawnerf-synth OUT_DIR --scene dark-room [--views 40 --width 512 --height 384 --seed 1 ...]
+
+A thin wrapper over :func:`rawnerf.synth.make_capture`: the named preset gives
+every default, each option given replaces one field. Bad input (an unknown
+preset, an impossible option, an OUT_DIR in the way) is printed on one line and
+exits with status 1.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from pathlib import Path
+from typing import Annotated, Literal
+
+import tyro
+
+from ..rawio import RawnerfError
+from ..synth.presets import PresetName, preset_by_name
+
+
+@dataclasses.dataclass(frozen=True)
+class SynthConfig:
+    """Write a synthetic raw capture (DNGs, previews, ground truth) to OUT_DIR.
+
+    Presets: dark-room (forward-facing, night, ISO 12800, very noisy), hdr-bracket
+    (forward-facing, 1/64 s to 4 s brackets), orbit (360 degrees around a
+    tabletop), transients (forward-facing, one-frame coloured bars). Options left
+    out keep the preset's value.
+    """
+
+    out_dir: tyro.conf.Positional[Path]
+    """Directory to create (must not exist or be empty, unless --overwrite)."""
+    scene: PresetName = "dark-room"
+    """Capture preset."""
+    seed: int = 0
+    """Seed of the rig jitter, noise, miscalibration and transients."""
+    views: int | None = None
+    """Train frames written to raw/."""
+    test_views: int | None = None
+    """Held-out views with ground truth only."""
+    width: int | None = None
+    """Mosaic (active area) width in pixels, even."""
+    height: int | None = None
+    """Mosaic height in pixels, even."""
+    iso: float | None = None
+    """ISO of every frame."""
+    shutter: float | None = None
+    """Base shutter time in seconds (the shortest frame of a bracket)."""
+    f_number: float | None = None
+    """Aperture f-number."""
+    bracket_stops: tuple[float, ...] | None = None
+    """EV offsets from the base shutter, cycled over frames (e.g. 0 2 4 6)."""
+    cfa_pattern: Literal["RGGB", "BGGR", "GRBG", "GBRG"] | None = None
+    """Bayer phase of the active area's top-left tile."""
+    margins: tuple[int, int, int, int] | None = None
+    """Sensor margins around the active area: top left bottom right, pixels."""
+    miscalibration: float | None = None
+    """Amplitude a of the hidden per-frame, per-channel exposure error, U(1-a, 1+a)."""
+    transients: int | None = None
+    """Frames that each show their own coloured occluder."""
+    jpeg: bool = True
+    """Write camera-processed JPEG previews to jpg/."""
+    overwrite: bool = False
+    """Replace a non-empty OUT_DIR (only once the new capture is complete)."""
+    threads: Annotated[int, tyro.conf.arg(help_behavior_hint="(default: CPU count, at most 4)")] = 0
+    """Views simulated in parallel; 0 picks automatically."""
+
+
+def preset_from_config(config: SynthConfig):
+    """The preset named by ``config.scene`` with every given option applied."""
+    preset = preset_by_name(config.scene)
+    fields = {
+        "views": config.views,
+        "test_views": config.test_views,
+        "width": config.width,
+        "height": config.height,
+        "iso": config.iso,
+        "shutter_s": config.shutter,
+        "f_number": config.f_number,
+        "bracket_stops": config.bracket_stops,
+        "miscalibration": config.miscalibration,
+        "transients": config.transients,
+    }
+    changes = {k: v for k, v in fields.items() if v is not None}
+    sensor_changes = {k: v for k, v in (("cfa_pattern", config.cfa_pattern), ("margins", config.margins)) if v is not None}
+    return dataclasses.replace(
+        preset, **changes, jpeg=config.jpeg, sensor=dataclasses.replace(preset.sensor, **sensor_changes)
+    )
+
+
+def run(config: SynthConfig) -> int:
+    """Writes the capture and prints a summary; returns the exit status."""
+    from ..synth import make_capture
+
+    try:
+        preset = preset_from_config(config)
+        start = time.perf_counter()
+        summary = make_capture(config.out_dir, preset, config.seed, overwrite=config.overwrite, threads=config.threads or None)
+    except RawnerfError as exc:
+        print(f"rawnerf-synth: error: {exc}", file=sys.stderr)
+        return 1
+    elapsed = time.perf_counter() - start
+    print(
+        f"wrote {summary.out_dir}: preset {preset.name} (seed {config.seed}), {summary.frames} raw frames "
+        f"{preset.width}x{preset.height}, {summary.test_frames} test views, {summary.files} files in {elapsed:.1f} s"
+    )
+    print(f"manifest: {summary.manifest}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> None:
+    config = tyro.cli(SynthConfig, args=argv, prog="rawnerf-synth")
+    sys.exit(run(config))
+
+
+if __name__ == "__main__":
+    main()

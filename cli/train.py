@@ -1,0 +1,102 @@
+"""rawnerf-train: a posed dataset -> a trained RawNeRF run."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from pathlib import Path
+from typing import Annotated, Literal
+
+import tyro
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainArgs:
+    """Train a RawNeRF scene on a dataset made by rawnerf-ingest.
+
+    The field is fitted to the noisy linear raw images directly with RawNeRF's
+    weighted loss, each frame scaled by its relative exposure and a learned
+    per-channel shutter calibration per exposure group. Progress prints the step, the
+    loss, the PSNR of the training batch, rays/s and the time left. At the end the
+    held-out views are rendered and scored (metrics.json), with plots and a contact
+    sheet in RUN_DIR/plots. Checkpoints are written atomically; --resume continues an
+    interrupted run exactly where it stopped.
+    """
+
+    dataset_dir: Annotated[Path, tyro.conf.Positional]
+    """Dataset directory written by rawnerf-ingest."""
+    output: Annotated[Path, tyro.conf.arg(aliases=["-o"])]
+    """Run directory (created; must be new unless --resume)."""
+    preset: Literal["fast", "balanced", "quality"] = "fast"
+    """Model size and sampling: fast (minutes), balanced, quality (longest)."""
+    steps: int | None = None
+    """Training steps (default: the preset's, or what fits in --minutes)."""
+    minutes: float | None = None
+    """Train for about this long instead of a step count."""
+    resume: bool = False
+    """Continue the run in --output from its newest valid checkpoint."""
+    seed: int = 0
+    """Seed of the initialisation and of the ray sampling."""
+    log_every: int = 100
+    """Print a progress line every N steps."""
+    checkpoint_every: int = 500
+    """Write a checkpoint every N steps (the last 3 are kept)."""
+
+
+def _fmt_time(s: float) -> str:
+    s = max(0.0, s)
+    return f"{int(s // 60)}m{int(s % 60):02d}s" if s >= 60 else f"{s:.0f}s"
+
+
+def run(args: TrainArgs) -> int:
+    from ..nerf.evaluate import evaluate_run
+    from ..nerf.train import LogLine, RunConfig, train
+    from ..rawio import RawnerfError
+
+    run_cfg = RunConfig(
+        preset=args.preset,
+        steps=args.steps,
+        minutes=args.minutes,
+        seed=args.seed,
+        log_every=args.log_every,
+        checkpoint_every=args.checkpoint_every,
+    )
+
+    def show(line: LogLine) -> None:
+        print(
+            f"step {line.step:6d}/{line.total}  loss {line.loss:8.4f}  psnr {line.psnr:5.2f} dB  "
+            f"{line.rays_per_s / 1000:6.1f}k rays/s  elapsed {_fmt_time(line.elapsed_s)}  eta {_fmt_time(line.eta_s)}"
+            + (f"  skipped {line.skipped}" if line.skipped else ""),
+            flush=True,
+        )
+
+    t0 = time.perf_counter()
+    try:
+        result = train(args.dataset_dir, args.output, run_cfg, resume=args.resume, on_log=show)
+        metrics = evaluate_run(result, args.dataset_dir)
+    except RawnerfError as exc:
+        print(f"rawnerf-train: error: {exc}", file=sys.stderr)
+        return 1
+    h = metrics["held_out"]
+    print(f"trained {result.steps} steps in {_fmt_time(result.train_seconds)} ({result.rays_per_s / 1000:.1f}k rays/s), "
+          f"peak memory {metrics['peak_memory_mib']:.0f} MiB, total {_fmt_time(time.perf_counter() - t0)}")  # fmt: skip
+    if h:
+        line = f"held-out views: raw PSNR {h['raw_psnr_vs_input']:.2f} dB, sRGB PSNR {h['srgb_psnr_vs_input']:.2f} dB vs the noisy inputs"
+        if "raw_psnr_vs_clean" in h:
+            line += (f"; vs clean truth: raw {h['raw_psnr_vs_clean']:.2f} dB (noisy input {h['input_raw_psnr_vs_clean']:.2f}), "
+                     f"sRGB {h['srgb_psnr_vs_clean']:.2f} dB (noisy input {h['input_srgb_psnr_vs_clean']:.2f})")  # fmt: skip
+        print(line)
+    for c in metrics["calibration"]:
+        if not c["reference"]:
+            print(f"exposure group {c['group']}: learned per-channel scale {[round(v, 4) for v in c['scale']]}")
+    print(f"outputs: {args.output}/metrics.json, {args.output}/plots/")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> None:
+    sys.exit(run(tyro.cli(TrainArgs, args=argv, prog="rawnerf-train")))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -1,0 +1,1 @@
+"""Posed raw datasets: what rawnerf-ingest writes and rawnerf-train reads."""

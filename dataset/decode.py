@@ -1,0 +1,135 @@
+"""Decoding one frame of a capture: raw -> binned float16 slot of the dataset, lint, SfM proxy.
+
+This runs in worker processes, so everything it needs travels in a small
+:class:`DecodeJob` and everything it returns is a plain :class:`DecodedFrame`;
+pixels go straight into the dataset's memory-mapped arrays, never through the
+process pipe.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..rawio import RawnerfError, bin_bayer, read_exr, read_raw
+
+#: A frame whose mean binned signal is below this fraction of white is "very dark".
+DARK_MEAN = 0.01
+#: A frame with more than this fraction of saturated pixels is flagged.
+SATURATED_FRACTION = 0.02
+
+
+@dataclasses.dataclass(frozen=True)
+class DecodeJob:
+    index: int  # slot in the dataset arrays
+    source: str  # the input file
+    kind: str  # "raw" or "exr"
+    images_path: str  # (N, H, W, 3) float16 .npy to write into
+    saturated_path: str  # (N, H, W) bool .npy
+    shape: tuple[int, int]  # expected binned (H, W)
+    proxy_path: str | None  # where to write the 8-bit SfM proxy, None for none
+    proxy_max_side: int
+    exposure_time_s: float | None  # override for files without ExposureTime
+
+
+@dataclasses.dataclass(frozen=True)
+class DecodedFrame:
+    index: int
+    source: str
+    error: str | None = None
+    sha256: str = ""
+    metadata: dict[str, Any] = dataclasses.field(default_factory=dict)
+    cfa_pattern: str = ""
+    black_level: list[list[float]] = dataclasses.field(default_factory=list)
+    white_level: float = 0.0
+    mean_signal: float = 0.0  # mean binned value, fraction of white
+    saturated_fraction: float = 0.0
+    problems: tuple[str, ...] = ()
+    decode_s: float = 0.0
+
+
+def sha256_of(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def load_linear(job: DecodeJob) -> tuple[np.ndarray, np.ndarray, dict[str, Any], str, list[list[float]], float]:
+    """The frame as (H, W, 3) float32 linear RGB, (H, W) saturation, and its layout."""
+    if job.kind == "exr":
+        rgb, attrs = read_exr(job.source)
+        exposure = job.exposure_time_s or attrs.get("ExposureTime")
+        meta = {"exposure_time_s": float(exposure) if exposure else None, "iso": attrs.get("rawnerf:iso"),
+                "f_number": attrs.get("FNumber"), "matrix_source": "none"}  # fmt: skip
+        return rgb, np.zeros(rgb.shape[:2], bool), meta, "", [], 0.0
+    raw = read_raw(job.source, exposure_time_s=job.exposure_time_s)
+    raw.metadata.require_exposure_time(job.source)
+    rgb, sat = bin_bayer(raw)
+    return rgb, sat, raw.metadata.to_json(), raw.cfa_pattern, raw.black_level.tolist(), raw.white_level
+
+
+def decode_frame(job: DecodeJob) -> DecodedFrame:
+    """Decodes ``job.source`` into slot ``job.index``; errors are returned, not raised."""
+    import time
+
+    t0 = time.perf_counter()
+    try:
+        rgb, sat, meta, pattern, black, white = load_linear(job)
+        if meta.get("exposure_time_s") is None:
+            raise RawnerfError(job.source, "no exposure time; supply it with --exposure-time SECONDS")
+        if rgb.shape[:2] != tuple(job.shape):
+            raise RawnerfError(
+                job.source, f"binned size {rgb.shape[1]}x{rgb.shape[0]} differs from the capture's {job.shape[1]}x{job.shape[0]}"
+            )
+        images = np.load(job.images_path, mmap_mode="r+", allow_pickle=False)
+        saturated = np.load(job.saturated_path, mmap_mode="r+", allow_pickle=False)
+        images[job.index] = rgb.astype(np.float16)
+        saturated[job.index] = sat
+        images.flush()
+        saturated.flush()
+        del images, saturated
+        if job.proxy_path is not None:
+            from ..poses.proxies import proxy_from_linear, white_balance_gains, write_proxy
+
+            neutral = meta.get("as_shot_neutral")
+            gains = white_balance_gains(np.asarray(neutral, np.float32)) if neutral is not None else None
+            write_proxy(job.proxy_path, proxy_from_linear(rgb, gains, max_size=job.proxy_max_side))
+        mean = float(np.mean(rgb, dtype=np.float32))
+        sat_frac = float(np.mean(sat, dtype=np.float32))
+        problems = []
+        if mean < DARK_MEAN:
+            problems.append(f"very dark (mean {100 * mean:.2g}% of white)")
+        if sat_frac > SATURATED_FRACTION:
+            problems.append(f"{100 * sat_frac:.1f}% saturated")
+        return DecodedFrame(
+            index=job.index,
+            source=job.source,
+            sha256=sha256_of(job.source),
+            metadata=meta,
+            cfa_pattern=pattern,
+            black_level=black,
+            white_level=white,
+            mean_signal=mean,
+            saturated_fraction=sat_frac,
+            problems=tuple(problems),
+            decode_s=time.perf_counter() - t0,
+        )
+    except RawnerfError as exc:
+        return DecodedFrame(index=job.index, source=job.source, error=exc.reason, decode_s=time.perf_counter() - t0)
+    except MemoryError:
+        return DecodedFrame(index=job.index, source=job.source, error="out of memory while decoding")
+
+
+def probe_shape(path: Path, kind: str, exposure_time_s: float | None) -> tuple[int, int]:
+    """The binned (H, W) of one frame, for sizing the dataset arrays."""
+    if kind == "exr":
+        rgb, _ = read_exr(path)
+        return int(rgb.shape[0]), int(rgb.shape[1])
+    raw = read_raw(path, exposure_time_s=exposure_time_s)
+    return raw.shape[0] // 2, raw.shape[1] // 2

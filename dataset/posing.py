@@ -1,0 +1,130 @@
+"""The pose stage of ingest: import or solve poses, normalise the scene, choose its parameterisation.
+
+Inputs are the dataset's frame names (file stems) and, for SfM, one 8-bit image per
+frame (a camera JPEG or a proxy developed from the raw). Output: per-frame OpenGL
+``world_from_cam`` in the normalised scene, near/far bounds, shared intrinsics
+rescaled to the *binned* resolution, the rig kind and the scene space the field
+will use:
+
+- forward-facing -> ``ndc`` with near = 1 (the normalisation puts every near bound
+  beyond it);
+- 360 -> ``contract`` (cameras inside the unit sphere, background contracted).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ..rawio import RawnerfError
+
+if TYPE_CHECKING:
+    from ..poses.cameras import CameraPoses
+    from .discover import Capture
+    from .ingest import IngestConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class PosedFrames:
+    world_from_cam: dict[str, np.ndarray]  # name -> (4, 4) OpenGL, normalised scene
+    near_far: dict[str, list[float]]
+    intrinsics: dict[str, Any]  # fx, fy, cx, cy, width, height at the binned resolution
+    rig: str
+    scene: dict[str, Any]
+    source: str  # "sfm", "colmap", "llff" or "transforms"
+    report: str
+    dropped: tuple[tuple[str, str], ...]
+    poses: CameraPoses
+
+    def write_transforms(self, path: Path, frames: Sequence[Mapping[str, Any]]) -> None:
+        """nerfstudio's transforms.json of the posed frames (``file_path`` = source image)."""
+        from ..poses.formats import write_transforms_json
+
+        by_name = {f["name"]: f["source"] for f in frames}
+        write_transforms_json(path, self.poses, file_paths=[by_name[n] for n in self.poses.names])
+
+
+def _space(rig: str, poses: CameraPoses) -> dict[str, Any]:
+    if rig == "forward-facing":
+        return {"parameterisation": "ndc", "near": 1.0, "far": float("1e6")}
+    near = 0.05
+    if poses.bounds is not None:
+        near = max(0.02, float(np.percentile(poses.bounds[:, 0], 5)) * 0.5)
+    return {"parameterisation": "contract", "near": near, "far": 1000.0}
+
+
+def pose_frames(
+    capture: Capture,
+    names: Sequence[str],
+    sfm_images: Mapping[str, Path],
+    binned_shape: tuple[int, int],
+    work_dir: Path,
+    config: IngestConfig,
+    progress: Callable[[str, int, int], None],
+) -> PosedFrames:
+    """Poses the frames ``names`` (see the module docstring)."""
+    from ..poses.conventions import bounds_from_points, classify_rig, normalize_scene
+    from ..poses.formats import match_by_stem, read_poses
+    from ..poses.sfm import SfmConfig, solve_poses
+
+    use_file = config.poses == "file" or (config.poses == "auto" and capture.pose_file is not None)
+    dropped: list[tuple[str, str]] = []
+    if use_file:
+        assert capture.pose_file is not None and capture.pose_source is not None
+        progress("poses", 0, 1)
+        sorted_names = sorted(p.name for p in capture.images)
+        raw_poses = read_poses(capture.pose_file if capture.pose_source != "colmap" else capture.root, sorted_names)
+        poses, missing = match_by_stem(raw_poses, list(names))
+        dropped += [(n, f"no pose for it in {capture.pose_file.name}") for n in missing]
+        source = capture.pose_source
+        report = f"poses imported from {capture.pose_file} ({len(poses)} of {len(names)} frames)"
+        progress("poses", 1, 1)
+    else:
+        sfm = SfmConfig(min_registered_fraction=config.min_registered)
+        progress("poses", 0, 1)
+        result = solve_poses([(n, Path(sfm_images[n])) for n in names], work_dir, sfm)
+        progress("poses", 1, 1)
+        poses = result.poses
+        dropped += list(result.dropped.items())
+        source = "sfm"
+        report = result.report()
+    if len(poses) == 0:
+        raise RawnerfError(capture.root, "no frame could be posed")
+    h, w = binned_shape
+    k0 = poses.intrinsics[0]
+    # Intrinsics are in pixels of the images the poses were solved on (proxies, JPEGs or the
+    # pose file's own images): rescale the whole frame to the binned size.
+    poses = poses.rescaled(w, h) if (k0.width, k0.height) != (w, h) else poses
+    if poses.bounds is None and poses.points is not None and len(poses.points):
+        poses = dataclasses.replace(poses, bounds=bounds_from_points(poses.world_from_cam, poses.points))
+    rig = classify_rig(poses.world_from_cam)
+    poses = normalize_scene(poses, rig)
+    k = poses.intrinsics[0]
+    intrinsics = {"fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy, "width": w, "height": h}
+    if not k.is_pinhole:
+        report += "\nnote: the lens distortion of the solved camera is ignored by training (pinhole rays)"
+    world = {n: poses.world_from_cam[i] for i, n in enumerate(poses.names)}
+    near_far = {} if poses.bounds is None else {n: [float(v) for v in poses.bounds[i]] for i, n in enumerate(poses.names)}
+    scene = _space(rig, poses)
+    sim = poses.world_from_source
+    scene["normalisation"] = {
+        "scale": float(sim.scale),
+        "rotation": np.asarray(sim.rotation).tolist(),
+        "translation": np.asarray(sim.translation).tolist(),
+    }
+    report += f"\nrig: {rig} -> {scene['parameterisation']} parameterisation"
+    return PosedFrames(
+        world_from_cam=world,
+        near_far=near_far,
+        intrinsics=intrinsics,
+        rig=rig,
+        scene=scene,
+        source=source,
+        report=report,
+        dropped=tuple(dropped),
+        poses=poses,
+    )

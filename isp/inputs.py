@@ -1,0 +1,134 @@
+"""What a develop input is, and loading it into camera RGB plus what the develop needs.
+
+:func:`classify_input` sorts a path into an :data:`InputKind`; :func:`expand_inputs`
+turns the command line's paths (files and folders) into a flat, sorted list of
+developable files; :func:`load_input` opens one of them:
+
+- ``"raw"``: a camera raw file (DNG, ARW, NEF, CR2, ...): read with
+  :func:`rawnerf.rawio.read_raw` and binned to half-resolution camera RGB with
+  its saturation mask and metadata.
+- ``"exr"``: a linear Rec.709 EXR (a previous develop or a render): its pixels
+  with an identity colour transform; only exposure, tone map and encoding apply.
+- ``"directory"``: a folder; it expands to the raw and EXR files directly inside it.
+
+New kinds (e.g. a trained run's directory) slot in as another kind with its own
+loader.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from ..rawio import Metadata, RawnerfError, bin_bayer, read_exr, read_raw
+from .colour_dng import ColourTransform
+
+InputKind = Literal["raw", "exr", "directory"]
+
+#: Camera raw suffixes (lower case) LibRaw reads; DNG first.
+RAW_SUFFIXES = frozenset(
+    {
+        ".dng", ".arw", ".srf", ".sr2", ".nef", ".nrw", ".cr2", ".cr3", ".crw", ".raf", ".orf", ".rw2",
+        ".rwl", ".pef", ".srw", ".3fr", ".fff", ".iiq", ".erf", ".kdc", ".dcr", ".mrw", ".mos", ".mef",
+        ".x3f", ".raw",
+    }
+)  # fmt: skip
+EXR_SUFFIXES = frozenset({".exr"})
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class LoadedInput:
+    """One input, ready for :func:`rawnerf.isp.plan_develop`.
+
+    Attributes:
+        path: the file.
+        kind: "raw" or "exr".
+        rgb: (H, W, 3) float32 linear camera RGB (raw) or linear Rec.709 (EXR).
+        saturated: (H, W) bool clipped-site mask (raw), None for EXR.
+        metadata: capture metadata (raw), None for EXR.
+        colour: the colour transform to use regardless of settings (identity for
+            EXR), or None to derive it from the metadata.
+        orientation: EXIF orientation of the pixels.
+    """
+
+    path: Path
+    kind: InputKind
+    rgb: np.ndarray
+    saturated: np.ndarray | None
+    metadata: Metadata | None
+    colour: ColourTransform | None
+    orientation: int = 1
+
+    @property
+    def megapixels(self) -> float:
+        return self.rgb.shape[0] * self.rgb.shape[1] / 1e6
+
+
+def classify_input(path: str | os.PathLike[str]) -> InputKind:
+    """Says what ``path`` is: "directory", "exr" or "raw".
+
+    Raises:
+        RawnerfError: a missing path, or a file that is neither raw nor EXR by its suffix.
+    """
+    p = Path(path)
+    if p.is_dir():
+        return "directory"
+    if not p.exists():
+        raise RawnerfError(p, "no such file or directory")
+    suffix = p.suffix.lower()
+    if suffix in EXR_SUFFIXES:
+        return "exr"
+    if suffix in RAW_SUFFIXES:
+        return "raw"
+    raise RawnerfError(
+        p, f"not a camera raw file or EXR (suffix {suffix or '(none)'!r}); expected .dng, .arw, .nef, .cr2, ... or .exr"
+    )
+
+
+def expand_inputs(paths: list[str | os.PathLike[str]]) -> list[tuple[Path, InputKind]]:
+    """The developable files of ``paths``: files as given, folders expanded (not recursively, sorted).
+
+    Raises:
+        RawnerfError: a missing path, an unsupported file given by name, or a
+            folder with no raw or EXR file in it.
+    """
+    out: list[tuple[Path, InputKind]] = []
+    for path in paths:
+        kind = classify_input(path)
+        if kind != "directory":
+            out.append((Path(path), kind))
+            continue
+        found = []
+        for child in sorted(Path(path).iterdir()):
+            suffix = child.suffix.lower()
+            if child.is_file() and not child.name.startswith("."):
+                if suffix in RAW_SUFFIXES:
+                    found.append((child, "raw"))
+                elif suffix in EXR_SUFFIXES:
+                    found.append((child, "exr"))
+        if not found:
+            raise RawnerfError(path, "folder holds no camera raw or EXR files")
+        out.extend(found)
+    return out
+
+
+def load_input(path: str | os.PathLike[str], kind: InputKind | None = None) -> LoadedInput:
+    """Opens one raw or EXR file for developing (see the module docstring).
+
+    Raises:
+        RawnerfError: unreadable or unsupported file (from the readers).
+    """
+    p = Path(path)
+    kind = kind or classify_input(p)
+    if kind == "raw":
+        raw = read_raw(p)
+        rgb, saturated = bin_bayer(raw)
+        return LoadedInput(p, "raw", rgb, saturated, raw.metadata, None, raw.metadata.orientation)
+    if kind == "exr":
+        rgb, _attributes = read_exr(p)
+        return LoadedInput(p, "exr", rgb, None, None, ColourTransform.identity(), 1)
+    raise RawnerfError(p, "is a folder; expand it with expand_inputs first")

@@ -1,0 +1,1 @@
+"""RawNeRF training in JAX: fast fields, the raw loss, exposure calibration."""

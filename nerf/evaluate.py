@@ -1,0 +1,104 @@
+"""Scoring a trained run on its held-out views and writing metrics.json, plots and a contact sheet."""
+
+from __future__ import annotations
+
+import resource
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from ..dataset.format import Dataset, load_dataset
+from ..rawio import RawnerfError, read_exr
+from .report import (
+    exposed_render,
+    held_out,
+    rec709_from_raw,
+    summarise,
+    view_metrics,
+    write_contact_sheet,
+    write_metrics,
+    write_plots,
+    depth_to_colour,
+)
+from .train import TrainResult, renderer_for
+
+
+def synthetic_clean_loader(dataset: Dataset):
+    """Clean ground truth of a ``rawnerf-synth`` capture's frame, clipped at white like a sensor; else None."""
+    root = Path(dataset.manifest.get("capture", ""))
+
+    def load(frame: dict[str, Any]) -> np.ndarray | None:
+        path = root / "ground_truth" / "train" / f"{frame['name']}_camera_rgb.exr"
+        if not path.is_file():
+            return None
+        try:
+            rgb, _ = read_exr(path)
+        except RawnerfError:
+            return None
+        return np.minimum(rgb, np.float32(1.0))
+
+    return load
+
+
+def _display(raw_rgb: np.ndarray, frame: dict[str, Any], gain: float) -> np.ndarray:
+    """Quick sRGB preview for the contact sheet: matrix, fixed gain, clip, OETF, 8-bit."""
+    from ..isp.stages import linear_to_srgb
+
+    lin = np.clip(raw_rgb @ rec709_from_raw(frame).T * np.float32(gain), 0.0, 1.0)
+    return (np.asarray(linear_to_srgb(lin)) * 255.0 + 0.5).astype(np.uint8)
+
+
+def evaluate_run(result: TrainResult, dataset_dir: str | Path, *, max_sheet_rows: int = 4) -> dict[str, Any]:
+    """Renders every held-out view, scores it, writes metrics.json, plots and the contact sheet."""
+    dataset = load_dataset(dataset_dir)
+    ref_group = int(dataset.manifest["exposure"]["reference_group"])
+    calibration = np.asarray(jax.device_get(result.state.params["calibration"]))
+    render = renderer_for(result)
+    held = held_out(dataset, synthetic_clean_loader(dataset))
+    per_view = []
+    sheet = []
+    t0 = time.perf_counter()
+    for k, i in enumerate(held.indices):
+        frame = dataset.frames[i]
+        out = render(result.state.params["field"], dataset.world_from_cam()[i])
+        est = exposed_render(out["rgb"], frame, calibration, ref_group)
+        m = view_metrics(est, held.noisy[k], held.clean[k], frame)
+        m["name"] = frame["name"]
+        per_view.append(m)
+        if len(sheet) < max_sheet_rows:
+            ref = held.clean[k] if held.clean[k] is not None else held.noisy[k]
+            white = float(np.percentile(ref @ rec709_from_raw(frame).T, 97))
+            gain = 1.0 / white if white > 0 else 1.0
+            row = [_display(held.noisy[k], frame, gain), _display(est, frame, gain), depth_to_colour(out["depth"])]
+            if held.clean[k] is not None:
+                row.insert(0, _display(held.clean[k], frame, gain))
+            sheet.append(row)
+    render_s = time.perf_counter() - t0
+    numbers = [{k: v for k, v in m.items() if k != "name"} for m in per_view]
+    summary = summarise(numbers) if numbers else {}
+    labels = (["clean truth"] if held.clean and held.clean[0] is not None else []) + ["noisy input", "render", "depth"]
+    if sheet:
+        write_contact_sheet(result.run_dir / "plots" / "contact_sheet.png", sheet, labels)
+    evals = [(h.step, h.elapsed_s, h.psnr) for h in result.history][:0]
+    write_plots(result.run_dir, result.history, evals)
+    groups = dataset.manifest["exposure"]["groups"]
+    payload = {
+        "held_out": summary,
+        "per_view": per_view,
+        "steps": result.steps,
+        "train_seconds": result.train_seconds,
+        "rays_per_s": result.rays_per_s,
+        "render_seconds_per_view": render_s / max(len(held.indices), 1),
+        "peak_memory_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "calibration": [
+            {"group": g, "settings": groups[g], "reference": g == ref_group,
+             "scale": [1.0, 1.0, 1.0] if g == ref_group else (1.0 + calibration[g]).tolist()}
+            for g in range(len(groups))
+        ],  # fmt: skip
+        "devices": [str(d) for d in jax.devices()],
+    }
+    write_metrics(result.run_dir, payload)
+    return payload

@@ -1,0 +1,149 @@
+"""The trainable scene: parameters, the train step and full-image rendering.
+
+Names and shapes:
+
+- ``TrainData``: the training frames on the device. ``images`` (N, H, W, 3)
+  float16 binned raw values; ``world_from_cam`` (N, 4, 4) float32 (OpenGL axes);
+  ``relative_exposure`` (N,) float32; ``group`` (N,) int32 exposure group.
+- ``TrainState``: ``params`` (``{"field": ..., "calibration": (G, 3)}``), the
+  optimiser state and the step counter. It is a pytree: checkpoints are its
+  leaves.
+- Randomness: one base key per run; step ``k`` uses ``fold_in(base, k)``, so a
+  resumed run draws exactly the rays an uninterrupted one would.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from .field import FieldConfig, init_field
+from .optim import OptimConfig, make_optimizer
+from .rawloss import expose, raw_loss
+from .rays import pixel_rays
+from .render import RenderConfig, SceneSpace, distortion_loss, render_rays
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelConfig:
+    """Everything that defines a training run's model and its optimisation."""
+
+    field: FieldConfig = FieldConfig()
+    render: RenderConfig = RenderConfig()
+    optim: OptimConfig = OptimConfig()
+    rays_per_step: int = 4096
+    distortion_weight: float = 0.0  # mip-NeRF 360 distortion regulariser (0: off)
+
+
+class TrainData(NamedTuple):
+    images: jnp.ndarray
+    world_from_cam: jnp.ndarray
+    relative_exposure: jnp.ndarray
+    group: jnp.ndarray
+
+
+class TrainState(NamedTuple):
+    params: dict[str, Any]
+    opt_state: Any
+    step: jnp.ndarray  # () int32
+
+
+def init_state(key: jax.Array, cfg: ModelConfig, num_groups: int) -> TrainState:
+    params = {"field": init_field(key, cfg.field), "calibration": jnp.zeros((num_groups, 3), jnp.float32)}
+    opt_state = make_optimizer(cfg.optim).init(params)
+    return TrainState(params=params, opt_state=opt_state, step=jnp.zeros((), jnp.int32))
+
+
+def _all_finite(tree: Any) -> jnp.ndarray:
+    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree) if jnp.issubdtype(x.dtype, jnp.floating)]
+    return jnp.all(jnp.stack(leaves))
+
+
+def make_train_step(cfg: ModelConfig, space: SceneSpace, reference_group: int):
+    """A jitted ``step(state, data, base_key) -> (state, metrics)``.
+
+    A step whose loss or gradients are not finite is skipped (the state is kept,
+    the step counter advances) and reported in ``metrics["skipped"]``.
+    """
+    optimizer = make_optimizer(cfg.optim)
+
+    def loss_fn(params: dict[str, Any], data: TrainData, key: jax.Array) -> tuple[jnp.ndarray, dict[str, jnp.ndarray]]:
+        k_rays, k_samples = jax.random.split(key)
+        n, h, w = data.images.shape[:3]
+        idx = jax.random.randint(k_rays, (cfg.rays_per_step,), 0, n * h * w)
+        frame = idx // (h * w)
+        pix = idx % (h * w)
+        v, u = pix // w, pix % w
+        target = data.images[frame, v, u].astype(jnp.float32)
+        origins, directions = pixel_rays(space.intrinsics, data.world_from_cam[frame], u.astype(jnp.float32), v.astype(jnp.float32))
+        out = render_rays(params["field"], cfg.field, space, cfg.render, origins, directions, k_samples)
+        pred = expose(out["rgb"], data.relative_exposure[frame], params["calibration"], data.group[frame], reference_group)
+        data_loss = raw_loss(pred, target)
+        loss = data_loss
+        if cfg.distortion_weight:
+            loss = loss + cfg.distortion_weight * distortion_loss(out["weights"], out["edges"])
+        return loss, {"mse": jnp.mean(jnp.square(pred - target)), "data_loss": data_loss}
+
+    @jax.jit
+    def step(state: TrainState, data: TrainData, base_key: jax.Array) -> tuple[TrainState, dict[str, jnp.ndarray]]:
+        key = jax.random.fold_in(base_key, state.step)
+        (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, data, key)
+        ok = jnp.logical_and(jnp.isfinite(loss), _all_finite(grads))
+        # optax's Adam bias correction raises a float to an int32 count, which strict
+        # promotion (on in our tests to catch our own mistakes) refuses.
+        with jax.numpy_dtype_promotion("standard"):
+            updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
+        new_state = TrainState(
+            params=jax.tree_util.tree_map(keep, params, state.params),
+            opt_state=jax.tree_util.tree_map(keep, opt_state, state.opt_state),
+            step=state.step + 1,
+        )
+        metrics = {"loss": loss, "mse": aux["mse"], "skipped": jnp.logical_not(ok)}
+        return new_state, metrics
+
+    return step
+
+
+def make_image_renderer(cfg: ModelConfig, space: SceneSpace, chunk: int = 8192):
+    """``render(field_params, world_from_cam (4, 4)) -> dict of (H, W, ...) numpy arrays``.
+
+    Renders all pixels of the space's intrinsics in fixed-size chunks (one jit
+    compilation, the last chunk padded), deterministically (no sample jitter).
+    """
+    intr = space.intrinsics
+
+    @jax.jit
+    def render_chunk(field_params: dict[str, Any], pose: jnp.ndarray, u: jnp.ndarray, v: jnp.ndarray) -> dict[str, jnp.ndarray]:
+        poses = jnp.broadcast_to(pose, (u.shape[0], 4, 4))
+        o, d = pixel_rays(intr, poses, u, v)
+        out = render_rays(field_params, cfg.field, space, cfg.render, o, d, None)
+        return {k: out[k] for k in ("rgb", "acc", "depth", "median_depth", "first_depth")}
+
+    def render(field_params: dict[str, Any], world_from_cam: np.ndarray) -> dict[str, np.ndarray]:
+        h, w = intr.height, intr.width
+        vv, uu = np.meshgrid(np.arange(h, dtype=np.float32), np.arange(w, dtype=np.float32), indexing="ij")
+        u, v = uu.ravel(), vv.ravel()
+        n = u.size
+        pad = (-n) % chunk
+        u = np.concatenate([u, np.zeros(pad, np.float32)])
+        v = np.concatenate([v, np.zeros(pad, np.float32)])
+        pose = jnp.asarray(world_from_cam, jnp.float32)
+        parts: dict[str, list[np.ndarray]] = {}
+        for s in range(0, u.size, chunk):
+            out = render_chunk(field_params, pose, jnp.asarray(u[s : s + chunk]), jnp.asarray(v[s : s + chunk]))
+            for k, val in out.items():
+                parts.setdefault(k, []).append(np.asarray(val))
+        result = {}
+        for k, chunks in parts.items():
+            arr = np.concatenate(chunks)[:n]
+            result[k] = arr.reshape(h, w, *arr.shape[1:])
+        return result
+
+    return render

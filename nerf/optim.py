@@ -1,0 +1,61 @@
+"""The optimiser: Adam with warm-up and log-linear decay, gradients clipped per parameter group.
+
+Parameter groups (the top-level keys of the parameter pytree):
+
+- ``field``: grid tables and MLP weights;
+- ``calibration``: the (G, 3) per-group shutter corrections.
+
+Each group has its gradients clipped by value and then by global norm on its own
+(as RawNeRF does), so a burst of large field gradients cannot throw the
+calibration off, and it may have its own learning-rate multiplier.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+import optax
+
+
+@dataclasses.dataclass(frozen=True)
+class OptimConfig:
+    lr_init: float = 2e-2
+    lr_final: float = 2e-4
+    warmup_steps: int = 100
+    total_steps: int = 2000
+    clip_value: float = 1.0  # per-element gradient clip, before the norm clip
+    clip_norm: float = 1.0  # per-group global norm
+    calibration_lr_scale: float = 0.1
+    adam_eps: float = 1e-8
+
+
+def log_linear_schedule(cfg: OptimConfig, scale: float = 1.0) -> optax.Schedule:
+    """lr(t): linear warm-up from 0, then log-linear from lr_init to lr_final at total_steps."""
+
+    def schedule(step: jnp.ndarray) -> jnp.ndarray:
+        t = jnp.clip(step / max(cfg.total_steps, 1), 0.0, 1.0)
+        lr = jnp.exp(jnp.log(cfg.lr_init) * (1.0 - t) + jnp.log(cfg.lr_final) * t)
+        warm = jnp.clip((step + 1.0) / max(cfg.warmup_steps, 1), 0.0, 1.0)
+        return scale * lr * warm
+
+    return schedule
+
+
+def make_optimizer(cfg: OptimConfig) -> optax.GradientTransformation:
+    """Adam per group with clipping; labels come from the top-level parameter keys."""
+
+    def group(scale: float) -> optax.GradientTransformation:
+        return optax.chain(
+            optax.clip(cfg.clip_value),
+            optax.clip_by_global_norm(cfg.clip_norm),
+            optax.scale_by_adam(eps=cfg.adam_eps),
+            optax.scale_by_learning_rate(log_linear_schedule(cfg, scale)),
+        )
+
+    def labels(params: dict) -> dict:
+        return {k: ("calibration" if k == "calibration" else "field") for k in params}
+
+    return optax.multi_transform(
+        {"field": group(1.0), "calibration": group(cfg.calibration_lr_scale)}, labels
+    )

@@ -1,0 +1,55 @@
+"""Named model presets: the speed/accuracy trade a user picks with ``--preset``.
+
+Throughputs are for this project's reference machine (2 CPU cores) and are
+measured by ``bench/train.py``; the numbers below only describe the intent.
+
+- ``fast``: two dense grid levels (64 and 128 cells a side), 4 features each, a
+  32-wide MLP, 32 samples per ray: tens of thousands of rays/s on 2 cores, for a
+  first look in a few minutes.
+- ``balanced``: three levels up to 192 cells, 48 samples per ray.
+- ``quality``: six hashed levels up to 512 cells, 64 samples per ray, longer.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+from .field import FieldConfig
+from .model import ModelConfig
+from .optim import OptimConfig
+from .render import RenderConfig
+
+PresetName = Literal["fast", "balanced", "quality"]
+
+PRESETS: dict[str, ModelConfig] = {
+    "fast": ModelConfig(
+        field=FieldConfig(resolution=(128, 128, 128), levels=2, features=4, hidden=32),
+        render=RenderConfig(samples=32),
+        optim=OptimConfig(lr_init=2e-2, lr_final=1e-3, warmup_steps=50, total_steps=1500),
+        rays_per_step=4096,
+    ),
+    "balanced": ModelConfig(
+        field=FieldConfig(resolution=(192, 192, 192), levels=3, features=4, hidden=32),
+        render=RenderConfig(samples=48),
+        optim=OptimConfig(lr_init=2e-2, lr_final=5e-4, warmup_steps=100, total_steps=4000),
+        rays_per_step=4096,
+    ),
+    "quality": ModelConfig(
+        field=FieldConfig(resolution=(512, 512, 512), levels=6, level_scale=1.6, features=2, hidden=64, hash_size=2**18),
+        render=RenderConfig(samples=64),
+        optim=OptimConfig(lr_init=1e-2, lr_final=3e-4, warmup_steps=200, total_steps=10000),
+        rays_per_step=4096,
+    ),
+}
+
+
+def preset(name: str, total_steps: int | None = None) -> ModelConfig:
+    """The named preset, with its schedule stretched to ``total_steps`` if given."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+    cfg = PRESETS[name]
+    if total_steps is not None:
+        warm = min(cfg.optim.warmup_steps, max(1, total_steps // 10))
+        cfg = dataclasses.replace(cfg, optim=dataclasses.replace(cfg.optim, total_steps=total_steps, warmup_steps=warm))
+    return cfg

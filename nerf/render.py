@@ -1,0 +1,135 @@
+"""Sampling rays and compositing them by volume rendering.
+
+Shapes for the whole module: R rays, S samples per ray.
+
+- ``t``: (R, S + 1) float32 interval edges along each ray, in the ray parameter of
+  the parameterisation's space (NDC depth, disparity-warped distance, or distance).
+- ``points``: (R, S, 3) float32 sample midpoints in the field's cube [-1, 1]^3.
+- ``weights``: (R, S) float32, w_i = T_i (1 - exp(-sigma_i delta_i)), T_i the
+  transmittance before sample i; they sum to the opacity ``acc`` (R,) <= 1.
+- ``rgb``: (R, 3) float32 linear camera RGB (unbounded: exposure and clipping are
+  the loss's business, not the renderer's).
+- ``depth``: (R,) float32 expected camera-space depth (world units) of the
+  surface, ``median_depth`` the depth where the accumulated weight passes 0.5, and
+  ``first_depth`` the first sample whose density passes a threshold.
+
+The compositing is a cumulative sum over a dense (R, S) array: on a CPU it costs
+almost nothing next to the field queries.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from .field import FieldConfig, Params, query_field
+from .rays import Intrinsics, Parameterisation, contract, rays_to_ndc
+
+
+#: Distance (world units, cameras within the unit sphere) where 360 sampling turns from linear to disparity.
+CONTRACT_RADIUS = 2.0
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneSpace:
+    """Where the field lives for one dataset: the parameterisation and its bounds (world units)."""
+
+    parameterisation: Parameterisation
+    near: float
+    far: float
+    intrinsics: Intrinsics
+
+
+@dataclasses.dataclass(frozen=True)
+class RenderConfig:
+    samples: int = 48
+    first_surface_density: float = 10.0  # density threshold for ``first_depth``
+
+
+def _ray_samples(
+    space: SceneSpace, origins: jnp.ndarray, directions: jnp.ndarray, s: int, key: jax.Array | None
+) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
+    """Interval edges u in [0, 1] (R, S+1), field points (R, S, 3) and camera depth (R, S)."""
+    r = origins.shape[0]
+    u = jnp.linspace(0.0, 1.0, s + 1, dtype=jnp.float32)[None, :]
+    if key is not None:
+        # Stratified: jitter each interior edge within its bin, keeping the edges ordered.
+        jitter = jax.random.uniform(key, (r, s + 1), jnp.float32, -0.5, 0.5) / s
+        u = jnp.clip(u + jitter.at[:, 0].set(0.0).at[:, -1].set(0.0), 0.0, 1.0)
+    else:
+        u = jnp.broadcast_to(u, (r, s + 1))
+    mid = 0.5 * (u[:, 1:] + u[:, :-1])
+    if space.parameterisation == "ndc":
+        o, d = rays_to_ndc(origins, directions, space.intrinsics, space.near)
+        pts = o[:, None, :] + mid[..., None] * d[:, None, :]
+        # NDC z back to camera depth: z_ndc = 1 + 2 near / z  =>  depth = -z = 2 near / (1 - z_ndc).
+        depth = 2.0 * space.near / jnp.maximum(1.0 - pts[..., 2], 1e-6)
+        return u, pts, depth
+    if space.parameterisation == "contract":
+        # Half the samples linear in distance out to the contraction radius (where a
+        # 360 capture's object is), half uniform in disparity beyond, out to far.
+        inner = jnp.minimum(mid * 2.0, 1.0)
+        outer = jnp.maximum(mid * 2.0 - 1.0, 0.0)
+        t_inner = space.near + inner * (CONTRACT_RADIUS - space.near)
+        t_outer = 1.0 / (1.0 / CONTRACT_RADIUS + outer * (1.0 / space.far - 1.0 / CONTRACT_RADIUS))
+        t = jnp.where(mid < 0.5, t_inner, t_outer)
+        x = origins[:, None, :] + t[..., None] * directions[:, None, :]
+        return u, contract(x), t
+    t = space.near + mid * (space.far - space.near)
+    x = origins[:, None, :] + t[..., None] * directions[:, None, :]
+    return u, x, t
+
+
+def composite(density: jnp.ndarray, radiance: jnp.ndarray, u: jnp.ndarray, depth: jnp.ndarray) -> dict[str, jnp.ndarray]:
+    """Volume rendering of (R, S) densities and (R, S, 3) radiance on edges u (R, S+1)."""
+    delta = u[:, 1:] - u[:, :-1]
+    tau = density * delta
+    alpha = 1.0 - jnp.exp(-tau)
+    trans = jnp.exp(-jnp.concatenate([jnp.zeros_like(tau[:, :1]), jnp.cumsum(tau[:, :-1], axis=-1)], axis=-1))
+    weights = alpha * trans
+    acc = jnp.sum(weights, axis=-1)
+    rgb = jnp.einsum("rs,rsc->rc", weights, radiance)
+    exp_depth = jnp.sum(weights * depth, axis=-1) / jnp.maximum(acc, 1e-6)
+    cdf = jnp.cumsum(weights, axis=-1)
+    median_idx = jnp.argmax(cdf >= 0.5 * acc[:, None], axis=-1)
+    median_depth = jnp.take_along_axis(depth, median_idx[:, None], axis=-1)[:, 0]
+    return {"rgb": rgb, "acc": acc, "depth": exp_depth, "median_depth": median_depth, "weights": weights}
+
+
+def distortion_loss(weights: jnp.ndarray, edges: jnp.ndarray) -> jnp.ndarray:
+    """mip-NeRF 360's distortion regulariser, mean over rays: (R, S) weights, (R, S+1) edges.
+
+    sum_ij w_i w_j |m_i - m_j| + 1/3 sum_i w_i^2 (t_{i+1} - t_i), computed in O(S)
+    with prefix sums; it pulls each ray's weight into one compact interval, which
+    removes the floating haze that noisy training images otherwise leave.
+    """
+    mid = 0.5 * (edges[:, 1:] + edges[:, :-1])
+    width = edges[:, 1:] - edges[:, :-1]
+    w_before = jnp.cumsum(weights, axis=-1) - weights
+    wm_before = jnp.cumsum(weights * mid, axis=-1) - weights * mid
+    cross = 2.0 * jnp.sum(weights * (mid * w_before - wm_before), axis=-1)
+    own = jnp.sum(jnp.square(weights) * width, axis=-1) / 3.0
+    return jnp.mean(cross + own)
+
+
+def render_rays(
+    params: Params,
+    field: FieldConfig,
+    space: SceneSpace,
+    cfg: RenderConfig,
+    origins: jnp.ndarray,
+    directions: jnp.ndarray,
+    key: jax.Array | None = None,
+) -> dict[str, jnp.ndarray]:
+    """Renders (R, 3) rays; ``key`` jitters the samples (training), None is deterministic."""
+    u, pts, depth = _ray_samples(space, origins, directions, cfg.samples, key)
+    r, s, _ = pts.shape
+    density, radiance = query_field(params, field, pts.reshape(r * s, 3))
+    out = composite(density.reshape(r, s), radiance.reshape(r, s, 3), u, depth)
+    out["edges"] = u
+    dense = density.reshape(r, s) > cfg.first_surface_density
+    first = jnp.argmax(dense, axis=-1)
+    out["first_depth"] = jnp.where(jnp.any(dense, axis=-1), jnp.take_along_axis(depth, first[:, None], axis=-1)[:, 0], depth[:, -1])
+    return out

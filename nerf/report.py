@@ -1,0 +1,165 @@
+"""After training: held-out metrics, plots and a contact sheet.
+
+Held-out frames are rendered at the binned resolution and *exposed* like the frame
+was (its relative exposure and learned calibration, clipped at white), so the
+estimate and the frame's noisy raw are in the same units. Metrics per view
+(:mod:`.metrics`):
+
+- ``raw_psnr_vs_input``: linear raw PSNR after a per-channel affine fit, against the
+  noisy held-out raw;
+- ``srgb_psnr_vs_input`` / ``srgb_ssim_vs_input``: the RawNeRF sRGB protocol;
+- where the capture has synthetic ground truth (a clean, noise-free raw of the same
+  view), the same against it, plus the noisy input's own PSNR against it, which is
+  the baseline a denoiser must beat.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..dataset.format import Dataset
+from .metrics import raw_psnr, srgb_protocol
+
+CleanLoader = Callable[[dict[str, Any]], np.ndarray | None]
+
+
+def exposed_render(rgb: np.ndarray, frame: dict[str, Any], calibration: np.ndarray, reference_group: int) -> np.ndarray:
+    """(H, W, 3) rendered radiance -> the frame's expected raw values, clipped at 1."""
+    g = int(frame["exposure_group"])
+    delta = np.zeros(3, np.float32) if g == reference_group else np.asarray(calibration[g], np.float32)
+    scale = np.float32(frame["relative_exposure"]) * (np.float32(1.0) + delta)
+    return np.minimum(rgb * scale[None, None, :], np.float32(1.0))
+
+
+def rec709_from_raw(frame: dict[str, Any]) -> np.ndarray:
+    develop = frame.get("develop")
+    if develop is None:
+        return np.eye(3, dtype=np.float32)
+    return np.asarray(develop["rec709_from_raw"], np.float32)
+
+
+def view_metrics(estimate: np.ndarray, noisy: np.ndarray, clean: np.ndarray | None, frame: dict[str, Any]) -> dict[str, float]:
+    """All metrics of one held-out view (see the module docstring)."""
+    m = rec709_from_raw(frame)
+    out = {"raw_psnr_vs_input": raw_psnr(estimate, noisy)}
+    p = srgb_protocol(estimate, noisy, m)
+    out["srgb_psnr_vs_input"], out["srgb_ssim_vs_input"] = p["psnr"], p["ssim"]
+    if clean is not None:
+        out["raw_psnr_vs_clean"] = raw_psnr(estimate, clean)
+        out["input_raw_psnr_vs_clean"] = raw_psnr(noisy, clean)
+        p = srgb_protocol(estimate, clean, m)
+        out["srgb_psnr_vs_clean"], out["srgb_ssim_vs_clean"] = p["psnr"], p["ssim"]
+        p = srgb_protocol(noisy, clean, m)
+        out["input_srgb_psnr_vs_clean"] = p["psnr"]
+    return out
+
+
+def summarise(per_view: Sequence[dict[str, float]]) -> dict[str, float]:
+    keys = sorted({k for v in per_view for k in v})
+    return {k: float(np.mean([v[k] for v in per_view if k in v])) for k in keys}
+
+
+def write_plots(run_dir: Path, history: Sequence[Any], evals: Sequence[tuple[int, float, float]]) -> list[Path]:
+    """loss.png and psnr.png (training batch PSNR, and held-out raw PSNR at eval steps) over time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plots = run_dir / "plots"
+    plots.mkdir(parents=True, exist_ok=True)
+    paths = []
+    if history:
+        t = [h.elapsed_s for h in history]
+        fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
+        ax.semilogy(t, [h.loss for h in history])
+        ax.set_xlabel("seconds")
+        ax.set_ylabel("raw loss (train batch)")
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        paths.append(_save(fig, plots / "loss.png"))
+        plt.close(fig)
+        fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
+        ax.plot(t, [h.psnr for h in history], label="train batch (vs noisy)")
+        if evals:
+            ax.plot([e[1] for e in evals], [e[2] for e in evals], "o-", label="held-out raw PSNR (vs noisy)")
+        ax.set_xlabel("seconds")
+        ax.set_ylabel("PSNR (dB)")
+        ax.legend()
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        paths.append(_save(fig, plots / "psnr.png"))
+        plt.close(fig)
+    return paths
+
+
+def _save(fig: Any, path: Path) -> Path:
+    tmp = path.with_name(f".{path.stem}.tmp.png")
+    fig.savefig(tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def depth_to_colour(depth: np.ndarray, lo: float | None = None, hi: float | None = None) -> np.ndarray:
+    """(H, W) depth -> (H, W, 3) uint8 turbo colours, near = warm (inverse depth, robust range)."""
+    import matplotlib
+
+    inv = 1.0 / np.maximum(depth.astype(np.float64), 1e-6)
+    lo = float(np.percentile(inv, 1)) if lo is None else lo
+    hi = float(np.percentile(inv, 99)) if hi is None else hi
+    x = np.clip((inv - lo) / max(hi - lo, 1e-12), 0.0, 1.0)
+    return (matplotlib.colormaps["turbo"](x)[..., :3] * 255.0 + 0.5).astype(np.uint8)
+
+
+def write_contact_sheet(path: Path, rows: Sequence[Sequence[np.ndarray]], labels: Sequence[str]) -> Path:
+    """A grid of (H, W, 3) uint8 tiles, one row per view, with column labels."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n, m = len(rows), len(rows[0])
+    h, w = rows[0][0].shape[:2]
+    fig, axes = plt.subplots(n, m, figsize=(m * w / 100 * 1.5, n * h / 100 * 1.5 + 0.3), dpi=100, squeeze=False)
+    for i, row in enumerate(rows):
+        for j, tile in enumerate(row):
+            ax = axes[i][j]
+            ax.imshow(tile)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if i == 0:
+                ax.set_title(labels[j], fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return _save(fig, path)
+
+
+def write_metrics(run_dir: Path, payload: dict[str, Any]) -> Path:
+    path = run_dir / "metrics.json"
+    tmp = path.with_name(".metrics.json.tmp")
+    tmp.write_text(json.dumps(payload, indent=1, allow_nan=True) + "\n")
+    os.replace(tmp, path)
+    return path
+
+
+@dataclasses.dataclass(frozen=True)
+class HeldOut:
+    """The test frames of a dataset with their noisy raws (and clean truth where known)."""
+
+    indices: tuple[int, ...]
+    noisy: tuple[np.ndarray, ...]
+    clean: tuple[np.ndarray | None, ...]
+
+
+def held_out(dataset: Dataset, clean_loader: CleanLoader) -> HeldOut:
+    idx = tuple(dataset.indices("test"))
+    noisy = tuple(np.asarray(dataset.images[i], np.float32) for i in idx)
+    clean = tuple(clean_loader(dataset.frames[i]) for i in idx)
+    return HeldOut(indices=idx, noisy=noisy, clean=clean)

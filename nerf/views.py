@@ -1,0 +1,146 @@
+"""Rendering a trained run: held-out views, training views or a camera path, developed like raw files.
+
+A render is linear camera RGB at the reference exposure (the radiance the field
+learned, before any frame's exposure or calibration). It goes through the same
+:mod:`rawnerf.isp` develop as a raw file, with the colour transform of the
+dataset's reference frame and *one* exposure for the whole set (auto-exposure
+measured once, on the first view), so a path does not flicker.
+
+Paths (``world_from_cam`` (N, 4, 4), OpenGL axes, in the dataset's normalised scene):
+
+- forward-facing: a spiral around the mean camera, radii from the spread of the
+  capture's cameras, looking at a focus depth (the harmonic mean of near and far);
+- 360: an orbit at the cameras' mean distance and height, looking at the centre.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any, Literal
+
+import jax
+import numpy as np
+
+from ..dataset.format import Dataset, load_dataset
+from ..rawio import RawnerfError
+from .checkpoint import load_latest_checkpoint
+from .model import ModelConfig, init_state, make_image_renderer
+from .render import SceneSpace
+from .train import model_from_json, space_from_manifest
+
+ViewSet = Literal["test", "train", "path"]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class LoadedRun:
+    run_dir: Path
+    model: ModelConfig
+    space: SceneSpace
+    field_params: Any
+    calibration: np.ndarray  # (G, 3)
+    step: int
+    dataset: Dataset
+
+
+def is_run_dir(path: Path) -> bool:
+    return (path / "config.json").is_file() and (path / "checkpoints").is_dir()
+
+
+def load_run(run_dir: str | Path) -> LoadedRun:
+    """The newest valid checkpoint of a run directory, with its model and dataset."""
+    run_dir = Path(run_dir)
+    if not is_run_dir(run_dir):
+        raise RawnerfError(run_dir, "not a rawnerf run directory (no config.json and checkpoints/)")
+    saved = json.loads((run_dir / "config.json").read_text())
+    model = model_from_json(saved["model"])
+    dataset = load_dataset(saved["dataset"])
+    space = space_from_manifest(dataset.manifest)
+    num_groups = len(dataset.manifest["exposure"]["groups"])
+    template = init_state(jax.random.PRNGKey(0), model, num_groups)
+    loaded = load_latest_checkpoint(run_dir / "checkpoints", template)
+    if loaded is None:
+        raise RawnerfError(run_dir / "checkpoints", "no usable checkpoint")
+    state, _, step = loaded
+    return LoadedRun(
+        run_dir=run_dir,
+        model=model,
+        space=space,
+        field_params=state.params["field"],
+        calibration=np.asarray(state.params["calibration"]),
+        step=step,
+        dataset=dataset,
+    )
+
+
+def _look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
+    back = eye - target
+    back /= np.linalg.norm(back)
+    right = np.cross(up, back)
+    right /= np.linalg.norm(right)
+    true_up = np.cross(back, right)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = right, true_up, back, eye
+    return m
+
+
+def spiral_path(world_from_cam: np.ndarray, near_far: np.ndarray | None, n: int = 60, rotations: float = 2.0) -> np.ndarray:
+    """(n, 4, 4) spiral around the mean of (N, 4, 4) forward-facing cameras."""
+    centres = world_from_cam[:, :3, 3]
+    mean_c = centres.mean(axis=0)
+    back = world_from_cam[:, :3, 2].mean(axis=0)
+    back /= np.linalg.norm(back)
+    up = world_from_cam[:, :3, 1].mean(axis=0)
+    if near_far is not None and len(near_far):
+        near, far = float(np.min(near_far[:, 0])), float(np.max(near_far[:, 1]))
+        focus = 1.0 / (0.25 / near + 0.75 / far)
+    else:
+        focus = 3.0
+    target = mean_c - back * focus
+    spread = np.percentile(np.abs(centres - mean_c), 90, axis=0)
+    right = np.cross(up, back)
+    right /= np.linalg.norm(right)
+    up_o = np.cross(back, right)
+    out = []
+    for theta in np.linspace(0.0, 2.0 * np.pi * rotations, n, endpoint=False):
+        offset = right * spread[0] * np.cos(theta) + up_o * spread[1] * np.sin(theta) + back * 0.5 * spread[2] * np.sin(theta / 2)
+        out.append(_look_at(mean_c + offset, target, up_o))
+    return np.stack(out)
+
+
+def orbit_path(world_from_cam: np.ndarray, n: int = 60) -> np.ndarray:
+    """(n, 4, 4) orbit around the origin (the normalised 360 scene's centre), y up."""
+    centres = world_from_cam[:, :3, 3]
+    radius = float(np.mean(np.linalg.norm(centres[:, [0, 2]], axis=1)))
+    height = float(np.mean(centres[:, 1]))
+    out = []
+    for theta in np.linspace(0.0, 2.0 * np.pi, n, endpoint=False):
+        eye = np.array([radius * np.sin(theta), height, radius * np.cos(theta)])
+        out.append(_look_at(eye, np.zeros(3), np.array([0.0, 1.0, 0.0])))
+    return np.stack(out)
+
+
+def view_list(run: LoadedRun, views: ViewSet, path_frames: int = 60) -> list[tuple[str, np.ndarray, dict[str, Any]]]:
+    """(name, world_from_cam (4, 4), reference frame) of each view to render."""
+    ds = run.dataset
+    poses = ds.world_from_cam()
+    frames = ds.frames
+    if views in ("test", "train"):
+        idx = ds.indices(views)
+        if not idx:
+            raise RawnerfError(ds.root, f"the dataset has no {views} views")
+        return [(frames[i]["name"], poses[i].astype(np.float64), frames[i]) for i in idx]
+    train = ds.indices("train")
+    ref = frames[train[0]]
+    cams = poses[train].astype(np.float64)
+    if ds.manifest.get("rig") == "360":
+        path = orbit_path(cams, path_frames)
+    else:
+        nf = np.array([frames[i]["near_far"] for i in train if frames[i].get("near_far")], dtype=np.float64)
+        path = spiral_path(cams, nf if nf.size else None, path_frames)
+    return [(f"path_{k:04d}", p, ref) for k, p in enumerate(path)]
+
+
+def renderer(run: LoadedRun):
+    return make_image_renderer(run.model, run.space)

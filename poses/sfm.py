@@ -1,0 +1,352 @@
+"""Structure from motion with pycolmap: SIFT, matching, mapping, and a checked, explained result.
+
+Pipeline (all on the CPU, no window, no download):
+
+1. The given 8-bit images are linked (or copied) into ``work_dir/images`` under
+   index-prefixed names (``00012_<name>.png``), so COLMAP's name order, which its
+   sequential matcher follows, is the caller's order.
+2. SIFT extraction with one shared camera (``SfmConfig.camera_model``).
+3. Matching: exhaustive for up to ``exhaustive_max_images`` images, else
+   sequential with ``sequential_overlap`` neighbours and loop detection off (it
+   would need a vocabulary tree file).
+4. Incremental mapping. COLMAP may return several models, or none (an empty dict,
+   no exception); the one with the most registered images is used and the choice
+   is reported. A wrong reconstruction can still register every image: its mean
+   reprojection error is the warning sign, so above ``max_reprojection_px`` (or
+   with too few images registered) global mapping (GLOMAP) is tried as well and
+   the better model kept.
+5. Images that did not register are reported by name with a reason ("no
+   features" for frames too dark or blank to detect anything, "not registered"
+   otherwise) and left out; the run fails with a :class:`RawnerfError` only when
+   fewer than the required minimum registered.
+
+COLMAP's log goes to ``work_dir/colmap.log.*`` instead of the terminal.
+
+Result conventions: :attr:`SfmResult.poses` are in rawnerf's conventions (OpenGL
+camera-to-world) but in SfM's own, arbitrary world frame and scale, *not*
+normalised (see :func:`rawnerf.poses.conventions.normalize_scene`); intrinsics are
+in pixels of the images given; names are the caller's names. Runs are not
+bit-reproducible even with a fixed seed (COLMAP is multi-threaded).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import math
+import os
+import shutil
+import time
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any, Literal
+
+from ..rawio import RawnerfError
+from .cameras import CameraPoses
+from .formats import poses_from_reconstruction
+
+MapperName = Literal["incremental", "global"]
+#: Fewer SIFT keypoints than this: the image is reported as featureless (dark, blank).
+FEW_KEYPOINTS = 50
+
+
+@dataclasses.dataclass(frozen=True)
+class SfmConfig:
+    """Options for :func:`solve_poses`."""
+
+    camera_model: Literal["SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL"] = "SIMPLE_PINHOLE"
+    """Shared camera model. Pinhole models match how rays are cast later; use
+    SIMPLE_RADIAL for lenses with visible distortion."""
+    focal_length_factor: float = 1.2
+    """Initial focal length as a multiple of the longer image side (proxies carry no EXIF)."""
+    max_image_size: int = 1600
+    """SIFT runs on images downscaled to this longest side (poses stay in full pixels)."""
+    max_num_features: int = 8192
+    matcher: Literal["auto", "exhaustive", "sequential"] = "auto"
+    exhaustive_max_images: int = 60
+    """With matcher "auto": exhaustive matching up to this many images, sequential above."""
+    sequential_overlap: int = 10
+    """Sequential matching: each image is matched with this many following images."""
+    min_registered: int = 3
+    """Fail unless at least this many images register..."""
+    min_registered_fraction: float = 0.5
+    """... and at least this fraction of all images."""
+    max_reprojection_px: float = 0.5
+    """Mean reprojection error above which a model is suspect and global mapping is tried too."""
+    seed: int = 0
+    num_threads: int = -1
+    """-1: all cores."""
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class SfmResult:
+    """What :func:`solve_poses` found.
+
+    Fields:
+        poses: the registered images (caller's names and order), OpenGL
+            camera-to-world, SfM world frame, not normalised; with sparse points and
+            per-image bounds.
+        registered: names of the posed images, in the caller's order.
+        dropped: name -> why it is missing ("no features (2 keypoints)", "not registered").
+        mapper: which mapper produced the model used.
+        model_sizes: registered-image counts of every model the mapper(s) returned.
+        mean_reprojection_px: the model's mean reprojection error, pixels.
+        timings_s: seconds per stage (extract, match, incremental, global).
+        model_dir: the chosen model, written as a COLMAP sparse folder.
+        log_path: COLMAP's log file (or None if it wrote none).
+        notes: one line per decision taken (model choice, fallbacks), for a person.
+    """
+
+    poses: CameraPoses
+    registered: tuple[str, ...]
+    dropped: Mapping[str, str]
+    mapper: MapperName
+    model_sizes: tuple[int, ...]
+    mean_reprojection_px: float
+    timings_s: Mapping[str, float]
+    model_dir: Path
+    log_path: Path | None
+    notes: tuple[str, ...]
+
+    def report(self) -> str:
+        """A short human-readable account: counts, the model used, dropped images, decisions."""
+        total = len(self.registered) + len(self.dropped)
+        lines = [
+            f"SfM posed {len(self.registered)} of {total} images with {self.mapper} mapping "
+            f"(mean reprojection error {self.mean_reprojection_px:.3f} px)",
+            *self.notes,
+        ]
+        lines += [f"  dropped {name}: {why}" for name, why in self.dropped.items()]
+        return "\n".join(lines)
+
+
+@contextlib.contextmanager
+def _colmap_log_to(work_dir: Path) -> Iterator[None]:
+    """Routes COLMAP's (glog) messages to a file in ``work_dir`` for the duration; restores the terminal."""
+    import pycolmap
+
+    log = pycolmap.logging
+    saved = (log.alsologtostderr, log.stderrthreshold)
+    log.alsologtostderr = False
+    log.stderrthreshold = 3  # FATAL only: errors are reported by us, in words
+    log.set_log_destination(log.Level.INFO, str(work_dir / "colmap.log."))
+    try:
+        yield
+    finally:
+        log.set_log_destination(log.Level.INFO, "")
+        log.alsologtostderr, log.stderrthreshold = saved
+
+
+def _stage_images(images: Sequence[tuple[str, Path]], image_dir: Path) -> dict[str, str]:
+    """Links each image into ``image_dir`` under an index-prefixed name; returns COLMAP name -> caller name."""
+    image_dir.mkdir(parents=True)
+    width = max(5, len(str(len(images))))
+    name_of = {}
+    for k, (name, path) in enumerate(images):
+        path = Path(path)
+        if not path.is_file():
+            raise RawnerfError(path, f"SfM image for {name!r} does not exist")
+        safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
+        colmap_name = f"{k:0{width}d}_{safe}{path.suffix.lower()}"
+        target = image_dir / colmap_name
+        try:
+            os.symlink(path.resolve(), target)
+        except OSError:
+            shutil.copyfile(path, target)  # no symlinks on this file system
+        name_of[colmap_name] = name
+    return name_of
+
+
+def _models_from(reconstructions: Mapping[int, Any]) -> list[tuple[Any, int, float]]:
+    """(model, registered images, mean reprojection error) for each model, largest first."""
+    models = [(r, r.num_reg_images(), r.compute_mean_reprojection_error()) for r in reconstructions.values()]
+    models = [m for m in models if m[1] > 0]
+    return sorted(models, key=lambda m: (-m[1], m[2]))
+
+
+def _pick(candidates: list[tuple[MapperName, Any, int, float]], max_error: float) -> tuple[MapperName, Any, int, float]:
+    """The best (mapper, model, size, error): trusted (low error) first, then size, then error."""
+    return min(candidates, key=lambda c: (c[3] > max_error, -c[2], c[3]))
+
+
+def solve_poses(images: Sequence[tuple[str, Path]], work_dir: str | os.PathLike[str], config: SfmConfig) -> SfmResult:
+    """Poses ``images`` by SfM (module docstring for the steps and the result's conventions).
+
+    Args:
+        images: (name, path) pairs: a unique name per image and an 8-bit PNG/JPEG
+            COLMAP can read (camera JPEGs or proxies from :mod:`rawnerf.poses.proxies`).
+        work_dir: a folder for the database, the staged images, the models and the
+            log; emptied first, kept afterwards for inspection.
+        config: the options.
+
+    Raises:
+        RawnerfError: no model at all, or fewer images registered than required;
+            the message lists what registered and what to try.
+    """
+    import pycolmap
+
+    work_dir = Path(work_dir)
+    names = [name for name, _ in images]
+    if len(set(names)) != len(names):
+        raise RawnerfError(None, "SfM image names must be unique")
+    required = max(config.min_registered, math.ceil(config.min_registered_fraction * len(images)))
+    if len(images) < max(required, 2):
+        raise RawnerfError(None, f"SfM needs at least {max(required, 2)} images, got {len(images)}")
+    if work_dir.exists():
+        shutil.rmtree(work_dir)
+    work_dir.mkdir(parents=True)
+    image_dir = work_dir / "images"
+    name_of = _stage_images(images, image_dir)
+    database = work_dir / "database.db"
+    timings: dict[str, float] = {}
+    notes: list[str] = []
+    pycolmap.set_random_seed(config.seed)
+
+    with _colmap_log_to(work_dir):
+        reader = pycolmap.ImageReaderOptions()
+        reader.camera_model = config.camera_model
+        reader.default_focal_length_factor = config.focal_length_factor
+        extraction = pycolmap.FeatureExtractionOptions()
+        extraction.max_image_size = config.max_image_size
+        extraction.num_threads = config.num_threads
+        extraction.sift.max_num_features = config.max_num_features
+        t0 = time.perf_counter()
+        pycolmap.extract_features(
+            database,
+            image_dir,
+            camera_mode=pycolmap.CameraMode.SINGLE,
+            reader_options=reader,
+            extraction_options=extraction,
+            device=pycolmap.Device.cpu,
+        )
+        timings["extract"] = time.perf_counter() - t0
+
+        keypoints = _keypoint_counts(database, name_of)
+        matcher = config.matcher
+        if matcher == "auto":
+            matcher = "exhaustive" if len(images) <= config.exhaustive_max_images else "sequential"
+        matching = pycolmap.FeatureMatchingOptions()
+        matching.num_threads = config.num_threads
+        t0 = time.perf_counter()
+        if matcher == "exhaustive":
+            pycolmap.match_exhaustive(database, matching_options=matching, device=pycolmap.Device.cpu)
+        else:
+            pairing = pycolmap.SequentialPairingOptions()
+            pairing.overlap = config.sequential_overlap
+            pairing.loop_detection = False  # needs a vocabulary tree: a download
+            pycolmap.match_sequential(database, matching_options=matching, pairing_options=pairing, device=pycolmap.Device.cpu)
+        timings["match"] = time.perf_counter() - t0
+        notes.append(f"{matcher} matching of {len(images)} images")
+
+        options = pycolmap.IncrementalPipelineOptions()
+        options.min_model_size = 3  # small captures: keep every model, pick the largest below
+        options.num_threads = config.num_threads
+        options.random_seed = config.seed
+        t0 = time.perf_counter()
+        incremental = _models_from(pycolmap.incremental_mapping(database, image_dir, work_dir / "incremental", options))
+        timings["incremental"] = time.perf_counter() - t0
+        candidates: list[tuple[MapperName, Any, int, float]] = [("incremental", *m) for m in incremental[:1]]
+        model_sizes = [m[1] for m in incremental]
+        if len(incremental) > 1:
+            notes.append(
+                f"incremental mapping made {len(incremental)} models of "
+                f"{', '.join(str(m[1]) for m in incremental)} images; the largest is used"
+            )
+        best = incremental[0] if incremental else None
+        if best is None or best[2] > config.max_reprojection_px or best[1] < required:
+            why = (
+                "found no model"
+                if best is None
+                else f"mean reprojection error {best[2]:.3f} px > {config.max_reprojection_px} px"
+                if best[2] > config.max_reprojection_px
+                else f"registered only {best[1]} images"
+            )
+            global_models = _global_models(database, image_dir, work_dir, config, timings)
+            model_sizes += [m[1] for m in global_models]
+            candidates += [("global", *m) for m in global_models[:1]]
+            notes.append(
+                f"incremental mapping {why}; tried global mapping: "
+                + (f"{global_models[0][1]} images, {global_models[0][2]:.3f} px" if global_models else "no model")
+            )
+
+    if not candidates:
+        raise RawnerfError(work_dir, _failure_message(names, keypoints, [], required))
+    mapper, model, size, error = _pick(candidates, config.max_reprojection_px)
+    if len(candidates) > 1:
+        notes.append(f"kept the {mapper} model")
+    colmap_registered = {img.name for img in model.images.values() if img.has_pose}
+    registered = tuple(name_of[n] for n in sorted(name_of) if n in colmap_registered)
+    if size < required:
+        raise RawnerfError(work_dir, _failure_message(names, keypoints, list(registered), required))
+    dropped = {}
+    for colmap_name in sorted(name_of):
+        if colmap_name not in colmap_registered:
+            count = keypoints.get(colmap_name, 0)
+            dropped[name_of[colmap_name]] = f"no features ({count} keypoints)" if count < FEW_KEYPOINTS else "not registered"
+    model_dir = work_dir / "sparse" / "0"
+    model_dir.mkdir(parents=True)
+    model.write(model_dir)
+    logs = sorted(work_dir.glob("colmap.log.*"))
+    return SfmResult(
+        poses=poses_from_reconstruction(model, name_of).subset(registered),
+        registered=registered,
+        dropped=dropped,
+        mapper=mapper,
+        model_sizes=tuple(model_sizes),
+        mean_reprojection_px=float(error),
+        timings_s=timings,
+        model_dir=model_dir,
+        log_path=logs[-1] if logs else None,
+        notes=tuple(notes),
+    )
+
+
+def _keypoint_counts(database: Path, name_of: Mapping[str, str]) -> dict[str, int]:
+    """COLMAP image name -> number of SIFT keypoints (images COLMAP could not read are absent)."""
+    import pycolmap
+
+    db = pycolmap.Database.open(database)
+    try:
+        return {img.name: db.num_keypoints_for_image(img.image_id) for img in db.read_all_images() if img.name in name_of}
+    finally:
+        db.close()
+
+
+def _global_models(
+    database: Path, image_dir: Path, work_dir: Path, config: SfmConfig, timings: dict[str, float]
+) -> list[tuple[Any, int, float]]:
+    """Global mapping's models, largest first; [] when this pycolmap has none or it fails."""
+    import pycolmap
+
+    if not hasattr(pycolmap, "global_mapping"):
+        return []
+    options = pycolmap.GlobalPipelineOptions()
+    options.num_threads = config.num_threads
+    options.random_seed = config.seed
+    t0 = time.perf_counter()
+    try:
+        models = _models_from(pycolmap.global_mapping(database, image_dir, work_dir / "global", options))
+    except RuntimeError:
+        models = []  # GLOMAP raises on a view graph it cannot use; incremental's answer stands
+    timings["global"] = time.perf_counter() - t0
+    return models
+
+
+def _failure_message(names: Sequence[str], keypoints: Mapping[str, int], registered: Sequence[str], required: int) -> str:
+    counts = sorted(keypoints.values())
+    featureless = sum(1 for c in counts if c < FEW_KEYPOINTS) + (len(names) - len(counts))
+    lines = [
+        f"SfM posed {len(registered)} of {len(names)} images, fewer than the {required} required",
+    ]
+    if registered:
+        shown = ", ".join(list(registered)[:10]) + (" ..." if len(registered) > 10 else "")
+        lines.append(f"registered: {shown}")
+    if counts:
+        lines.append(f"SIFT keypoints per image: min {counts[0]}, median {counts[len(counts) // 2]}, max {counts[-1]}")
+    if featureless:
+        lines.append(f"{featureless} images gave (almost) no features: too dark, blurred or blank")
+    lines.append(
+        "try: more overlap between shots, matcher='exhaustive', proxies developed from the raws "
+        "(for dark captures), a lower minimum, or import known poses (sparse/0, poses_bounds.npy, transforms.json)"
+    )
+    return "; ".join(lines)

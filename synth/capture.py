@@ -1,0 +1,378 @@
+"""Writing a whole synthetic capture: raw frames, previews and exact ground truth.
+
+:func:`make_capture` renders a :class:`~rawnerf.synth.presets.Preset` with a seed
+into a directory (written under a temporary name and renamed when complete):
+
+    OUT_DIR/
+      capture.json                 manifest: preset, seed, sensor, colour, objects,
+                                   every frame's exposure, miscalibration, transient
+      raw/IMG_0000.dng ...         the train frames (what a pipeline may read)
+      jpg/IMG_0000.jpg ...         camera-processed previews (half size), if asked
+      ground_truth/
+        cameras.json               intrinsics (mosaic and binned) and OpenGL
+                                   camera-to-world poses of train and test views
+        miscalibration.json        the true per-frame, per-channel exposure factors
+        train/IMG_0000_*           per train frame, see below
+        test/TEST_0000_*           per held-out view (not in raw/), see below
+
+Per view, every ground-truth image is at the *binned* (half) resolution, the
+resolution of ``bin_bayer(read_raw(dng))``:
+
+- ``*_camera_rgb.exr``: (H/2, W/2, 3) float32 clean camera RGB, normalised like
+  the binned raw (0 black, 1 white): the exact noise-free expectation of
+  ``bin_bayer(read_raw(dng))`` where no site saturates, with the frame's true
+  miscalibration and transient in it. It is *not* clipped at 1 (HDR). For test
+  views: at the reference exposure (the base shutter), no miscalibration.
+- ``*_rec709.exr``: (H/2, W/2, 3) float32 scene-linear Rec.709 radiance times
+  the frame's nominal exposure scale (no miscalibration), the 2x2 mean of the
+  full-resolution render: what an exact develop (white balance by AsShotNeutral,
+  inverse ColorMatrix) of the binned raw recovers, up to the mosaic's sampling.
+- ``*_depth_z.exr`` and ``*_depth_ray.exr``: (H/2, W/2, 1) float32 z depth along
+  the camera's -z axis and distance from the camera centre, metres, through
+  each binned pixel's centre (the binned camera of ``cameras.json``).
+- ``*_object_ids.png``: 8-bit object id of the surface seen at each binned pixel
+  centre; ``capture.json`` "objects" names them (ids >= 200 are transients).
+- ``*_transient_mask.png``: 8-bit 255 where the frame's transient bar is seen;
+  only for frames that have one.
+
+How the radiance is sampled: each mosaic site is rendered at its own centre
+(full-resolution point sampling, one ray per site), so the R, G and B of one
+binned pixel come from slightly different points, as on a real sensor; depth and
+ids are cast through the binned pixel centres.
+
+Determinism: everything follows from the seed through independent generators
+``default_rng(SeedSequence(seed, spawn_key=(stream, frame)))``, so a frame's
+noise, miscalibration and transient do not depend on how many frames precede it.
+The same seed and preset give byte-identical files.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..rawio import RawnerfError, atomic_directory, atomic_output, write_dng, write_exr
+from .camera import (
+    Exposure,
+    as_shot_neutral,
+    binned_from_mosaic,
+    camera_chromaticities,
+    camera_from_rec709_matrix,
+    digitise,
+    exposure_scale,
+    focal_length_mm,
+    frame_metadata,
+    mosaic_from_radiance,
+    noise_profile,
+    raw_image_from_dn,
+    relative_exposure,
+)
+from .geometry import PinholeCamera, binned_camera, camera_from_fov
+from .presets import Preset, check_preset
+from .preview import preview_from_dn, write_jpeg
+from .render import GeometryImages, render_geometry, render_radiance
+from .rigs import held_out_poses, train_poses
+from .scenes import FIRST_TRANSIENT_ID, Scene, SceneObject, make_scene, transient_bar, with_objects
+
+_F32 = np.float32
+FORMAT_VERSION = 1
+CONVENTION = (
+    "OpenGL camera-to-world (4x4): the camera looks down its -z axis, +x right, +y up; world metres, +y up. "
+    "Pixel (row v, column u) has its centre at (u + 0.5, v + 0.5); the ray through image point (x, y) "
+    "is ((x - cx) / fx, -(y - cy) / fy, -1) in camera axes."
+)
+
+# Independent random streams (SeedSequence spawn keys).
+_STREAM_NOISE, _STREAM_MISCALIBRATION, _STREAM_TRANSIENT, _STREAM_RIG, _STREAM_TRANSIENT_FRAMES = range(5)
+
+
+def stream_rng(seed: int, stream: int, index: int) -> np.random.Generator:
+    """The generator of one stream (noise, miscalibration, ...) for one frame."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(stream, index)))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class FramePlan:
+    """One view to simulate: its camera (mosaic resolution), exposure and transient."""
+
+    name: str  # IMG_0000 (train) or TEST_0000 (held out)
+    index: int  # position among its split
+    held_out: bool
+    camera: PinholeCamera
+    exposure: Exposure
+    transient: SceneObject | None = None
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class CapturePlan:
+    """Everything a capture will contain, decided before any pixel is rendered."""
+
+    preset: Preset
+    seed: int
+    scene: Scene
+    frames: tuple[FramePlan, ...]
+    test_frames: tuple[FramePlan, ...]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class FrameImages:
+    """The simulated data of one view (binned images at half the mosaic size)."""
+
+    dn: np.ndarray | None  # (H, W) uint16 raw DN of the active area; None for held-out views
+    camera_rgb: np.ndarray  # (H/2, W/2, 3) float32 clean binned camera RGB (normalised, unclipped)
+    rec709: np.ndarray  # (H/2, W/2, 3) float32 linear Rec.709 radiance x nominal exposure scale
+    geometry: GeometryImages  # at the binned camera
+    saturated_fraction: float  # of mosaic sites whose clean signal reaches white
+    mean_signal: float  # mean clean signal of the mosaic, clipped at white
+
+
+@dataclasses.dataclass(frozen=True)
+class CaptureSummary:
+    """What :func:`make_capture` wrote."""
+
+    out_dir: Path
+    frames: int
+    test_frames: int
+    files: int
+    manifest: Path
+
+
+def _miscalibration(preset: Preset, seed: int, index: int) -> tuple[float, float, float]:
+    if preset.miscalibration == 0 or index == 0:
+        return (1.0, 1.0, 1.0)  # frame 0 is the exact reference
+    a = preset.miscalibration
+    k = stream_rng(seed, _STREAM_MISCALIBRATION, index).uniform(1 - a, 1 + a, 3)
+    return (float(k[0]), float(k[1]), float(k[2]))
+
+
+def plan_capture(preset: Preset, seed: int) -> CapturePlan:
+    """Poses, exposures, miscalibrations and transients of every view (no rendering yet)."""
+    check_preset(preset)
+    scene = make_scene(preset.scene)
+    rig = scene.rig
+    poses = train_poses(rig, preset.views, stream_rng(seed, _STREAM_RIG, 0))
+    picks = stream_rng(seed, _STREAM_TRANSIENT_FRAMES, 0).choice(preset.views, size=preset.transients, replace=False)
+    transient_frames = {int(i): FIRST_TRANSIENT_ID + j for j, i in enumerate(sorted(picks))}
+    glow = 2.0 * float(np.mean(scene.ambient))
+    frames = []
+    for i, pose in enumerate(poses):
+        stops = preset.bracket_stops[i % len(preset.bracket_stops)]
+        exposure = Exposure(
+            shutter_s=float(preset.shutter_s * 2.0**stops),
+            iso=float(preset.iso),
+            f_number=float(preset.f_number),
+            miscalibration=_miscalibration(preset, seed, i),
+        )
+        camera = camera_from_fov(preset.width, preset.height, rig.hfov_deg, pose)
+        transient = None
+        if i in transient_frames:
+            transient = transient_bar(
+                stream_rng(seed, _STREAM_TRANSIENT, i), pose, rig.hfov_deg, preset.height / preset.width,
+                transient_frames[i], glow,
+            )  # fmt: skip
+        frames.append(FramePlan(f"IMG_{i:04d}", i, False, camera, exposure, transient))
+    reference = Exposure(float(preset.shutter_s), float(preset.iso), float(preset.f_number))
+    tests = [
+        FramePlan(f"TEST_{i:04d}", i, True, camera_from_fov(preset.width, preset.height, rig.hfov_deg, pose), reference)
+        for i, pose in enumerate(held_out_poses(rig, preset.test_views, preset.views))
+    ]
+    return CapturePlan(preset, int(seed), scene, tuple(frames), tuple(tests))
+
+
+def _box_mean(image: np.ndarray) -> np.ndarray:
+    """(H, W, C) -> (H/2, W/2, C) mean of each 2x2 block."""
+    return _F32(0.25) * (image[0::2, 0::2] + image[1::2, 0::2] + image[0::2, 1::2] + image[1::2, 1::2])
+
+
+def simulate_frame(plan: CapturePlan, frame: FramePlan) -> FrameImages:
+    """Renders one view and, for a train view, exposes and digitises its raw mosaic."""
+    sensor = plan.preset.sensor
+    scene = with_objects(plan.scene, [frame.transient] if frame.transient is not None else [])
+    radiance = render_radiance(scene, frame.camera)
+    scale = exposure_scale(sensor, frame.exposure)
+    signal = mosaic_from_radiance(radiance, sensor, scale * np.asarray(frame.exposure.miscalibration))
+    dn = None
+    if not frame.held_out:
+        dn = digitise(signal, sensor, frame.exposure.iso, stream_rng(plan.seed, _STREAM_NOISE, frame.index))
+    return FrameImages(
+        dn=dn,
+        camera_rgb=binned_from_mosaic(signal, sensor.cfa_pattern),
+        rec709=_box_mean(radiance) * _F32(scale),
+        geometry=render_geometry(scene, binned_camera(frame.camera)),
+        saturated_fraction=float(np.mean(signal >= 1)),
+        mean_signal=float(np.mean(np.minimum(signal, 1))),
+    )
+
+
+def _write_png(path: Path, image: np.ndarray) -> None:
+    from PIL import Image
+
+    with atomic_output(path) as tmp:
+        Image.fromarray(image).save(tmp, format="PNG")
+
+
+def _write_frame(root: Path, plan: CapturePlan, frame: FramePlan) -> dict[str, Any]:
+    """Simulates one view, writes its files under ``root`` and returns its manifest entry."""
+    images = simulate_frame(plan, frame)
+    sensor = plan.preset.sensor
+    exp = frame.exposure
+    written: dict[str, str] = {}
+    if images.dn is not None:
+        meta = frame_metadata(sensor, exp, focal_length_mm(sensor, frame.camera.fx, frame.camera.width))
+        written["raw"] = f"raw/{frame.name}.dng"
+        write_dng(root / written["raw"], raw_image_from_dn(images.dn, sensor, meta), margins=sensor.margins)
+        if plan.preset.jpeg:
+            written["jpg"] = f"jpg/{frame.name}.jpg"
+            write_jpeg(root / written["jpg"], preview_from_dn(images.dn, sensor, exp.iso))
+    stem = f"ground_truth/{'test' if frame.held_out else 'train'}/{frame.name}"
+    # An empty DateTime keeps OpenImageIO from stamping the wall-clock time: same seed, same bytes.
+    common = {"DateTime": "", "ExposureTime": float(exp.shutter_s), "FNumber": float(exp.f_number), "rawnerf:iso": float(exp.iso)}
+    written["camera_rgb"] = f"{stem}_camera_rgb.exr"
+    write_exr(
+        root / written["camera_rgb"], images.camera_rgb, pixel_type="float", chromaticities=camera_chromaticities(sensor),
+        attributes={**common, "rawnerf:space": "camera RGB, normalised 0 black 1 white (binned raw expectation)",
+                    "rawnerf:miscalibration": list(exp.miscalibration)},
+    )  # fmt: skip
+    written["rec709"] = f"{stem}_rec709.exr"
+    write_exr(
+        root / written["rec709"], images.rec709, pixel_type="float",
+        attributes={**common, "rawnerf:space": "scene-linear Rec.709 x nominal exposure scale"},
+    )  # fmt: skip
+    geo = images.geometry
+    for key, depth, what in (("depth_z", geo.z, "z depth along -z, m"), ("depth_ray", geo.distance, "ray distance, m")):
+        written[key] = f"{stem}_{key}.exr"
+        write_exr(root / written[key], depth[..., None], pixel_type="float", attributes={"DateTime": "", "rawnerf:quantity": what})
+    written["object_ids"] = f"{stem}_object_ids.png"
+    _write_png(root / written["object_ids"], geo.object_id)
+    if frame.transient is not None:
+        written["transient_mask"] = f"{stem}_transient_mask.png"
+        mask = geo.object_id == frame.transient.object_id
+        _write_png(root / written["transient_mask"], np.where(mask, 255, 0).astype(np.uint8))
+    return {
+        "name": frame.name,
+        "split": "test" if frame.held_out else "train",
+        "files": written,
+        "shutter_s": exp.shutter_s,
+        "iso": exp.iso,
+        "f_number": exp.f_number,
+        "relative_exposure": relative_exposure(exp),
+        "exposure_scale": exposure_scale(sensor, exp),
+        "miscalibration": list(exp.miscalibration),
+        "noise_profile": [list(p) for p in noise_profile(sensor, exp.iso)],
+        "transient_id": None if frame.transient is None else frame.transient.object_id,
+        "transient_pixels": 0 if frame.transient is None else int(np.count_nonzero(geo.object_id == frame.transient.object_id)),
+        "mean_signal": images.mean_signal,
+        "saturated_fraction": images.saturated_fraction,
+    }
+
+
+def _cameras_json(plan: CapturePlan) -> dict[str, Any]:
+    first = (plan.frames + plan.test_frames)[0].camera
+
+    def entry(f: FramePlan) -> dict[str, Any]:
+        return {
+            "name": f.name,
+            "split": "test" if f.held_out else "train",
+            "raw": None if f.held_out else f"raw/{f.name}.dng",
+            "camera_to_world": f.camera.world_from_cam.tolist(),
+        }
+
+    return {
+        "convention": CONVENTION,
+        "mosaic": first.intrinsics(),
+        "binned": binned_camera(first).intrinsics(),
+        "note": "read_raw() returns the active area at 'mosaic' size (margins cropped); bin_bayer() and every "
+        "ground-truth image are at 'binned' (half) size, whose intrinsics are exactly half",
+        "frames": [entry(f) for f in plan.frames],
+        "test_frames": [entry(f) for f in plan.test_frames],
+    }
+
+
+def _manifest(plan: CapturePlan, entries: Sequence[dict[str, Any]], tests: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    p = plan.preset
+    sensor = p.sensor
+    objects = [{"id": o.object_id, "name": o.name, "transient": False} for o in plan.scene.objects]
+    objects += [{"id": f.transient.object_id, "name": f.transient.name, "transient": True, "frame": f.name}
+                for f in plan.frames if f.transient is not None]  # fmt: skip
+    return {
+        "format": "rawnerf-synth capture",
+        "version": FORMAT_VERSION,
+        "preset": p.name,
+        "description": p.description,
+        "scene": plan.scene.name,
+        "scene_description": plan.scene.description,
+        "seed": plan.seed,
+        "settings": dataclasses.asdict(p),
+        "mosaic_size": [p.width, p.height],
+        "binned_size": [p.width // 2, p.height // 2],
+        "colour": {
+            "radiance_space": "scene-linear Rec.709, D65 white",
+            "color_matrix_1": [list(r) for r in sensor.color_matrix],
+            "calibration_illuminant_1": 21,
+            "camera_from_rec709": camera_from_rec709_matrix(sensor).tolist(),
+            "as_shot_neutral": as_shot_neutral(sensor).tolist(),
+        },
+        "objects": objects,
+        "frames": list(entries),
+        "test_frames": list(tests),
+        "reference_frame": plan.frames[0].name,
+        "notes": "A pipeline under test should read only raw/ (and jpg/); capture.json and ground_truth/ hold the "
+        "answers (true miscalibration, transients, poses). See rawnerf.synth.capture for every file.",
+    }
+
+
+def _dump_json(path: Path, data: Any) -> None:
+    with atomic_output(path) as tmp:
+        tmp.write_text(json.dumps(data, indent=1) + "\n")
+
+
+def make_capture(
+    out_dir: str | os.PathLike[str], preset: Preset, seed: int = 0, *, overwrite: bool = False, threads: int | None = None
+) -> CaptureSummary:
+    """Simulates and writes the capture ``preset`` with ``seed`` to ``out_dir`` (see the module docstring).
+
+    Args:
+        out_dir: a directory that does not exist or is empty; with ``overwrite`` an
+            existing one is replaced, once the new capture is complete.
+        threads: views simulated in parallel (default: the CPU count, at most 4).
+
+    Raises:
+        RawnerfError: an invalid preset, or ``out_dir`` is in the way.
+    """
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise RawnerfError(out, "exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()) and not overwrite:
+        raise RawnerfError(out, "exists and is not empty; choose another directory or pass --overwrite to replace it")
+    plan = plan_capture(preset, seed)
+    views = plan.frames + plan.test_frames
+    threads = threads or min(os.cpu_count() or 1, 4)
+    with atomic_directory(out, overwrite=overwrite) as root:
+        for sub in ("raw", "ground_truth/train", "ground_truth/test") + (("jpg",) if preset.jpeg else ()):
+            (root / sub).mkdir(parents=True, exist_ok=True)
+        if threads == 1:
+            entries = [_write_frame(root, plan, f) for f in views]
+        else:
+            with ThreadPoolExecutor(threads) as pool:
+                entries = list(pool.map(lambda f: _write_frame(root, plan, f), views))
+        train, tests = entries[: len(plan.frames)], entries[len(plan.frames) :]
+        _dump_json(root / "ground_truth" / "cameras.json", _cameras_json(plan))
+        _dump_json(
+            root / "ground_truth" / "miscalibration.json",
+            {
+                "meaning": "true multiplier of each train frame's exposure per channel (R, G, B); the DNGs carry "
+                "only the nominal exposure",
+                "reference_frame": plan.frames[0].name,
+                "frames": {e["name"]: e["miscalibration"] for e in train},
+            },
+        )
+        _dump_json(root / "capture.json", _manifest(plan, train, tests))
+        files = sum(len(fs) for _, _, fs in os.walk(root))
+    return CaptureSummary(out, len(plan.frames), len(plan.test_frames), files, out / "capture.json")

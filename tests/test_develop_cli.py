@@ -1,0 +1,164 @@
+"""Tests of the ``rawnerf-develop`` command on small synthetic DNGs and EXRs."""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rawnerf.cli.develop import DevelopConfig, main, plan_jobs, run
+from rawnerf.isp.colour_dng import D65_XY, load_colour, neutral_from_white_xy, profile_from_metadata
+from rawnerf.isp.synthetic import colour_chart, raw_from_rec709
+from rawnerf.rawio import Metadata, RawnerfError, read_exr, write_dng, write_exr
+
+CM_D65 = np.array([[0.664, -0.1847, -0.0503], [-0.5238, 1.301, 0.2474], [-0.0993, 0.1673, 0.6527]], np.float32)
+
+
+def camera_metadata(orientation: int = 1) -> Metadata:
+    meta = Metadata(
+        make="rawnerf", model="cli-test", color_matrix_1=CM_D65, calibration_illuminant_1=21,
+        exposure_time_s=0.01, iso=200.0, f_number=2.8, orientation=orientation, is_dng=True, matrix_source="dng",
+    )  # fmt: skip
+    load_colour()
+    neutral = neutral_from_white_xy(profile_from_metadata(meta), np.array(D65_XY))
+    return dataclasses.replace(meta, as_shot_neutral=neutral.astype(np.float32))
+
+
+def make_dng(path: Path, orientation: int = 1, height: int = 24, width: int = 40) -> Path:
+    write_dng(path, raw_from_rec709(colour_chart(height, width) * np.float32(0.5), camera_metadata(orientation)))
+    return path
+
+
+def config(*inputs: Path, output: Path, **changes) -> DevelopConfig:
+    return DevelopConfig(inputs=tuple(inputs), output=output, **changes)
+
+
+def read_png(path: Path) -> np.ndarray:
+    """PNG pixels at their stored depth (Pillow would reduce 16-bit RGB to 8 bits)."""
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(str(path))
+    spec = inp.spec()
+    pixels = inp.read_image(0, 0, 0, spec.nchannels, spec.format)
+    inp.close()
+    return np.asarray(pixels).reshape(spec.height, spec.width, spec.nchannels)
+
+
+def test_one_dng_to_png(tmp_path, capsys):
+    src = make_dng(tmp_path / "a.dng")
+    before = src.read_bytes()
+    assert run(config(src, output=tmp_path / "out" / "a.png")) == 0
+    image = read_png(tmp_path / "out" / "a.png")
+    assert image.shape == (24, 40, 3) and image.dtype == np.uint8
+    assert 100 < image.mean() < 200  # auto-exposure put the 97th percentile at white
+    assert src.read_bytes() == before
+    out = capsys.readouterr().out
+    assert "a.dng" in out and "Mpix/s" in out
+
+
+def test_folder_to_several_formats_with_options(tmp_path):
+    shots = tmp_path / "shots"
+    shots.mkdir()
+    make_dng(shots / "a.dng")
+    make_dng(shots / "b.dng")
+    cfg = config(shots, output=tmp_path / "dev", format=("png", "exr", "tif"), ev=-1.0, tonemap="reinhard",
+                 bit_depth=16, exr_pixel="float", auto_exposure_percentile=0.0)  # fmt: skip
+    assert run(cfg) == 0
+    for stem in ("a", "b"):
+        png = read_png(tmp_path / "dev" / f"{stem}.png")
+        assert png.dtype == np.uint16 and png.shape == (24, 40, 3)
+        linear, attrs = read_exr(tmp_path / "dev" / f"{stem}.exr")
+        assert attrs["rawnerf:exposure_gain"] == 0.5
+        # The chart was made at half brightness: EV -1 leaves its neutral ramp at a quarter.
+        np.testing.assert_allclose(linear[17:20, 0:30].mean(axis=(0, 2)).max(), 0.25 * 30 / 39 * 1.25, rtol=0.05)
+        import tifffile
+
+        assert tifffile.imread(tmp_path / "dev" / f"{stem}.tif").dtype == np.uint16
+
+
+def test_bad_input_is_skipped_and_reported(tmp_path, capsys):
+    shots = tmp_path / "shots"
+    shots.mkdir()
+    make_dng(shots / "good.dng")
+    (shots / "broken.dng").write_bytes(b"not a raw file at all")
+    status = run(config(shots, output=tmp_path / "dev"))
+    assert status == 1
+    err = capsys.readouterr().err
+    assert "rawnerf-develop: error:" in err and "broken.dng" in err
+    assert (tmp_path / "dev" / "good.png").is_file() and not (tmp_path / "dev" / "broken.png").exists()
+
+
+def test_exr_input_to_png(tmp_path):
+    linear = np.random.default_rng(0).random((10, 12, 3), dtype=np.float32) * np.float32(0.8)
+    write_exr(tmp_path / "render.exr", linear)
+    assert run(config(tmp_path / "render.exr", output=tmp_path / "render.png", auto_exposure_percentile=0.0)) == 0
+    from rawnerf.isp import linear_to_display_codes
+
+    half = read_exr(tmp_path / "render.exr")[0]
+    expected = linear_to_display_codes(half, 8)
+    assert np.abs(read_png(tmp_path / "render.png").astype(int) - expected).max() <= 1
+
+
+def test_orientation_matches_libraw(tmp_path):
+    import rawpy
+
+    src = make_dng(tmp_path / "portrait.dng", orientation=6)
+    assert run(config(src, output=tmp_path / "p.tif", white_balance="daylight", auto_exposure_percentile=0.0)) == 0
+    import tifffile
+
+    ours = tifffile.imread(tmp_path / "p.tif")
+    with rawpy.imread(str(src)) as r:
+        ref = r.postprocess(half_size=True, use_camera_wb=True, no_auto_bright=True, gamma=(2.4, 12.92), output_bps=16)
+    assert ours.shape == ref.shape == (40, 24, 3)
+    assert np.abs(ours.astype(float) - ref).mean() < 200  # same picture, same way up (16-bit codes)
+
+
+def test_option_errors_print_one_line(tmp_path, capsys):
+    src = make_dng(tmp_path / "a.dng")
+    other = make_dng(tmp_path / "b.dng")
+    cases = [
+        (config(src, output=tmp_path / "a.png", wb_gains=(2.0, 1.0, 1.5)), "only used with white balance 'custom'"),
+        (config(src, other, output=tmp_path / "x.png"), "need an output folder"),
+        (config(src, output=tmp_path / "a.bmp"), "unknown output format"),
+        (config(src, output=tmp_path / "a.dng"), "would overwrite an input"),
+        (config(tmp_path / "missing.dng", output=tmp_path / "o.png"), "no such file"),
+    ]
+    for cfg, message in cases:
+        assert run(cfg) == 1
+        err = capsys.readouterr().err.strip()
+        assert message in err and err.startswith("rawnerf-develop: error:") and "\n" not in err
+
+
+def test_same_names_in_a_folder_output_are_refused(tmp_path):
+    (tmp_path / "x").mkdir()
+    (tmp_path / "y").mkdir()
+    a = make_dng(tmp_path / "x" / "shot.dng")
+    b = make_dng(tmp_path / "y" / "shot.dng")
+    with pytest.raises(RawnerfError, match="same name"):
+        plan_jobs(config(a, b, output=tmp_path / "out"))
+
+
+def test_main_help_and_exit_status(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--help"])
+    assert exc.value.code == 0
+    text = capsys.readouterr().out
+    assert "Examples" in text and "--white-balance" in text and "--auto-exposure-percentile" in text
+    src = make_dng(tmp_path / "a.dng")
+    with pytest.raises(SystemExit) as exc:
+        main([str(src), "-o", str(tmp_path / "a.jpg"), "--white-balance", "auto", "--tonemap", "aces"])
+    assert exc.value.code == 0 and (tmp_path / "a.jpg").stat().st_size > 0
+
+
+def test_console_script_runs_as_a_module(tmp_path):
+    src = make_dng(tmp_path / "a.dng")
+    done = subprocess.run(
+        [sys.executable, "-m", "rawnerf.cli.develop", str(src), "-o", str(tmp_path / "a.png")],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "Warning" not in done.stderr and (tmp_path / "a.png").is_file()
