@@ -25,12 +25,32 @@ synthetic DNGs written with ``write_dng`` from a colour chart
   as real profiles are), a 5500 K white: the DNG path uses the ForwardMatrix,
   LibRaw ignores it.
 
-Each is developed twice: with LibRaw's own matrix (``rgb_cam`` from
+Each is developed with LibRaw's own matrix (``rgb_cam`` from
 ``raw.color_matrix`` for DNGs, from ``rgb_xyz_matrix`` the dcraw way for the ARW)
 passed in as the colour transform, which must agree with LibRaw (target mean
 dE2000 <= 1), and with the DNG-spec transform, whose difference is the measured
 cost of LibRaw's shortcuts. For the synthetic files the chart itself is the
 ground truth of the DNG model, so both are also compared with it.
+
+What still differs with LibRaw's own matrix (measured on the ARW: mean dE2000
+0.06, p95 0.34; imitating the first and last point below, in the diagnostic row
+``libraw_matrix_and_clipping_vs_libraw``, brings it to 0.03 / 0.07, max 6.4):
+
+- LibRaw subtracts black in unsigned integers, so noise below black is 0 before
+  white balance and matrix; we keep the negatives through the matrix and clip
+  after it (unbiased shadows, slightly different shadow colours);
+- LibRaw works in 16-bit integers (scaled, truncated, then a 64k-entry gamma
+  table solved numerically for (2.4, 12.92)); we stay in float32 until the
+  final rounding;
+- LibRaw's highlight mode 0 clips every white-balanced camera channel at 1; we
+  clip only pixels with a saturated site, so a few unsaturated pixels whose
+  red or blue exceeds 1 after white balance differ (the max dE, at 0.004 % of
+  the ARW's pixels).
+
+What differs deliberately with the DNG-spec transform: the white is adapted
+with Bradford in XYZ (not a diagonal in camera space), the ColorMatrix is
+interpolated for the white's temperature, and ForwardMatrix is used when
+present. Both are exact for a D65 white with a D65 matrix (``syn-d65``).
 
 Run: ``.venv/bin/python bench/develop.py`` (writes bench/results/develop.json).
 """
@@ -38,8 +58,11 @@ Run: ``.venv/bin/python bench/develop.py`` (writes bench/results/develop.json).
 from __future__ import annotations
 
 import dataclasses
+import os
+import statistics
 import sys
 import tempfile
+import time
 import warnings
 from pathlib import Path
 from typing import Any
@@ -48,7 +71,7 @@ import numpy as np
 import rawpy
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import print_table, time_interleaved, write_json  # noqa: E402
+from common import print_table, write_json  # noqa: E402
 
 from rawnerf.isp import (  # noqa: E402
     DevelopParams,
@@ -59,8 +82,8 @@ from rawnerf.isp import (  # noqa: E402
     srgb_to_linear,
     write_developed,
 )
-from rawnerf.isp.colour_dng import D65_XY, load_colour, neutral_from_white_xy, profile_from_metadata  # noqa: E402
-from rawnerf.isp.synthetic import colour_chart, raw_from_rec709  # noqa: E402
+from rawnerf.isp.colour_dng import D65_XY, neutral_from_white_xy, profile_from_metadata  # noqa: E402
+from rawnerf.isp.synthetic import colour_chart, load_colour, raw_from_rec709  # noqa: E402
 from rawnerf.rawio import Metadata, bin_bayer, read_raw, write_dng  # noqa: E402
 
 DEFAULT = Path(__file__).resolve().parents[2] / "shared" / "data" / "sony_ilce7rm3.arw"
@@ -82,7 +105,11 @@ def libraw_develop(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def rgb_cam_from_table(cam_xyz: np.ndarray) -> np.ndarray:
-    """dcraw's camera -> sRGB matrix from an XYZ -> camera table matrix: rows of cam_xyz . rgb->xyz summed to 1, inverted."""
+    """dcraw's camera -> sRGB matrix from an XYZ -> camera table matrix.
+
+    The rows of ``cam_xyz . xyz_from_rgb`` are scaled to sum to 1 (white balance
+    happens before it, in camera space), then the matrix is inverted.
+    """
     colour = load_colour()
     srgb = colour.RGB_COLOURSPACES["sRGB"]
     xyz_from_rgb = np.asarray(colour.normalised_primary_matrix(srgb.primaries, srgb.whitepoint), dtype=np.float64)
@@ -95,6 +122,22 @@ def develop_codes(path: Path, colour_tx: Any = None) -> np.ndarray:
     """Our half-size develop of ``path`` as LibRaw is asked for it: as-shot white, no auto-exposure, 16 bit."""
     raw = read_raw(path)
     rgb, saturated = bin_bayer(raw)
+    params = DevelopParams(auto_exposure_percentile=None)
+    plan = plan_develop(rgb, raw.metadata, params, saturated=saturated, colour=colour_tx, source=str(path))
+    return develop_display_codes(rgb, plan, 16, saturated)
+
+
+def develop_codes_with_libraw_clipping(path: Path, colour_tx: Any) -> np.ndarray:
+    """:func:`develop_codes` with LibRaw's two clips imitated (a diagnostic, not a mode of the library).
+
+    Camera values below black are set to 0 first, and every pixel with a
+    white-balanced channel above 1 is treated as saturated (so all of them are
+    clipped, as LibRaw's highlight mode 0 does).
+    """
+    raw = read_raw(path)
+    rgb, saturated = bin_bayer(raw)
+    rgb = np.maximum(rgb, np.float32(0.0))
+    saturated = saturated | (np.max(rgb * colour_tx.wb_gains, axis=-1) > 1.0)
     params = DevelopParams(auto_exposure_percentile=None)
     plan = plan_develop(rgb, raw.metadata, params, saturated=saturated, colour=colour_tx, source=str(path))
     return develop_display_codes(rgb, plan, 16, saturated)
@@ -186,6 +229,9 @@ def agreement_rows(arw: Path, workdir: Path) -> list[dict[str, Any]]:
         row: dict[str, Any] = {
             "case": name,
             "libraw_matrix_vs_libraw": agreement(ours_libraw, reference),
+            "libraw_matrix_and_clipping_vs_libraw": agreement(
+                develop_codes_with_libraw_clipping(path, same_matrix), reference
+            ),
             "dng_vs_libraw": agreement(ours_dng, reference),
         }
         if truth is not None:
@@ -220,7 +266,8 @@ def speed(path: Path, workdir: Path) -> dict[str, dict[str, float]]:
             raw = read_raw(path)
             rgb, sat = bin_bayer(raw)
             plan = plan_develop(rgb, raw.metadata, params, saturated=sat)
-            write_developed(workdir / name, rgb, plan, saturated=sat, options=options, orientation=raw.metadata.orientation)
+            orientation = raw.metadata.orientation
+            write_developed(workdir / name, rgb, plan, saturated=sat, options=options, orientation=orientation)
 
         return run
 
@@ -236,7 +283,7 @@ def speed(path: Path, workdir: Path) -> dict[str, dict[str, float]]:
         develop_display_codes(rgb, plan_develop(rgb, decoded.metadata, params, saturated=sat), 16, sat)
 
     try:
-        return time_interleaved(
+        return time_wall_and_cpu(
             {
                 "libraw file -> uint16": libraw_file,
                 "rawnerf file -> uint16": ours_file,
@@ -251,6 +298,33 @@ def speed(path: Path, workdir: Path) -> dict[str, dict[str, float]]:
         unpacked.close()
 
 
+def time_wall_and_cpu(variants: dict[str, Any], rounds: int = 7, warmup: int = 1) -> dict[str, dict[str, float]]:
+    """Like ``common.time_interleaved``, also recording process CPU seconds (all threads).
+
+    On this shared 2-core machine the wall time depends on what else runs; CPU time
+    says how much work a variant is, and wall / CPU how well it uses the cores.
+    """
+    wall: dict[str, list[float]] = {name: [] for name in variants}
+    cpu: dict[str, list[float]] = {name: [] for name in variants}
+    for r in range(warmup + rounds):
+        for name, fn in variants.items():
+            t0, c0 = time.perf_counter(), time.process_time()
+            fn()
+            if r >= warmup:
+                wall[name].append(time.perf_counter() - t0)
+                cpu[name].append(time.process_time() - c0)
+    return {
+        name: {
+            "median_s": statistics.median(wall[name]),
+            "min_s": min(wall[name]),
+            "max_s": max(wall[name]),
+            "median_cpu_s": statistics.median(cpu[name]),
+            "rounds": rounds,
+        }
+        for name in variants
+    }
+
+
 def main() -> None:
     warnings.filterwarnings("ignore", message=".*Matplotlib.*")
     path = Path(sys.argv[1]) if len(sys.argv) > 1 else DEFAULT
@@ -261,20 +335,47 @@ def main() -> None:
     with rawpy.imread(str(path)) as r:
         megapixels = r.sizes.iheight * r.sizes.iwidth / 4e6
     speed_rows = [
-        [name, t["median_s"], t["min_s"], megapixels / t["median_s"]] for name, t in times.items()
+        [name, t["median_s"], t["min_s"], t["median_cpu_s"], megapixels / t["median_s"], megapixels / t["min_s"]]
+        for name, t in times.items()
     ]
-    print_table(f"speed: {path.name}, {megapixels:.2f} Mpix output (median of {next(iter(times.values()))['rounds']})",
-                ["variant", "median s", "min s", "Mpix/s"], speed_rows)  # fmt: skip
-    ratio_file = times["libraw file -> uint16"]["median_s"] / times["rawnerf file -> uint16"]["median_s"]
-    ratio_dev = times["libraw postprocess only"]["median_s"] / times["rawnerf bin+develop only"]["median_s"]
-    print(f"\nspeed-up vs LibRaw: file -> array x{ratio_file:.2f}, develop alone x{ratio_dev:.2f} (target x2)")
+    load = os.getloadavg()[0]
+    rounds = next(iter(times.values()))["rounds"]
+    print_table(
+        f"speed: {path.name}, {megapixels:.2f} Mpix output, median of {rounds} (load average {load:.1f})",
+        ["variant", "median s", "min s", "cpu s", "Mpix/s", "best Mpix/s"],
+        speed_rows,
+    )
+    def ratio(key: str, a: str, b: str) -> float:
+        return times[a][key] / times[b][key]
+
+    ratios = {
+        f"{what}_{key}": ratio(key, *pair)
+        for what, pair in (
+            ("file_to_array", ("libraw file -> uint16", "rawnerf file -> uint16")),
+            ("develop_only", ("libraw postprocess only", "rawnerf bin+develop only")),
+        )
+        for key in ("median_s", "min_s", "median_cpu_s")
+    }
+    print(
+        "\nspeed-up vs LibRaw (target x2), wall median / wall best / CPU: "
+        f"file -> array x{ratios['file_to_array_median_s']:.2f} / x{ratios['file_to_array_min_s']:.2f} / "
+        f"x{ratios['file_to_array_median_cpu_s']:.2f}; develop alone x{ratios['develop_only_median_s']:.2f} / "
+        f"x{ratios['develop_only_min_s']:.2f} / x{ratios['develop_only_median_cpu_s']:.2f}"
+    )
     table = []
     for row in rows:
-        for key in ("libraw_matrix_vs_libraw", "dng_vs_libraw", "dng_vs_truth", "libraw_vs_truth"):
+        for key in (
+            "libraw_matrix_vs_libraw",
+            "libraw_matrix_and_clipping_vs_libraw",
+            "dng_vs_libraw",
+            "dng_vs_truth",
+            "libraw_vs_truth",
+        ):
             if key in row:
                 m = row[key]
                 table.append([row["case"], key, m["mean_dE2000"], m["p95_dE2000"], m["max_dE2000"], m["psnr_db"]])
-    print_table("agreement (sRGB 16-bit, half size)", ["case", "comparison", "mean dE00", "p95 dE00", "max dE00", "PSNR dB"], table)
+    header = ["case", "comparison", "mean dE00", "p95 dE00", "max dE00", "PSNR dB"]
+    print_table("agreement (sRGB 16-bit, half size)", header, table)
     write_json(
         "develop",
         {
@@ -282,8 +383,8 @@ def main() -> None:
             "output_megapixels": megapixels,
             "libraw_args": {k: list(v) if isinstance(v, tuple) else v for k, v in LIBRAW_ARGS.items()},
             "speed": {name: {**t, "mpix_per_s": megapixels / t["median_s"]} for name, t in times.items()},
-            "speedup_file_to_array": ratio_file,
-            "speedup_develop_only": ratio_dev,
+            "load_average_1min": load,
+            "speedups": ratios,
             "agreement": rows,
         },
     )

@@ -9,15 +9,18 @@ mosaics, 256x192 binned). Every frame goes through the ingest route: raw mosaic
 1. Pose accuracy, for the forward-facing preset ("transients" without its
    transient bars: the room by day) and the "orbit" preset (360 degrees around a
    tabletop): rotation error (degrees) and camera-centre error after a
-   similarity alignment, as a fraction of the rig size (largest distance between
+   similarity alignment, the latter as a fraction of the rig size (largest distance between
    two true camera centres), median and max; plus the focal-length error and the
    detected rig kind.
 2. Dark frames: every fourth frame (a quarter) under-exposed by 6 and by 8 stops
    (shutter / 64, / 256, same ISO: a real under-exposure, with its noise). SfM on
    raw-derived proxies vs on a fixed-exposure develop (what a camera JPEG does:
    one gain for all frames, no denoising). Reported: % of normal frames posed
-   (target: at least 90 %), dark frames posed / reported as dropped, and the pose
-   errors of all posed frames.
+   (target: at least 90 %), dark frames posed (and how many of those SfM flags as
+   weakly posed) / reported as dropped, and the pose errors of all posed frames.
+
+Alignment for the errors: see :mod:`rawnerf.poses.evaluate` (robust mean rotation
+offset, then least-squares scale and translation of the centres).
 
 Run: ``.venv/bin/python bench/poses.py`` (about 2-4 minutes on 2 cores).
 """
@@ -137,6 +140,32 @@ def accuracy_row(name: str, result: Any, truth: CameraPoses, seconds: float) -> 
     }
 
 
+def _max_over(names: tuple[str, ...], values: np.ndarray, subset: set[str]) -> float:
+    return float(max((v for n, v in zip(names, values) if n in subset), default=0.0))
+
+
+def dark_row(result: Any, truth: CameraPoses, dark: set[str], seconds: float) -> dict[str, Any]:
+    """What happened to the normal and the dark frames of one run."""
+    normal = [n for n in truth.names if n not in dark]
+    if isinstance(result, RawnerfError):
+        return {"normal_posed_pct": 0.0, "dark_posed": 0, "dark_reported": 0, "error": str(result)}
+    posed = set(result.registered)
+    errors = compare_poses(result.poses, truth)
+    return {
+        "normal_posed_pct": 100.0 * len(posed & set(normal)) / len(normal),
+        "dark_posed": len(posed & dark),
+        "dark_weakly_posed": sorted(set(result.weakly_posed) & dark),
+        "dark_reported": sum(1 for n in dark if n in result.dropped),
+        "dark_unaccounted": sum(1 for n in dark if n not in posed and n not in result.dropped),
+        "rotation_max_deg": float(errors.rotation_deg.max()),
+        "centre_max_frac": float(errors.centre_error.max()),
+        "dark_rotation_max_deg": _max_over(errors.names, errors.rotation_deg, dark),
+        "dark_centre_max_frac": _max_over(errors.names, errors.centre_error, dark),
+        "dropped": dict(result.dropped),
+        "sfm_s": seconds,
+    }
+
+
 def main() -> None:
     rows_accuracy: list[dict[str, Any]] = []
     rows_dark: list[dict[str, Any]] = []
@@ -153,47 +182,22 @@ def main() -> None:
             for stops in (6.0, 8.0):
                 raws, truth, dark = simulate(preset, stops)
                 normal_index = next(i for i, n in enumerate(truth.names) if n not in dark)
-                for images_label, images in (
-                    ("raw proxies", [proxy_from_raw(r) for r in raws]),
-                    ("fixed develop", fixed_develop(raws, normal_index)),
-                ):
+                variants = {
+                    "raw proxies": [proxy_from_raw(r) for r in raws],
+                    "fixed develop": fixed_develop(raws, normal_index),
+                }
+                for images_label, images in variants.items():
                     label = f"{preset_label}-{stops:g}-{images_label.replace(' ', '_')}"
                     result, seconds = run_sfm(images, truth.names, root, label)
-                    normal = [n for n in truth.names if n not in dark]
-                    row: dict[str, Any] = {
-                        "capture": preset_label,
-                        "dark_stops": stops,
-                        "images": images_label,
-                        "normal_frames": len(normal),
-                        "dark_frames": len(dark),
-                    }
-                    if isinstance(result, RawnerfError):
-                        row.update({"normal_posed_pct": 0.0, "dark_posed": 0, "dark_reported": 0, "error": str(result)})
-                    else:
-                        posed = set(result.registered)
-                        errors = compare_poses(result.poses, truth)
-                        dark_posed = sorted(posed & dark)
-                        row.update(
-                            {
-                                "normal_posed_pct": 100.0 * len(posed & set(normal)) / len(normal),
-                                "dark_posed": len(dark_posed),
-                                "dark_reported": sum(1 for n in dark if n in result.dropped),
-                                "dark_unaccounted": sum(1 for n in dark if n not in posed and n not in result.dropped),
-                                "rotation_max_deg": float(errors.rotation_deg.max()),
-                                "centre_max_frac": float(errors.centre_error.max()),
-                                "dark_rotation_max_deg": float(
-                                    max((e for n, e in zip(errors.names, errors.rotation_deg) if n in dark), default=0.0)
-                                ),
-                                "dropped": dict(result.dropped),
-                                "sfm_s": seconds,
-                            }
-                        )
-                    rows_dark.append(row)
+                    row = {"capture": preset_label, "dark_stops": stops, "images": images_label,
+                           "normal_frames": len(truth) - len(dark), "dark_frames": len(dark)}  # fmt: skip
+                    rows_dark.append({**row, **dark_row(result, truth, dark, seconds)})
                     print(f"  {label}: done ({time.perf_counter() - t_start:.0f} s)", flush=True)
 
     print_table(
         "SfM pose accuracy on synthetic captures (proxies from raw, 256x192 binned, SIMPLE_PINHOLE)",
-        ["capture", "posed", "rig", "rot med deg", "rot max deg", "centre med", "centre max", "focal err", "reproj px", "mapper", "SfM s"],
+        ["capture", "posed", "rig", "rot med deg", "rot max deg", "centre med", "centre max", "focal err",
+         "reproj px", "mapper", "SfM s"],
         [
             [r["capture"], f"{r['posed']}/{r['views']}", r.get("rig", "-"), r.get("rotation_median_deg", "-"),
              r.get("rotation_max_deg", "-"), r.get("centre_median_frac", "-"), r.get("centre_max_frac", "-"),
@@ -203,12 +207,15 @@ def main() -> None:
     )  # fmt: skip
     print("centre errors are fractions of the rig size (largest distance between two true camera centres)")
     print_table(
-        f"Dark frames: every {DARK_EVERY}th frame under-exposed (target: >= 90 % of normal frames posed; dark ones posed or reported)",
-        ["capture", "stops", "images", "normal posed %", "dark posed", "dark reported", "dark lost", "rot max deg", "dark rot max", "centre max", "SfM s"],
+        f"Dark frames: every {DARK_EVERY}th frame under-exposed "
+        "(target: >= 90 % of normal frames posed; dark ones posed or reported)",
+        ["capture", "stops", "images", "normal posed %", "dark posed", "weak", "dark reported", "dark lost",
+         "rot max deg", "dark rot max", "centre max", "dark centre max", "SfM s"],
         [
             [r["capture"], r["dark_stops"], r["images"], r["normal_posed_pct"], f"{r['dark_posed']}/{r['dark_frames']}",
-             r["dark_reported"], r.get("dark_unaccounted", "-"), r.get("rotation_max_deg", "-"),
-             r.get("dark_rotation_max_deg", "-"), r.get("centre_max_frac", "-"), r.get("sfm_s", "-")]
+             len(r.get("dark_weakly_posed", [])), r["dark_reported"], r.get("dark_unaccounted", "-"),
+             r.get("rotation_max_deg", "-"), r.get("dark_rotation_max_deg", "-"), r.get("centre_max_frac", "-"),
+             r.get("dark_centre_max_frac", "-"), r.get("sfm_s", "-")]
             for r in rows_dark
         ],
     )  # fmt: skip

@@ -21,14 +21,13 @@ import numpy as np
 import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import print_table, time_interleaved, write_json  # noqa: E402
-
-from rawnerf.rawio import write_dng, write_exr  # noqa: E402
-from rawnerf.synth import make_capture, make_scene, plan_capture, preset_by_name  # noqa: E402
-from rawnerf.synth.camera import digitise, exposure_scale, frame_metadata, mosaic_from_radiance, raw_image_from_dn  # noqa: E402
-from rawnerf.synth.geometry import binned_camera  # noqa: E402
-from rawnerf.synth.preview import preview_from_dn, write_jpeg  # noqa: E402
-from rawnerf.synth.render import render_geometry, render_radiance  # noqa: E402
+from common import print_table, time_interleaved, write_json
+from rawnerf.rawio import write_dng, write_exr
+from rawnerf.synth import make_capture, make_scene, plan_capture, preset_by_name
+from rawnerf.synth.camera import digitise, exposure_scale, frame_metadata, mosaic_from_radiance, raw_image_from_dn
+from rawnerf.synth.geometry import binned_camera
+from rawnerf.synth.preview import preview_from_dn, write_jpeg
+from rawnerf.synth.render import render_geometry, render_radiance
 
 TARGET_S = 60.0
 
@@ -87,10 +86,14 @@ def main(config: BenchConfig) -> None:
     root = Path(tempfile.mkdtemp(prefix="bench-synth-"))
     try:
         # Warm-up: lazy imports (scipy.ndimage, Pillow, OpenImageIO) and page cache.
-        make_capture(root / "warm", dataclasses.replace(preset_by_name("orbit"), views=2, width=64, height=48, test_views=1))
+        make_capture(
+            root / "warm", dataclasses.replace(preset_by_name("orbit"), views=2, width=64, height=48, test_views=1)
+        )
 
         def capture(name: str):
-            preset = dataclasses.replace(preset_by_name(name), views=config.views, width=config.width, height=config.height)
+            preset = dataclasses.replace(
+                preset_by_name(name), views=config.views, width=config.width, height=config.height
+            )
 
             def run() -> None:
                 out = root / name
@@ -107,7 +110,9 @@ def main(config: BenchConfig) -> None:
         t = times[name]
         test_views = preset_by_name(name).test_views
         per_view = t["median_s"] / (config.views + test_views)
-        rows.append([name, config.views, test_views, t["median_s"], t["min_s"], t["max_s"], per_view, t["median_s"] < TARGET_S])
+        rows.append(
+            [name, config.views, test_views, t["median_s"], t["min_s"], t["max_s"], per_view, t["median_s"] < TARGET_S]
+        )
     print_table(
         f"rawnerf-synth: {config.views} views at {config.width}x{config.height} (median of {config.rounds})",
         ["preset", "views", "test views", "median s", "min s", "max s", "s / view", f"< {TARGET_S:.0f} s"],

@@ -23,6 +23,8 @@ from typing import Annotated, Literal
 
 import tyro
 
+from ..isp import DevelopParams, LoadedInput, OutputOptions, expand_inputs, load_input, plan_develop, write_developed
+from ..isp.output import SUFFIX_FORMATS
 from ..rawio import RawnerfError
 
 PROG = "rawnerf-develop"
@@ -36,8 +38,9 @@ The pipeline follows the DNG specification: white balance; camera RGB -> XYZ -> 
 through the file's own colour matrices (interpolated for the white's colour temperature,
 ForwardMatrix when present, Bradford adaptation); highlight clipping; exposure; an optional
 tone map; the sRGB curve. Raw files are developed at half resolution: each 2x2 Bayer tile
-becomes one pixel, nothing is interpolated. EXR inputs are linear Rec.709 already: only
-exposure, tone map and encoding apply. Pixels are rotated upright by the EXIF orientation.
+becomes one pixel, nothing is interpolated. EXR inputs are linear (converted to Rec.709 by
+their chromaticities when they carry other primaries): only exposure, tone map and encoding
+apply. Pixels are rotated upright by the EXIF orientation.
 
 With one input, OUTPUT may be a file whose suffix picks the format: .png (8 or 16 bit, see the
 option --bit-depth), .jpg, .tif (16 bit) or .exr (linear and unclipped, Rec.709 chromaticities;
@@ -45,12 +48,18 @@ see the option --exr-pixel). With several inputs or a folder, OUTPUT is a folder
 is written as NAME.FORMAT for every --format given. Existing outputs are replaced, inputs are
 never touched. A bad input is reported on one line and skipped; the exit status is then 1.
 
+A trained run's directory (from rawnerf-train) as the one INPUT renders the scene instead:
+OUTPUT is a folder that receives, per view, NAME.exr (linear), NAME.png (developed with one
+exposure for all views, so a path does not flicker; NAME_ev+2.png ... for several --ev),
+NAME_depth.exr and NAME_depth.png.
+
 Examples:
 
   rawnerf-develop IMG_0001.dng -o IMG_0001.png
   rawnerf-develop shoot/ -o developed/ --format png exr --ev 1 --tonemap reinhard
   rawnerf-develop night.arw -o night.exr --auto-exposure-percentile 0 --exr-pixel float
   rawnerf-develop IMG_0001.dng -o IMG_0001.tif --white-balance custom --wb-gains 2.1 1 1.6
+  rawnerf-develop run/ -o renders/ --views path --ev -2 0 2
 """
 
 
@@ -64,8 +73,9 @@ class DevelopConfig:
     """Output file (one input; suffix .png, .jpg, .tif or .exr) or output folder."""
     format: tuple[FormatName, ...] = ("png",)
     """Format(s) written into an output folder, e.g. --format png exr."""
-    ev: float = 0.0
-    """Exposure offset in stops, on top of auto-exposure (or of BaselineExposure when it is off)."""
+    ev: tuple[float, ...] = (0.0,)
+    """Exposure offset in stops, on top of auto-exposure (or of BaselineExposure when it is off).
+    For a trained run several values write an exposure sweep: NAME_ev-2.png, NAME_ev+0.png, ..."""
     white_balance: Literal["as-shot", "daylight", "auto", "custom"] = "as-shot"
     """as-shot: the camera's white; daylight: CIE D65; auto: gray world; custom: --wb-gains."""
     wb_gains: tuple[float, float, float] | None = None
@@ -82,6 +92,11 @@ class DevelopConfig:
     """JPEG quality, 1-100."""
     exr_pixel: Literal["half", "float"] = "half"
     """EXR pixel type; half values beyond 65504 are written as float (with a warning)."""
+    views: Literal["test", "train", "path"] = "test"
+    """For a trained run: render the held-out views, the training views, or a camera path
+    (a spiral for forward-facing captures, an orbit for 360 ones)."""
+    path_frames: int = 60
+    """For a trained run with --views path: frames of the path."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,9 +124,6 @@ def plan_jobs(config: DevelopConfig) -> list[Job]:
         RawnerfError: missing inputs, an unknown output suffix, an output file for
             several inputs, two inputs with the same name, or an output that is an input.
     """
-    from ..isp import expand_inputs
-    from ..isp.output import SUFFIX_FORMATS
-
     if not config.inputs:
         raise RawnerfError(None, "no inputs given")
     files = expand_inputs(list(config.inputs))
@@ -146,13 +158,14 @@ def plan_jobs(config: DevelopConfig) -> list[Job]:
     return jobs
 
 
-def _params(config: DevelopConfig):
-    from ..isp import DevelopParams, OutputOptions
-
+def params_from_config(config: DevelopConfig) -> tuple[DevelopParams, OutputOptions]:
+    """The library's develop settings and output options for the command's options."""
+    if len(config.ev) != 1:
+        raise RawnerfError(None, "several --ev values (an exposure sweep) are for a trained run's renders")
     params = DevelopParams(
         white_balance=config.white_balance,
         wb_gains=config.wb_gains,
-        ev=config.ev,
+        ev=config.ev[0],
         auto_exposure_percentile=config.auto_exposure_percentile or None,
         tonemap=config.tonemap,
         tonemap_white=config.tonemap_white,
@@ -161,10 +174,8 @@ def _params(config: DevelopConfig):
     return params, options
 
 
-def develop_job(job: Job, loaded, params, options) -> str:
+def develop_job(job: Job, loaded: LoadedInput, params: DevelopParams, options: OutputOptions) -> str:
     """Develops one loaded input into its outputs; returns a short note (white, exposure)."""
-    from ..isp import plan_develop, write_developed
-
     plan = plan_develop(
         loaded.rgb, loaded.metadata, params, saturated=loaded.saturated, colour=loaded.colour, source=str(job.source)
     )
@@ -184,20 +195,48 @@ def develop_job(job: Job, loaded, params, options) -> str:
     return f"{white}; exposure x{plan.exposure_gain:.3g}"
 
 
+def render_run(config: DevelopConfig) -> int:
+    """Renders a trained run's views (``config.views``) to EXR, developed images and depth."""
+    from ..nerf.export import ExportOptions, export_summary, export_views
+    from ..nerf.views import load_run
+
+    params = DevelopParams(
+        white_balance="as-shot",
+        auto_exposure_percentile=config.auto_exposure_percentile or None,
+        tonemap=config.tonemap,
+        tonemap_white=config.tonemap_white,
+    )
+    formats = [f for f in config.format if f != "exr"] or ["png"]
+    options = ExportOptions(views=config.views, evs=tuple(config.ev), params=params, display_format=formats[0],
+                            path_frames=config.path_frames)  # fmt: skip
+    t0 = time.perf_counter()
+    try:
+        run_ = load_run(config.inputs[0])
+        records = export_views(run_, config.output, options)
+    except RawnerfError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 1
+    print(f"{PROG}: rendered {config.views} views of {config.inputs[0]} (step {run_.step}) into {config.output}: "
+          f"{export_summary(records)}, {time.perf_counter() - t0:.1f} s in all")  # fmt: skip
+    return 0
+
+
 def run(config: DevelopConfig) -> int:
     """Develops every input with a progress bar, prints a summary; returns the exit status."""
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+    from ..nerf.views import is_run_dir
+
+    if len(config.inputs) == 1 and is_run_dir(config.inputs[0]):
+        return render_run(config)
     err = Console(stderr=True, highlight=False)
     try:
-        params, options = _params(config)
+        params, options = params_from_config(config)
         jobs = plan_jobs(config)
     except RawnerfError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 1
-
-    from ..isp import load_input
 
     results: list[JobResult] = []
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
@@ -217,10 +256,10 @@ def run(config: DevelopConfig) -> int:
                     loaded = current.result()
                     note = develop_job(job, loaded, params, options)
                 for w in caught:
-                    progress.console.print(f"{PROG}: warning: {w.message}", markup=False)
+                    progress.console.print(f"{PROG}: warning: {w.message}", markup=False, soft_wrap=True)
                 results.append(JobResult(job, time.perf_counter() - start, loaded.megapixels, note))
             except RawnerfError as exc:
-                progress.console.print(f"{PROG}: error: {exc} (skipped)", markup=False)
+                progress.console.print(f"{PROG}: error: {exc} (skipped)", markup=False, soft_wrap=True)
                 results.append(JobResult(job, time.perf_counter() - start, error=str(exc)))
             progress.advance(task)
     print_summary(results)
@@ -233,8 +272,10 @@ def print_summary(results: list[JobResult]) -> None:
     from rich.table import Table
 
     table = Table(title=f"{PROG}: {len(results)} input(s)", title_justify="left")
-    for name, justify in (("input", "left"), ("output", "left"), ("Mpix", "right"), ("s", "right"), ("Mpix/s", "right")):
-        table.add_column(name, justify=justify)
+    for name in ("input", "output"):
+        table.add_column(name)
+    for name in ("Mpix", "s", "Mpix/s"):
+        table.add_column(name, justify="right")
     table.add_column("white; exposure", overflow="fold")
     for r in results:
         outputs = ", ".join(str(p) for p in r.job.outputs)

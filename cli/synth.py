@@ -19,48 +19,49 @@ from typing import Annotated, Literal
 import tyro
 
 from ..rawio import RawnerfError
-from ..synth.presets import PresetName, preset_by_name
+from ..synth.presets import Preset, PresetName, preset_by_name
+
+#: Options left out keep the preset's value; say so in --help instead of "None".
+_FROM_PRESET = tyro.conf.arg(help_behavior_hint="(default: the preset's)")
 
 
 @dataclasses.dataclass(frozen=True)
 class SynthConfig:
-    """Write a synthetic raw capture (DNGs, previews, ground truth) to OUT_DIR.
+    """Write a synthetic raw capture (DNGs, previews, exact ground truth) to OUT_DIR.
 
-    Presets: dark-room (forward-facing, night, ISO 12800, very noisy), hdr-bracket
-    (forward-facing, 1/64 s to 4 s brackets), orbit (360 degrees around a
-    tabletop), transients (forward-facing, one-frame coloured bars). Options left
-    out keep the preset's value.
+    Presets: dark-room (forward-facing, night, ISO 12800, very noisy); hdr-bracket (forward-facing, 1/64 s to 4 s
+    brackets); orbit (360 degrees around a tabletop); transients (forward-facing, one-frame coloured bars).
     """
 
-    out_dir: tyro.conf.Positional[Path]
+    out_dir: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="OUT_DIR")]
     """Directory to create (must not exist or be empty, unless --overwrite)."""
     scene: PresetName = "dark-room"
     """Capture preset."""
     seed: int = 0
     """Seed of the rig jitter, noise, miscalibration and transients."""
-    views: int | None = None
+    views: Annotated[int | None, _FROM_PRESET] = None
     """Train frames written to raw/."""
-    test_views: int | None = None
+    test_views: Annotated[int | None, _FROM_PRESET] = None
     """Held-out views with ground truth only."""
-    width: int | None = None
+    width: Annotated[int | None, _FROM_PRESET] = None
     """Mosaic (active area) width in pixels, even."""
-    height: int | None = None
+    height: Annotated[int | None, _FROM_PRESET] = None
     """Mosaic height in pixels, even."""
-    iso: float | None = None
+    iso: Annotated[float | None, _FROM_PRESET] = None
     """ISO of every frame."""
-    shutter: float | None = None
+    shutter: Annotated[float | None, _FROM_PRESET] = None
     """Base shutter time in seconds (the shortest frame of a bracket)."""
-    f_number: float | None = None
+    f_number: Annotated[float | None, _FROM_PRESET] = None
     """Aperture f-number."""
-    bracket_stops: tuple[float, ...] | None = None
+    bracket_stops: Annotated[tuple[float, ...] | None, _FROM_PRESET] = None
     """EV offsets from the base shutter, cycled over frames (e.g. 0 2 4 6)."""
-    cfa_pattern: Literal["RGGB", "BGGR", "GRBG", "GBRG"] | None = None
+    cfa_pattern: Annotated[Literal["RGGB", "BGGR", "GRBG", "GBRG"] | None, _FROM_PRESET] = None
     """Bayer phase of the active area's top-left tile."""
-    margins: tuple[int, int, int, int] | None = None
+    margins: Annotated[tuple[int, int, int, int] | None, _FROM_PRESET] = None
     """Sensor margins around the active area: top left bottom right, pixels."""
-    miscalibration: float | None = None
+    miscalibration: Annotated[float | None, _FROM_PRESET] = None
     """Amplitude a of the hidden per-frame, per-channel exposure error, U(1-a, 1+a)."""
-    transients: int | None = None
+    transients: Annotated[int | None, _FROM_PRESET] = None
     """Frames that each show their own coloured occluder."""
     jpeg: bool = True
     """Write camera-processed JPEG previews to jpg/."""
@@ -70,7 +71,7 @@ class SynthConfig:
     """Views simulated in parallel; 0 picks automatically."""
 
 
-def preset_from_config(config: SynthConfig):
+def preset_from_config(config: SynthConfig) -> Preset:
     """The preset named by ``config.scene`` with every given option applied."""
     preset = preset_by_name(config.scene)
     fields = {
@@ -86,7 +87,12 @@ def preset_from_config(config: SynthConfig):
         "transients": config.transients,
     }
     changes = {k: v for k, v in fields.items() if v is not None}
-    sensor_changes = {k: v for k, v in (("cfa_pattern", config.cfa_pattern), ("margins", config.margins)) if v is not None}
+    if config.transients is None and config.views is not None:
+        # Fewer views than the preset's transient frames: one transient per view at most.
+        changes["transients"] = min(preset.transients, config.views)
+    sensor_changes = {
+        k: v for k, v in (("cfa_pattern", config.cfa_pattern), ("margins", config.margins)) if v is not None
+    }
     return dataclasses.replace(
         preset, **changes, jpeg=config.jpeg, sensor=dataclasses.replace(preset.sensor, **sensor_changes)
     )
@@ -99,7 +105,9 @@ def run(config: SynthConfig) -> int:
     try:
         preset = preset_from_config(config)
         start = time.perf_counter()
-        summary = make_capture(config.out_dir, preset, config.seed, overwrite=config.overwrite, threads=config.threads or None)
+        summary = make_capture(
+            config.out_dir, preset, config.seed, overwrite=config.overwrite, threads=config.threads or None
+        )
     except RawnerfError as exc:
         print(f"rawnerf-synth: error: {exc}", file=sys.stderr)
         return 1

@@ -19,12 +19,8 @@ import re
 from pathlib import Path
 from typing import Literal
 
-from ..rawio import RawnerfError
+from ..rawio import RAW_SUFFIXES, RawnerfError
 
-RAW_EXTENSIONS = frozenset(
-    ".dng .arw .srf .sr2 .nef .nrw .cr2 .cr3 .crw .raf .orf .rw2 .rwl .pef .ptx .srw .3fr .fff .iiq "
-    ".erf .kdc .dcr .mrw .mos .mef .raw .x3f .gpr".split()
-)
 EXR_EXTENSIONS = frozenset({".exr"})
 JPEG_EXTENSIONS = (".jpg", ".jpeg", ".JPG", ".JPEG", ".Jpg")
 
@@ -69,7 +65,7 @@ def find_capture(root: str | Path) -> Capture:
     for folder in folders:
         for p in _files_in(folder):
             ext = p.suffix.lower()
-            if ext in RAW_EXTENSIONS:
+            if ext in RAW_SUFFIXES:
                 raws.append(p)
             elif ext in EXR_EXTENSIONS:
                 exrs.append(p)
@@ -77,7 +73,7 @@ def find_capture(root: str | Path) -> Capture:
             break
     if not raws and not exrs:
         raise RawnerfError(
-            root, f"no raw or EXR files found (looked for {', '.join(sorted(RAW_EXTENSIONS)[:6])}, ... and .exr, also in raw/)"
+            root, f"no raw or EXR files found (looked for {', '.join(sorted(RAW_SUFFIXES)[:6])}, ... and .exr, also in raw/)"
         )
     kind: Literal["raw", "exr"] = "raw" if raws else "exr"
     images = tuple(sorted(raws or exrs, key=_natural_key))

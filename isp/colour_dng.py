@@ -14,7 +14,8 @@ which is what Adobe's converters do and what LibRaw does not:
    CameraCalibration, ForwardMatrix for CalibrationIlluminant1 and 2). Each pair is
    blended linearly in *inverse* correlated colour temperature (mired) of the
    white, clamped at the two ends, whichever order the illuminants are stored in
-   (some cameras put D65 first, many DNGs carry only one matrix):
+   (some cameras put D65 first, many DNGs carry only one matrix); the white's CCT
+   is that of the nearest black body in CIE 1960 uv (:func:`xy_to_cct`):
 
        w = (1/T - 1/T2) / (1/T1 - 1/T2),  clamped to [0, 1],   M = w M1 + (1 - w) M2
 
@@ -46,14 +47,16 @@ caller wants to reproduce it.
 
 Conventions: matrices are (3, 3) with rows as output channels, applied as
 ``out = M @ v``; ``xy`` is CIE 1931 2-degree chromaticity; CCTs are kelvin.
-colour-science (``colour``) supplies Bradford, the sRGB primaries and Robertson's
-CCT; colour-hdri supplies the DNG illuminant temperature table.
+Nothing here imports colour-science: with matplotlib installed, importing it
+takes 2-3 s, longer than a develop. The few pieces needed (Bradford, the sRGB
+primary matrix, the CCT of a white, the DNG illuminant temperatures) are small
+and are tested against colour and colour-hdri as oracles.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import warnings
+import math
 from typing import Any
 
 import numpy as np
@@ -64,19 +67,41 @@ from ..rawio import Metadata, RawnerfError
 D50_XY = (0.3457, 0.3585)
 D65_XY = (0.3127, 0.3290)
 
+#: Rec.709 / sRGB primaries (IEC 61966-2-1): CIE xy of R, G, B.
+REC709_PRIMARIES_XY = ((0.64, 0.33), (0.30, 0.60), (0.15, 0.06))
+#: Bradford's cone response matrix (Lam 1985), XYZ -> sharpened LMS.
+BRADFORD = ((0.8951, 0.2664, -0.1614), (-0.7502, 1.7135, 0.0367), (0.0389, -0.0685, 1.0296))
+#: Correlated colour temperature (K) of the EXIF LightSource codes, as the DNG SDK
+#: assigns them (fluorescent ranges by their middle).
+LIGHT_SOURCE_CCT = {
+    1: 5500.0,  # daylight
+    2: 4200.0,  # fluorescent
+    3: 2850.0,  # tungsten
+    4: 5500.0,  # flash
+    9: 5500.0,  # fine weather
+    10: 6500.0,  # cloudy
+    11: 7500.0,  # shade
+    12: 6400.0,  # daylight fluorescent, 5700-7100 K
+    13: 5000.0,  # day white fluorescent, 4600-5400 K
+    14: 4200.0,  # cool white fluorescent, 3900-4500 K
+    15: 3450.0,  # white fluorescent, 3200-3700 K
+    16: 2925.0,  # warm white fluorescent, 2600-3250 K
+    17: 2850.0,  # standard light A
+    18: 5500.0,  # standard light B
+    19: 6500.0,  # standard light C
+    20: 5500.0,  # D55
+    21: 6500.0,  # D65
+    22: 7500.0,  # D75
+    23: 5000.0,  # D50
+    24: 3200.0,  # ISO studio tungsten
+}
+#: The CCT search range (K) of :func:`xy_to_cct`, where Krystek's locus formula holds.
+CCT_RANGE_K = (1000.0, 15000.0)
+
 #: Largest condition number accepted for a colour matrix that has to be inverted.
 _MAX_CONDITION = 1e7
 _FIXED_POINT_PASSES = 30
 _FIXED_POINT_TOLERANCE = 1e-7
-
-
-def load_colour() -> Any:
-    """colour-science, imported on first use (it takes about a second) without its matplotlib notice."""
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*Matplotlib.*")
-        import colour
-
-    return colour
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -103,12 +128,15 @@ class ColourTransform:
     white_balance: str = ""
 
     def __post_init__(self) -> None:
-        gains = np.asarray(self.wb_gains, dtype=np.float32).reshape(3)
-        matrix = np.asarray(self.rec709_from_camera, dtype=np.float32).reshape(3, 3)
+        # Own read-only copies: the record is frozen, so are its arrays.
+        gains = np.array(self.wb_gains, dtype=np.float32).reshape(3)
+        matrix = np.array(self.rec709_from_camera, dtype=np.float32).reshape(3, 3)
         if not (np.all(np.isfinite(gains)) and np.all(gains > 0)):
             raise RawnerfError(None, f"white-balance gains {gains.tolist()} must be finite and positive")
         if not np.all(np.isfinite(matrix)):
             raise RawnerfError(None, "colour matrix holds NaN or Inf values")
+        gains.setflags(write=False)
+        matrix.setflags(write=False)
         object.__setattr__(self, "wb_gains", gains)
         object.__setattr__(self, "rec709_from_camera", matrix)
 
@@ -153,18 +181,8 @@ class DngProfile:
 
 
 def illuminant_cct(code: int | None) -> float | None:
-    """CCT in kelvin of an EXIF LightSource code (21 D65 -> 6500, 17 A -> 2850), None if unknown.
-
-    Uses the DNG SDK's table of illuminant temperatures (via colour-hdri).
-    """
-    if code is None:
-        return None
-    from colour_hdri.models.datasets.dng import CCT_ILLUMINANTS_ADOBEDNG, LIGHT_SOURCE_TAG_TO_DNG_ILLUMINANTS
-
-    name = LIGHT_SOURCE_TAG_TO_DNG_ILLUMINANTS.get(int(code))
-    if name is None or name not in CCT_ILLUMINANTS_ADOBEDNG:
-        return None
-    return float(CCT_ILLUMINANTS_ADOBEDNG[name])
+    """CCT in kelvin of an EXIF LightSource code (21 D65 -> 6500, 17 A -> 2850), None if unknown."""
+    return None if code is None else LIGHT_SOURCE_CCT.get(int(code))
 
 
 def _checked_matrix(m: np.ndarray, name: str, source: str) -> np.ndarray:
@@ -172,7 +190,9 @@ def _checked_matrix(m: np.ndarray, name: str, source: str) -> np.ndarray:
     if m.shape != (3, 3) or not np.all(np.isfinite(m)):
         raise RawnerfError(source, f"{name} must be a finite 3x3 matrix, got {m.tolist()}")
     if not np.isfinite(np.linalg.cond(m)) or np.linalg.cond(m) > _MAX_CONDITION:
-        raise RawnerfError(source, f"{name} {np.round(m, 4).tolist()} is singular; the file's colour profile is damaged")
+        raise RawnerfError(
+            source, f"{name} {np.round(m, 4).tolist()} is singular; the file's colour profile is damaged"
+        )
     return m
 
 
@@ -226,15 +246,49 @@ def profile_from_metadata(metadata: Metadata, source: str = "<metadata>") -> Dng
     )
 
 
-def xy_to_cct(xy: np.ndarray) -> float:
-    """Correlated colour temperature (K) of CIE xy by Robertson's method (as the DNG SDK)."""
-    colour = load_colour()
-    from colour.temperature import uv_to_CCT_Robertson1968
+def xy_to_uv(xy: np.ndarray) -> tuple[float, float]:
+    """CIE 1931 xy -> CIE 1960 UCS uv."""
+    x, y = float(xy[0]), float(xy[1])
+    d = -2.0 * x + 12.0 * y + 3.0
+    return 4.0 * x / d, 6.0 * y / d
 
-    uv = colour.xy_to_UCS_uv(np.asarray(xy, dtype=np.float64))
-    with np.errstate(all="ignore"):
-        cct = float(np.asarray(uv_to_CCT_Robertson1968(uv))[0])
-    return cct
+
+def planckian_uv(cct_k: float) -> tuple[float, float]:
+    """CIE 1960 uv of a black body at ``cct_k`` kelvin, by Krystek's (1985) rational fit (1000-15000 K, 1e-4)."""
+    t = float(cct_k)
+    u = (0.860117757 + 1.54118254e-4 * t + 1.28641212e-7 * t * t) / (1.0 + 8.42420235e-4 * t + 7.08145163e-7 * t * t)
+    v = (0.317398726 + 4.22806245e-5 * t + 4.20481691e-8 * t * t) / (1.0 - 2.89741816e-5 * t + 1.61456053e-7 * t * t)
+    return u, v
+
+
+def xy_to_cct(xy: np.ndarray) -> float:
+    """Correlated colour temperature (K) of CIE xy: the black body nearest in CIE 1960 uv.
+
+    That is the definition of CCT; the nearest point is found by golden-section
+    search in mired along Krystek's locus, clamped to CCT_RANGE_K. It agrees with
+    Robertson's method (the DNG SDK's) within 0.25 mired over 2000-10000 K, which
+    moves a calibration weight by about 1e-3 at most.
+    """
+    u0, v0 = xy_to_uv(xy)
+
+    def distance(mired: float) -> float:
+        u, v = planckian_uv(1e6 / mired)
+        return (u - u0) ** 2 + (v - v0) ** 2
+
+    lo, hi = 1e6 / CCT_RANGE_K[1], 1e6 / CCT_RANGE_K[0]
+    ratio = (math.sqrt(5.0) - 1.0) / 2.0
+    a, b = lo + (1 - ratio) * (hi - lo), lo + ratio * (hi - lo)
+    fa, fb = distance(a), distance(b)
+    for _ in range(60):  # 0.618^60 of 933 mired: far below 1e-6 mired
+        if fa < fb:
+            hi, b, fb = b, a, fa
+            a = lo + (1 - ratio) * (hi - lo)
+            fa = distance(a)
+        else:
+            lo, a, fa = a, b, fb
+            b = lo + ratio * (hi - lo)
+            fb = distance(b)
+    return 1e6 / (0.5 * (lo + hi))
 
 
 def calibration_weight(cct_k: float, cct_1: float, cct_2: float) -> float:
@@ -316,16 +370,13 @@ def neutral_from_white_xy(profile: DngProfile, xy: np.ndarray) -> np.ndarray:
 
 
 def bradford(xy_from: tuple[float, float] | np.ndarray, xy_to: tuple[float, float] | np.ndarray) -> np.ndarray:
-    """(3, 3) float64 Bradford chromatic adaptation XYZ(white ``xy_from``) -> XYZ(white ``xy_to``)."""
-    load_colour()
-    from colour.adaptation import matrix_chromatic_adaptation_VonKries
+    """(3, 3) float64 Bradford chromatic adaptation XYZ(white ``xy_from``) -> XYZ(white ``xy_to``).
 
-    return np.asarray(
-        matrix_chromatic_adaptation_VonKries(
-            xy_to_xyz(np.asarray(xy_from)), xy_to_xyz(np.asarray(xy_to)), transform="Bradford"
-        ),
-        dtype=np.float64,
-    )
+    Von Kries scaling in Bradford's sharpened cone space: ``B^-1 diag(B w_to / B w_from) B``.
+    """
+    b = np.array(BRADFORD)
+    scale = (b @ xy_to_xyz(np.asarray(xy_to))) / (b @ xy_to_xyz(np.asarray(xy_from)))
+    return np.linalg.inv(b) @ np.diag(scale) @ b
 
 
 def xyz_d50_from_camera(profile: DngProfile, neutral: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, str]:
@@ -347,14 +398,46 @@ def xyz_d50_from_camera(profile: DngProfile, neutral: np.ndarray, xy: np.ndarray
     return bradford(xy, D50_XY) @ np.linalg.inv(camera_from), "color-matrix"
 
 
+def xyz_from_primaries(primaries_xy: np.ndarray, white_xy: np.ndarray) -> np.ndarray:
+    """(3, 3) float64 RGB -> XYZ of an RGB space given by its primaries' and white's CIE xy.
+
+    The columns are the primaries' XYZ, scaled so that RGB (1, 1, 1) is the white with Y = 1.
+
+    Args:
+        primaries_xy: (3, 2) xy of R, G, B.
+        white_xy: (2,) xy of the white.
+    """
+    primaries = np.array([xy_to_xyz(np.asarray(p, dtype=np.float64)) for p in primaries_xy]).T
+    weights = np.linalg.solve(primaries, xy_to_xyz(np.asarray(white_xy, dtype=np.float64)))
+    return primaries * weights[None, :]
+
+
+def xyz_from_rec709() -> np.ndarray:
+    """(3, 3) float64 linear Rec.709 -> XYZ (D65), from the primaries and white (so D65 -> (1, 1, 1) exactly).
+
+    IEC 61966-2-1 also tabulates this matrix to 4 decimals; derived here instead,
+    because the rounded table maps D65 to a white off by 2.6e-4.
+    """
+    return xyz_from_primaries(np.array(REC709_PRIMARIES_XY), np.array(D65_XY))
+
+
+def rec709_from_rgb_space(chromaticities: tuple[float, ...] | np.ndarray) -> np.ndarray:
+    """(3, 3) float64 linear RGB of the given space -> linear Rec.709 (D65), Bradford adapted.
+
+    Args:
+        chromaticities: (8,) xR, yR, xG, yG, xB, yB, xW, yW (an EXR's ``chromaticities``).
+    """
+    c = np.asarray(chromaticities, dtype=np.float64).reshape(-1)
+    # Primaries may be imaginary (ACES AP0 has a negative blue y), but not on y = 0.
+    if c.shape != (8,) or not np.all(np.isfinite(c)) or np.any(np.abs(c[1:6:2]) < 1e-9) or c[7] <= 0:
+        raise RawnerfError(None, f"chromaticities {c.tolist()} are not 8 finite values with non-zero y")
+    xyz = xyz_from_primaries(c[:6].reshape(3, 2), c[6:])
+    return np.linalg.inv(xyz_from_rec709()) @ bradford(c[6:], D65_XY) @ xyz
+
+
 def rec709_from_xyz_d50() -> np.ndarray:
     """(3, 3) float64 XYZ(D50) -> linear Rec.709/sRGB RGB (D65 white), Bradford adapted."""
-    colour = load_colour()
-    srgb = colour.RGB_COLOURSPACES["sRGB"]
-    # Derived from the primaries and the white (not the 4-decimal IEC table) so D65 maps
-    # to exactly (1, 1, 1): the tables differ by ~1e-4, their whites by 2.6e-4.
-    rgb_to_xyz = np.asarray(colour.normalised_primary_matrix(srgb.primaries, srgb.whitepoint), dtype=np.float64)
-    return np.linalg.inv(rgb_to_xyz) @ bradford(D50_XY, D65_XY)
+    return np.linalg.inv(xyz_from_rec709()) @ bradford(D50_XY, D65_XY)
 
 
 def _split_gains(rec709_from_raw: np.ndarray, neutral: np.ndarray, source: str) -> tuple[np.ndarray, np.ndarray]:
@@ -363,7 +446,7 @@ def _split_gains(rec709_from_raw: np.ndarray, neutral: np.ndarray, source: str) 
     gains = n.max() / n
     white = rec709_from_raw @ (n / n.max())
     scale = float(np.mean(white))
-    if not np.isfinite(scale) or scale <= 0 or np.max(np.abs(white / scale - 1.0)) > 1e-4:
+    if not np.isfinite(scale) or scale <= 0 or np.max(np.abs(white / scale - 1.0)) > 1e-3:
         raise RawnerfError(source, f"colour transform does not map the white to neutral grey (got {white})")
     return gains, (rec709_from_raw @ np.diag(1.0 / gains)) / scale
 

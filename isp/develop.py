@@ -75,10 +75,11 @@ from .stages import (
 WhiteBalance = Literal["as-shot", "daylight", "auto", "custom"]
 Tonemap = Literal["none", "reinhard", "aces"]
 
-#: Auto-exposure and gray-world statistics are taken on a regular grid of about this many pixels.
-STATISTICS_PIXELS = 1 << 18
-#: numpy bands hold about this many pixels (each float32 temporary about 200 KB).
-_BAND_PIXELS = 16384
+#: Auto-exposure and gray-world statistics are taken on a regular grid of at least this many
+#: pixels (the 97th percentile of 3 x 2^17 values is within ~0.05 percentile points).
+STATISTICS_PIXELS = 1 << 17
+#: numpy bands hold about this many pixels (each float32 temporary about 400 KB).
+_BAND_PIXELS = 32768
 
 
 @dataclasses.dataclass(frozen=True)
@@ -214,7 +215,8 @@ def choose_colour_transform(
         means = np.asarray(gray_world_means(sample, sample_mask), dtype=np.float64)
         if not (np.all(np.isfinite(means)) and np.all(means > 0)):
             raise RawnerfError(
-                source, f"gray-world white balance impossible: channel means {means.round(6).tolist()} are not all positive"
+                source,
+                f"gray-world white balance impossible: channel means {means.round(6).tolist()} are not all positive",
             )
         neutral, label = means / means[1], "auto (gray world)"
     else:
@@ -271,14 +273,16 @@ def plan_develop(
 def _map_row_bands(fn: Callable[..., Any], out_dtype: Any, rgb: Any, saturated: Any | None) -> Any:
     """``fn(rgb, saturated)`` for a pointwise ``fn``: numpy in parallel row bands, jax whole.
 
-    numpy bands are small (about _BAND_PIXELS pixels, ~200 KB per float32
+    numpy bands are small (about _BAND_PIXELS pixels, ~400 KB per float32
     temporary): blocks that size are reused from malloc's free lists, while
     multi-MB ones are mapped fresh from the kernel each time and every page
     faults on first touch, which measured 2-3x slower on this VM. Each thread
     walks a contiguous block of rows band by band.
     """
     if saturated is not None and tuple(saturated.shape) != tuple(rgb.shape[:-1]):
-        raise RawnerfError(None, f"saturation mask shape {tuple(saturated.shape)} does not match image {tuple(rgb.shape)}")
+        raise RawnerfError(
+            None, f"saturation mask shape {tuple(saturated.shape)} does not match image {tuple(rgb.shape)}"
+        )
     if array_namespace(rgb) is not np or rgb.ndim != 3:
         return fn(rgb, saturated)
     h, w = rgb.shape[:2]

@@ -7,8 +7,10 @@ developable files; :func:`load_input` opens one of them:
 - ``"raw"``: a camera raw file (DNG, ARW, NEF, CR2, ...): read with
   :func:`rawnerf.rawio.read_raw` and binned to half-resolution camera RGB with
   its saturation mask and metadata.
-- ``"exr"``: a linear Rec.709 EXR (a previous develop or a render): its pixels
-  with an identity colour transform; only exposure, tone map and encoding apply.
+- ``"exr"``: a linear EXR (a previous develop or a render): its pixels with an
+  identity colour transform when it is Rec.709 (or says nothing), else the
+  conversion its ``chromaticities`` call for; then only exposure, tone map and
+  encoding apply.
 - ``"directory"``: a folder; it expands to the raw and EXR files directly inside it.
 
 New kinds (e.g. a trained run's directory) slot in as another kind with its own
@@ -24,19 +26,11 @@ from typing import Literal
 
 import numpy as np
 
-from ..rawio import Metadata, RawnerfError, bin_bayer, read_exr, read_raw
-from .colour_dng import ColourTransform
+from ..rawio import RAW_SUFFIXES, REC709_CHROMATICITIES, Metadata, RawnerfError, bin_bayer, read_exr, read_raw
+from .colour_dng import ColourTransform, rec709_from_rgb_space
 
 InputKind = Literal["raw", "exr", "directory"]
 
-#: Camera raw suffixes (lower case) LibRaw reads; DNG first.
-RAW_SUFFIXES = frozenset(
-    {
-        ".dng", ".arw", ".srf", ".sr2", ".nef", ".nrw", ".cr2", ".cr3", ".crw", ".raf", ".orf", ".rw2",
-        ".rwl", ".pef", ".srw", ".3fr", ".fff", ".iiq", ".erf", ".kdc", ".dcr", ".mrw", ".mos", ".mef",
-        ".x3f", ".raw",
-    }
-)  # fmt: skip
 EXR_SUFFIXES = frozenset({".exr"})
 
 
@@ -116,6 +110,23 @@ def expand_inputs(paths: list[str | os.PathLike[str]]) -> list[tuple[Path, Input
     return out
 
 
+def colour_transform_of_exr(attributes: dict, path: str | os.PathLike[str] = "<exr>") -> ColourTransform:
+    """Identity for a Rec.709 EXR (or one without ``chromaticities``, which means Rec.709); else a conversion.
+
+    An EXR in another RGB space (ACES, Display P3, a camera's own primaries) is
+    converted to linear Rec.709 D65 by its chromaticities, Bradford-adapting its white.
+    """
+    chroma = attributes.get("chromaticities")
+    if chroma is None or np.allclose(np.asarray(chroma, dtype=np.float64), REC709_CHROMATICITIES, atol=1e-4):
+        return ColourTransform.identity()
+    try:
+        matrix = rec709_from_rgb_space(chroma)
+    except RawnerfError as exc:
+        raise RawnerfError(path, f"EXR {exc.reason}") from None
+    return ColourTransform(np.ones(3, np.float32), matrix.astype(np.float32), method="exr-chromaticities",
+                           white_balance="EXR white -> D65")  # fmt: skip
+
+
 def load_input(path: str | os.PathLike[str], kind: InputKind | None = None) -> LoadedInput:
     """Opens one raw or EXR file for developing (see the module docstring).
 
@@ -129,6 +140,6 @@ def load_input(path: str | os.PathLike[str], kind: InputKind | None = None) -> L
         rgb, saturated = bin_bayer(raw)
         return LoadedInput(p, "raw", rgb, saturated, raw.metadata, None, raw.metadata.orientation)
     if kind == "exr":
-        rgb, _attributes = read_exr(p)
-        return LoadedInput(p, "exr", rgb, None, None, ColourTransform.identity(), 1)
+        rgb, attributes = read_exr(p)
+        return LoadedInput(p, "exr", rgb, None, None, colour_transform_of_exr(attributes, p), 1)
     raise RawnerfError(p, "is a folder; expand it with expand_inputs first")

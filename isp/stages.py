@@ -313,16 +313,23 @@ def _unit_srgb_tables(scale: float, offset: float) -> tuple[np.ndarray, np.ndarr
     return values, slopes
 
 
-def _unit_srgb_by_table(x: np.ndarray, scale: float, offset: float) -> np.ndarray:
-    """``scale * linear_to_srgb(x) + offset`` for float32 numpy ``x`` in [0, 1], by table (3x faster than ``power``)."""
+def _display_srgb_by_table(x: np.ndarray, scale: float, offset: float, out_dtype: Any) -> np.ndarray:
+    """``scale * linear_to_srgb(clip(x, 0, 1)) + offset`` for float32 numpy ``x``, by table, as ``out_dtype``.
+
+    About 2x faster than numpy's float32 ``power`` (measured here), and exact to
+    ~2e-7 (see :func:`_unit_srgb_tables`). The clip happens on the bit patterns:
+    non-negative float32 values order like their int32 bits and negative ones
+    (-0.0 included) have negative bits, so clamping the bits to [0, bits(1.0)]
+    clips the values to [0, 1]. Integer outputs truncate (the caller's offset of
+    0.5 makes that rounding).
+    """
     values, slopes = _unit_srgb_tables(scale, offset)
-    bits = np.ascontiguousarray(x).view(np.int32)
-    # The mask drops the sign bit of -0.0 (which clipping can leave), never a value's bits.
-    index = (bits >> _LUT_SHIFT) & np.int32(0xFFFF)
-    out = np.take(values, index)
-    frac = (bits & np.int32((1 << _LUT_SHIFT) - 1)).astype(np.float32)
-    frac *= np.take(slopes, index)
-    out += frac
+    bits = np.clip(np.ascontiguousarray(x, dtype=np.float32).view(np.int32), 0, _ONE_BITS)
+    index = bits >> _LUT_SHIFT
+    # Casting inside the ufunc loops (dtype=, out=) saves two passes over memory.
+    frac = np.multiply(bits & np.int32((1 << _LUT_SHIFT) - 1), np.take(slopes, index), dtype=np.float32)
+    out = np.empty(x.shape, dtype=out_dtype)
+    np.add(np.take(values, index), frac, out=out, casting="unsafe")
     return out
 
 
@@ -333,10 +340,9 @@ def linear_to_display_srgb(x: Any) -> Any:
     :func:`linear_to_srgb`, far below a 16-bit step); jax inputs through the formula.
     """
     xp = array_namespace(x)
-    clipped = xp.clip(x, xp.float32(0.0), xp.float32(1.0))
-    if xp is np and clipped.dtype == np.float32:
-        return _unit_srgb_by_table(clipped, 1.0, 0.0)
-    return linear_to_srgb(clipped)
+    if xp is np and x.dtype == np.float32:
+        return _display_srgb_by_table(x, 1.0, 0.0, np.float32)
+    return linear_to_srgb(xp.clip(x, xp.float32(0.0), xp.float32(1.0)))
 
 
 def quantize(srgb: Any, bits: int) -> Any:
@@ -365,10 +371,8 @@ def linear_to_display_codes(x: Any, bits: int) -> Any:
         raise RawnerfError(None, f"bit depth {bits} is not supported (8 or 16)")
     xp = array_namespace(x)
     if xp is np and x.dtype == np.float32:
-        top = float(2**bits - 1)
-        clipped = np.clip(x, np.float32(0.0), np.float32(1.0))
         # + 0.5 in the table, then truncation: rounding to nearest for these non-negative values.
-        return _unit_srgb_by_table(clipped, top, 0.5).astype(np.uint8 if bits == 8 else np.uint16)
+        return _display_srgb_by_table(x, float(2**bits - 1), 0.5, np.uint8 if bits == 8 else np.uint16)
     return quantize(linear_to_display_srgb(x), bits)
 
 

@@ -21,10 +21,25 @@ rounding) and the develop recovers the chart wherever nothing clipped.
 
 from __future__ import annotations
 
+import warnings
+from typing import Any
+
 import numpy as np
 
 from ..rawio import Metadata, RawImage
-from .colour_dng import D50_XY, D65_XY, ColourTransform, bradford, colour_transform_from_neutral, load_colour
+from .colour_dng import D50_XY, D65_XY, ColourTransform, bradford, colour_transform_from_neutral, xyz_from_rec709
+
+
+def load_colour() -> Any:
+    """colour-science (the oracle of tests and benchmarks), imported without its matplotlib notice.
+
+    The develop itself never imports it (2-3 s with matplotlib installed).
+    """
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*Matplotlib.*")
+        import colour
+
+    return colour
 
 
 def colour_chart(height: int = 64, width: int = 96) -> np.ndarray:
@@ -38,9 +53,7 @@ def colour_chart(height: int = 64, width: int = 96) -> np.ndarray:
     xyy = np.array(list(chart.data.values()), dtype=np.float64)
     xyz_d50 = colour.xyY_to_XYZ(xyy)
     xyz_d65 = xyz_d50 @ bradford(D50_XY, D65_XY).T
-    srgb = colour.RGB_COLOURSPACES["sRGB"]
-    rgb_to_xyz = np.asarray(colour.normalised_primary_matrix(srgb.primaries, srgb.whitepoint), dtype=np.float64)
-    patches = np.clip(xyz_d65 @ np.linalg.inv(rgb_to_xyz).T, 0.0, None)
+    patches = np.clip(xyz_d65 @ np.linalg.inv(xyz_from_rec709()).T, 0.0, None)
 
     out = np.zeros((height, width, 3), dtype=np.float64)
     top = (2 * height) // 3

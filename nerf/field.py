@@ -45,7 +45,7 @@ class FieldConfig:
     features: int = 4  # per level
     hash_size: int = 2**19
     hidden: int = 32  # width of the tiny MLP; 0 = no MLP (features are the outputs)
-    density_bias: float = -1.0
+    density_bias: float = -0.5  # exp(-0.5) = 0.6: a fresh field is a thin haze (opacity ~0.45 per ray)
 
 
 def level_resolutions(cfg: FieldConfig) -> list[tuple[int, int, int]]:
@@ -60,8 +60,15 @@ def _table_size(res: tuple[int, int, int], cfg: FieldConfig) -> int:
     return min(res[0] * res[1] * res[2], cfg.hash_size)
 
 
-def init_field(key: jax.Array, cfg: FieldConfig) -> Params:
-    """Grid tables (small uniform noise) and MLP weights (He init), float32."""
+def init_field(key: jax.Array, cfg: FieldConfig, radiance: np.ndarray | None = None) -> Params:
+    """Grid tables (small uniform noise), MLP weights (He init) and output biases, float32.
+
+    Args:
+        radiance: (3,) the scene's typical linear radiance (e.g. the mean training
+            pixel over its relative exposure): the output bias starts there, so the
+            field begins at the right brightness instead of spending its first
+            steps (and the exposure calibration's) getting there.
+    """
     keys = jax.random.split(key, cfg.levels + 2)
     tables = [
         jax.random.uniform(k, (_table_size(res, cfg), cfg.features), jnp.float32, -1e-4, 1e-4)
@@ -75,8 +82,9 @@ def init_field(key: jax.Array, cfg: FieldConfig) -> Params:
             "w1": jax.random.normal(k1, (width, cfg.hidden), jnp.float32) * np.float32(np.sqrt(2.0 / width)),
             "b1": jnp.zeros((cfg.hidden,), jnp.float32),
             "w2": jax.random.normal(k2, (cfg.hidden, 4), jnp.float32) * np.float32(np.sqrt(1.0 / cfg.hidden)),
-            "b2": jnp.zeros((4,), jnp.float32),
         }
+    start = np.full(3, np.exp(-RADIANCE_SHIFT)) if radiance is None else np.maximum(np.asarray(radiance, np.float64), 1e-6)
+    params["bias"] = jnp.asarray(np.concatenate([[0.0], np.log(start) + RADIANCE_SHIFT]), jnp.float32)
     return params
 
 
@@ -124,9 +132,11 @@ def query_field(params: Params, cfg: FieldConfig, points: jnp.ndarray) -> tuple[
     if cfg.hidden:
         m = params["mlp"]
         h = jax.nn.relu(f @ m["w1"] + m["b1"][None, :])
-        out = h @ m["w2"] + m["b2"][None, :]
+        out = h @ m["w2"] + params["bias"][None, :]
     else:
-        out = f[:, :4]
-    density = jax.nn.softplus(out[:, 0] + cfg.density_bias)
+        out = f[:, :4] + params["bias"][None, :]
+    # exp, not softplus: surfaces need densities 100x the initial haze, which exp reaches
+    # in a few multiplicative steps (Instant-NGP's choice); clipped against overflow.
+    density = jnp.exp(jnp.minimum(out[:, 0] + cfg.density_bias, 15.0))
     radiance = jnp.exp(jnp.minimum(out[:, 1:4] - RADIANCE_SHIFT, 20.0))
     return density, radiance

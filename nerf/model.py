@@ -53,10 +53,17 @@ class TrainState(NamedTuple):
     step: jnp.ndarray  # () int32
 
 
-def init_state(key: jax.Array, cfg: ModelConfig, num_groups: int) -> TrainState:
-    params = {"field": init_field(key, cfg.field), "calibration": jnp.zeros((num_groups, 3), jnp.float32)}
+def init_state(key: jax.Array, cfg: ModelConfig, num_groups: int, radiance: np.ndarray | None = None) -> TrainState:
+    """A fresh state; ``radiance`` (3,) is the typical scene radiance the field starts at."""
+    params = {"field": init_field(key, cfg.field, radiance), "calibration": jnp.zeros((num_groups, 3), jnp.float32)}
     opt_state = make_optimizer(cfg.optim).init(params)
     return TrainState(params=params, opt_state=opt_state, step=jnp.zeros((), jnp.int32))
+
+
+def mean_radiance(data: TrainData) -> np.ndarray:
+    """(3,) mean training pixel over its frame's relative exposure: the field's starting radiance."""
+    per_frame = np.asarray(jnp.mean(data.images.astype(jnp.float32), axis=(1, 2)))
+    return np.mean(per_frame / np.asarray(data.relative_exposure)[:, None], axis=0)
 
 
 def _all_finite(tree: Any) -> jnp.ndarray:

@@ -7,7 +7,8 @@ Parameter groups (the top-level keys of the parameter pytree):
 
 Each group has its gradients clipped by value and then by global norm on its own
 (as RawNeRF does), so a burst of large field gradients cannot throw the
-calibration off, and it may have its own learning-rate multiplier.
+calibration off, and it has its own learning-rate multiplier and starts after a
+delay (a fraction of the run) so the field fits first.
 """
 
 from __future__ import annotations
@@ -27,16 +28,17 @@ class OptimConfig:
     clip_value: float = 1.0  # per-element gradient clip, before the norm clip
     clip_norm: float = 1.0  # per-group global norm
     calibration_lr_scale: float = 0.1
+    calibration_delay: float = 0.2  # fraction of the steps before calibration starts to learn
     adam_eps: float = 1e-8
 
 
-def log_linear_schedule(cfg: OptimConfig, scale: float = 1.0) -> optax.Schedule:
-    """lr(t): linear warm-up from 0, then log-linear from lr_init to lr_final at total_steps."""
+def log_linear_schedule(cfg: OptimConfig, scale: float = 1.0, delay: int = 0) -> optax.Schedule:
+    """lr(t): 0 for ``delay`` steps, a linear warm-up, then log-linear from lr_init to lr_final."""
 
     def schedule(step: jnp.ndarray) -> jnp.ndarray:
         t = jnp.clip(step / max(cfg.total_steps, 1), 0.0, 1.0)
         lr = jnp.exp(jnp.log(cfg.lr_init) * (1.0 - t) + jnp.log(cfg.lr_final) * t)
-        warm = jnp.clip((step + 1.0) / max(cfg.warmup_steps, 1), 0.0, 1.0)
+        warm = jnp.clip((step + 1.0 - delay) / max(cfg.warmup_steps, 1), 0.0, 1.0)
         return scale * lr * warm
 
     return schedule
@@ -45,17 +47,23 @@ def log_linear_schedule(cfg: OptimConfig, scale: float = 1.0) -> optax.Schedule:
 def make_optimizer(cfg: OptimConfig) -> optax.GradientTransformation:
     """Adam per group with clipping; labels come from the top-level parameter keys."""
 
-    def group(scale: float) -> optax.GradientTransformation:
+    def group(scale: float, delay: int) -> optax.GradientTransformation:
         return optax.chain(
             optax.clip(cfg.clip_value),
             optax.clip_by_global_norm(cfg.clip_norm),
             optax.scale_by_adam(eps=cfg.adam_eps),
-            optax.scale_by_learning_rate(log_linear_schedule(cfg, scale)),
+            optax.scale_by_learning_rate(log_linear_schedule(cfg, scale, delay)),
         )
 
     def labels(params: dict) -> dict:
         return {k: ("calibration" if k == "calibration" else "field") for k in params}
 
     return optax.multi_transform(
-        {"field": group(1.0), "calibration": group(cfg.calibration_lr_scale)}, labels
+        {
+            "field": group(1.0, 0),
+            # The field must roughly fit before the corrections learn: early on every frame
+            # is too dark and the corrections would run off to absorb it.
+            "calibration": group(cfg.calibration_lr_scale, int(cfg.calibration_delay * cfg.total_steps)),
+        },
+        labels,
     )

@@ -31,7 +31,7 @@ from ..dataset.format import Dataset, load_dataset
 from ..rawio import RawnerfError
 from .checkpoint import load_latest_checkpoint, save_checkpoint
 from .field import FieldConfig
-from .model import ModelConfig, TrainData, TrainState, init_state, make_image_renderer, make_train_step
+from .model import ModelConfig, TrainData, TrainState, init_state, make_image_renderer, make_train_step, mean_radiance
 from .optim import OptimConfig
 from .presets import preset
 from .rays import Intrinsics
@@ -179,12 +179,13 @@ def train(
     base_key = jax.random.PRNGKey(run.seed)
     init_key, step_key = jax.random.split(base_key)
     step_fn = make_train_step(model, space, reference_group)
-    state = init_state(init_key, model, num_groups)
+    radiance = mean_radiance(data)
+    state = init_state(init_key, model, num_groups, radiance)
     if not resume and run.minutes is not None and run.steps is None:
         total = _steps_for_minutes(step_fn, state, data, step_key, run.minutes)
         model = preset(run.preset, total)
         step_fn = make_train_step(model, space, reference_group)
-        state = init_state(init_key, model, num_groups)
+        state = init_state(init_key, model, num_groups, radiance)
     run_dir.mkdir(parents=True, exist_ok=True)
     if not resume:
         _write_json(

@@ -32,7 +32,7 @@ from .conventions import (
     opengl_to_opencv,
     rotation_angle_deg,
 )
-from .evaluate import PoseErrors, compare_poses
+from .evaluate import PoseErrors, align_to_truth, compare_poses
 from .formats import (
     find_colmap_model,
     intrinsics_from_colmap_camera,
@@ -63,6 +63,7 @@ __all__ = [
     "SfmConfig",
     "SfmResult",
     "Similarity",
+    "align_to_truth",
     "bounds_from_points",
     "classify_rig",
     "compare_poses",

@@ -83,7 +83,8 @@ class Intrinsics:
         image's camera even though ``f * proxy_width`` may fall short of its width.
         """
         return dataclasses.replace(
-            self, fx=self.fx * sx, fy=self.fy * sy, cx=self.cx * sx, cy=self.cy * sy, width=int(width), height=int(height)
+            self, fx=self.fx * sx, fy=self.fy * sy, cx=self.cx * sx, cy=self.cy * sy,
+            width=int(width), height=int(height),
         )
 
 

@@ -88,7 +88,8 @@ def depths_from_points(world_from_cam: np.ndarray, points: np.ndarray) -> np.nda
     """(N, 4, 4) OpenGL poses, (P, 3) world points -> (N, P) float64 depth along each optical axis."""
     centres = world_from_cam[:, :3, 3]
     forward = -world_from_cam[:, :3, 2]
-    return np.einsum("npk,nk->np", points[None, :, :] - centres[:, None, :], forward)
+    # (p - c) . f = p . f - c . f: no (N, P, 3) temporary.
+    return forward @ np.asarray(points, dtype=np.float64).T - np.einsum("nk,nk->n", centres, forward)[:, None]
 
 
 def bounds_from_points(
@@ -116,13 +117,16 @@ def bounds_from_points(
     n = world_from_cam.shape[0]
     if points.shape[0] == 0:
         raise ValueError("no sparse points to take bounds from")
-    depths = depths_from_points(world_from_cam, points)
     bounds = np.full((n, 2), np.nan)
+    # One image at a time: an (N, P) depth table of a large model would not fit in memory.
     for i in range(n):
-        candidates = depths[i] if visible is None else depths[i, np.asarray(visible[i], dtype=np.int64)]
-        front = candidates[candidates > 0]
-        if front.size == 0:
-            front = depths[i][depths[i] > 0]
+        pose = world_from_cam[i : i + 1]
+        seen = points if visible is None else points[np.asarray(visible[i], dtype=np.int64)]
+        depths = depths_from_points(pose, seen)[0]
+        front = depths[depths > 0]
+        if front.size == 0 and visible is not None:
+            depths = depths_from_points(pose, points)[0]
+            front = depths[depths > 0]
         if front.size:
             bounds[i] = np.percentile(front, percentiles)
     missing = np.isnan(bounds[:, 0])

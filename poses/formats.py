@@ -32,6 +32,7 @@ differ only in folder and extension (``IMG_0001.JPG`` -> ``IMG_0001.dng``).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -68,7 +69,9 @@ def intrinsics_from_colmap_camera(camera: Any) -> Intrinsics:
         return Intrinsics(p[0], p[0], p[1], p[2], w, h, k1=p[3], k2=p[4])
     if model == "OPENCV":
         return Intrinsics(p[0], p[1], p[2], p[3], w, h, k1=p[4], k2=p[5], p1=p[6], p2=p[7])
-    raise ValueError(f"camera model {model} is not supported (use a pinhole, radial or OPENCV model, or undistort first)")
+    raise ValueError(
+        f"camera model {model} is not supported (use a pinhole, radial or OPENCV model, or undistort first)"
+    )
 
 
 def _cam_from_world_matrix(image: Any) -> np.ndarray:
@@ -332,9 +335,7 @@ def read_poses(path: PathLike, image_names: Sequence[str] | None = None) -> Came
             if poses.bounds is None and llff.is_file():
                 array = np.load(llff, allow_pickle=False)
                 if array.ndim == 2 and array.shape == (len(poses), 17):
-                    poses = CameraPoses(
-                        poses.names, poses.world_from_cam, poses.intrinsics, poses.points, array[:, 15:17].astype(np.float64)
-                    )
+                    poses = dataclasses.replace(poses, bounds=array[:, 15:17].astype(np.float64))
             return poses
         for name in ("poses_bounds.npy", "transforms.json"):
             if (path / name).is_file():

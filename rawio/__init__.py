@@ -16,10 +16,11 @@ from .dng import DngTags, read_dng_tags
 from .dng_write import write_dng
 from .errors import RawnerfError
 from .exr import REC709_CHROMATICITIES, read_exr, write_exr
-from .raw import DEFAULT_MAX_PIXELS, Metadata, RawImage, read_raw
+from .raw import DEFAULT_MAX_PIXELS, RAW_SUFFIXES, Metadata, RawImage, read_raw
 
 __all__ = [
     "DEFAULT_MAX_PIXELS",
+    "RAW_SUFFIXES",
     "REC709_CHROMATICITIES",
     "DngTags",
     "Metadata",

@@ -15,7 +15,15 @@ from pathlib import Path
 
 
 def _umask() -> int:
-    mask = os.umask(0o022)
+    """The process umask, read without changing it where the OS allows (threads write files too)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except OSError:
+        pass
+    mask = os.umask(0o022)  # elsewhere: the classic set-and-restore
     os.umask(mask)
     return mask
 
@@ -54,6 +62,8 @@ def atomic_directory(path: str | os.PathLike[str], *, overwrite: bool = False) -
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
     try:
         yield tmp
+        # mkdtemp creates the directory 0700; give it the mode a plain mkdir() would have.
+        os.chmod(tmp, 0o777 & ~_umask())
         if path.exists() and overwrite:
             old = path.with_name(f".{path.name}.old-{os.getpid()}")
             os.replace(path, old)

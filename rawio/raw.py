@@ -31,6 +31,11 @@ import numpy as np
 from .dng import COMPRESSION_JPEG_XL, PHOTOMETRIC_LINEAR_RAW, DngTags, read_dng_tags
 from .errors import RawnerfError
 
+#: File suffixes (lower case) of the camera raw formats LibRaw reads; DNG first.
+RAW_SUFFIXES = frozenset(
+    ".dng .arw .srf .sr2 .nef .nrw .cr2 .cr3 .crw .raf .orf .rw2 .rwl .pef .ptx .srw .3fr .fff .iiq "
+    ".erf .kdc .dcr .mrw .mos .mef .raw .x3f .gpr".split()
+)
 #: Refuse files that declare more pixels than this before decoding (0.5 Gpix).
 DEFAULT_MAX_PIXELS = 500_000_000
 #: DNG CalibrationIlluminant code of D65, which LibRaw's table is measured for.

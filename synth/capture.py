@@ -22,7 +22,8 @@ resolution of ``bin_bayer(read_raw(dng))``:
   the binned raw (0 black, 1 white): the exact noise-free expectation of
   ``bin_bayer(read_raw(dng))`` where no site saturates, with the frame's true
   miscalibration and transient in it. It is *not* clipped at 1 (HDR). For test
-  views: at the reference exposure (the base shutter), no miscalibration.
+  views: at the reference exposure (the preset's base shutter, ISO and aperture,
+  as frame 0), no miscalibration, no transient.
 - ``*_rec709.exr``: (H/2, W/2, 3) float32 scene-linear Rec.709 radiance times
   the frame's nominal exposure scale (no miscalibration), the 2x2 mean of the
   full-resolution render: what an exact develop (white balance by AsShotNeutral,
@@ -42,7 +43,8 @@ ids are cast through the binned pixel centres.
 
 Determinism: everything follows from the seed through independent generators
 ``default_rng(SeedSequence(seed, spawn_key=(stream, frame)))``, so a frame's
-noise, miscalibration and transient do not depend on how many frames precede it.
+noise, miscalibration and transient bar do not depend on how many frames precede
+it (the rig's poses and which frames get a transient do depend on the count).
 The same seed and preset give byte-identical files.
 """
 
@@ -51,6 +53,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -152,10 +155,20 @@ def _miscalibration(preset: Preset, seed: int, index: int) -> tuple[float, float
     return (float(k[0]), float(k[1]), float(k[2]))
 
 
-def plan_capture(preset: Preset, seed: int) -> CapturePlan:
-    """Poses, exposures, miscalibrations and transients of every view (no rendering yet)."""
+def plan_capture(preset: Preset, seed: int, scene: Scene | None = None) -> CapturePlan:
+    """Poses, exposures, miscalibrations and transients of every view (no rendering yet).
+
+    Args:
+        scene: the preset's scene if already built (``make_scene(preset.scene)``; it
+            takes a second or two), to share it between captures.
+    """
     check_preset(preset)
-    scene = make_scene(preset.scene)
+    if seed < 0:
+        raise RawnerfError(None, f"seed must be >= 0, got {seed}")
+    if scene is None:
+        scene = make_scene(preset.scene)
+    elif scene.name != preset.scene:
+        raise RawnerfError(None, f"scene {scene.name!r} given for preset {preset.name!r}, which uses {preset.scene!r}")
     rig = scene.rig
     poses = train_poses(rig, preset.views, stream_rng(seed, _STREAM_RIG, 0))
     picks = stream_rng(seed, _STREAM_TRANSIENT_FRAMES, 0).choice(preset.views, size=preset.transients, replace=False)
@@ -174,9 +187,13 @@ def plan_capture(preset: Preset, seed: int) -> CapturePlan:
         transient = None
         if i in transient_frames:
             transient = transient_bar(
-                stream_rng(seed, _STREAM_TRANSIENT, i), pose, rig.hfov_deg, preset.height / preset.width,
-                transient_frames[i], glow,
-            )  # fmt: skip
+                stream_rng(seed, _STREAM_TRANSIENT, i),
+                pose,
+                rig.hfov_deg,
+                preset.height / preset.width,
+                transient_frames[i],
+                glow,
+            )
         frames.append(FramePlan(f"IMG_{i:04d}", i, False, camera, exposure, transient))
     reference = Exposure(float(preset.shutter_s), float(preset.iso), float(preset.f_number))
     tests = [
@@ -233,22 +250,40 @@ def _write_frame(root: Path, plan: CapturePlan, frame: FramePlan) -> dict[str, A
             write_jpeg(root / written["jpg"], preview_from_dn(images.dn, sensor, exp.iso))
     stem = f"ground_truth/{'test' if frame.held_out else 'train'}/{frame.name}"
     # An empty DateTime keeps OpenImageIO from stamping the wall-clock time: same seed, same bytes.
-    common = {"DateTime": "", "ExposureTime": float(exp.shutter_s), "FNumber": float(exp.f_number), "rawnerf:iso": float(exp.iso)}
+    common = {
+        "DateTime": "",
+        "ExposureTime": float(exp.shutter_s),
+        "FNumber": float(exp.f_number),
+        "rawnerf:iso": float(exp.iso),
+    }
     written["camera_rgb"] = f"{stem}_camera_rgb.exr"
     write_exr(
-        root / written["camera_rgb"], images.camera_rgb, pixel_type="float", chromaticities=camera_chromaticities(sensor),
-        attributes={**common, "rawnerf:space": "camera RGB, normalised 0 black 1 white (binned raw expectation)",
-                    "rawnerf:miscalibration": list(exp.miscalibration)},
-    )  # fmt: skip
+        root / written["camera_rgb"],
+        images.camera_rgb,
+        pixel_type="float",
+        chromaticities=camera_chromaticities(sensor),
+        attributes={
+            **common,
+            "rawnerf:space": "camera RGB, normalised 0 black 1 white (binned raw expectation)",
+            "rawnerf:miscalibration": list(exp.miscalibration),
+        },
+    )
     written["rec709"] = f"{stem}_rec709.exr"
     write_exr(
-        root / written["rec709"], images.rec709, pixel_type="float",
+        root / written["rec709"],
+        images.rec709,
+        pixel_type="float",
         attributes={**common, "rawnerf:space": "scene-linear Rec.709 x nominal exposure scale"},
-    )  # fmt: skip
+    )
     geo = images.geometry
     for key, depth, what in (("depth_z", geo.z, "z depth along -z, m"), ("depth_ray", geo.distance, "ray distance, m")):
         written[key] = f"{stem}_{key}.exr"
-        write_exr(root / written[key], depth[..., None], pixel_type="float", attributes={"DateTime": "", "rawnerf:quantity": what})
+        write_exr(
+            root / written[key],
+            depth[..., None],
+            pixel_type="float",
+            attributes={"DateTime": "", "rawnerf:quantity": what},
+        )
     written["object_ids"] = f"{stem}_object_ids.png"
     _write_png(root / written["object_ids"], geo.object_id)
     if frame.transient is not None:
@@ -267,7 +302,9 @@ def _write_frame(root: Path, plan: CapturePlan, frame: FramePlan) -> dict[str, A
         "miscalibration": list(exp.miscalibration),
         "noise_profile": [list(p) for p in noise_profile(sensor, exp.iso)],
         "transient_id": None if frame.transient is None else frame.transient.object_id,
-        "transient_pixels": 0 if frame.transient is None else int(np.count_nonzero(geo.object_id == frame.transient.object_id)),
+        "transient_pixels": 0
+        if frame.transient is None
+        else int(np.count_nonzero(geo.object_id == frame.transient.object_id)),
         "mean_signal": images.mean_signal,
         "saturated_fraction": images.saturated_fraction,
     }
@@ -299,8 +336,11 @@ def _manifest(plan: CapturePlan, entries: Sequence[dict[str, Any]], tests: Seque
     p = plan.preset
     sensor = p.sensor
     objects = [{"id": o.object_id, "name": o.name, "transient": False} for o in plan.scene.objects]
-    objects += [{"id": f.transient.object_id, "name": f.transient.name, "transient": True, "frame": f.name}
-                for f in plan.frames if f.transient is not None]  # fmt: skip
+    objects += [
+        {"id": f.transient.object_id, "name": f.transient.name, "transient": True, "frame": f.name}
+        for f in plan.frames
+        if f.transient is not None
+    ]
     return {
         "format": "rawnerf-synth capture",
         "version": FORMAT_VERSION,
@@ -328,13 +368,26 @@ def _manifest(plan: CapturePlan, entries: Sequence[dict[str, Any]], tests: Seque
     }
 
 
+_NUMBER_LIST = re.compile(r"\[\s+((?:-?[\d.e+-]+|null|true|false)(?:,\s+(?:-?[\d.e+-]+|null|true|false))*)\s+\]")
+
+
 def _dump_json(path: Path, data: Any) -> None:
+    """Indented JSON with each innermost list of numbers on one line (matrix rows stay readable)."""
+    text = _NUMBER_LIST.sub(
+        lambda m: "[" + ", ".join(v.strip() for v in m.group(1).split(",")) + "]", json.dumps(data, indent=1)
+    )
     with atomic_output(path) as tmp:
-        tmp.write_text(json.dumps(data, indent=1) + "\n")
+        tmp.write_text(text + "\n")
 
 
 def make_capture(
-    out_dir: str | os.PathLike[str], preset: Preset, seed: int = 0, *, overwrite: bool = False, threads: int | None = None
+    out_dir: str | os.PathLike[str],
+    preset: Preset,
+    seed: int = 0,
+    *,
+    overwrite: bool = False,
+    threads: int | None = None,
+    scene: Scene | None = None,
 ) -> CaptureSummary:
     """Simulates and writes the capture ``preset`` with ``seed`` to ``out_dir`` (see the module docstring).
 
@@ -342,6 +395,7 @@ def make_capture(
         out_dir: a directory that does not exist or is empty; with ``overwrite`` an
             existing one is replaced, once the new capture is complete.
         threads: views simulated in parallel (default: the CPU count, at most 4).
+        scene: the preset's scene, already built (see :func:`plan_capture`).
 
     Raises:
         RawnerfError: an invalid preset, or ``out_dir`` is in the way.
@@ -351,7 +405,7 @@ def make_capture(
         raise RawnerfError(out, "exists and is not a directory")
     if out.is_dir() and any(out.iterdir()) and not overwrite:
         raise RawnerfError(out, "exists and is not empty; choose another directory or pass --overwrite to replace it")
-    plan = plan_capture(preset, seed)
+    plan = plan_capture(preset, seed, scene)
     views = plan.frames + plan.test_frames
     threads = threads or min(os.cpu_count() or 1, 4)
     with atomic_directory(out, overwrite=overwrite) as root:

@@ -60,7 +60,15 @@ class PinholeCamera:
 def camera_from_fov(width: int, height: int, hfov_deg: float, world_from_cam: np.ndarray) -> PinholeCamera:
     """A camera with square pixels, centred principal point and horizontal field of view ``hfov_deg``."""
     f = 0.5 * width / np.tan(np.radians(hfov_deg) / 2.0)
-    return PinholeCamera(float(f), float(f), width / 2.0, height / 2.0, int(width), int(height), np.asarray(world_from_cam, dtype=np.float64))
+    return PinholeCamera(
+        float(f),
+        float(f),
+        width / 2.0,
+        height / 2.0,
+        int(width),
+        int(height),
+        np.asarray(world_from_cam, dtype=np.float64),
+    )
 
 
 def binned_camera(camera: PinholeCamera) -> PinholeCamera:
@@ -165,7 +173,9 @@ def make_sphere(center: Sequence[float], radius: float) -> Sphere:
     return Sphere(np.asarray(center, dtype=np.float64), float(radius))
 
 
-def make_quad(center: Sequence[float], axis_u: Sequence[float], axis_v: Sequence[float], half_u: float, half_v: float) -> Quad:
+def make_quad(
+    center: Sequence[float], axis_u: Sequence[float], axis_v: Sequence[float], half_u: float, half_v: float
+) -> Quad:
     """A quad; the axes are normalised and checked orthogonal."""
     u = np.asarray(axis_u, dtype=np.float64)
     v = np.asarray(axis_v, dtype=np.float64)

@@ -53,7 +53,7 @@ class Preset:
     miscalibration: float = 0.0  # amplitude a: true channel exposure x U(1 - a, 1 + a), frame 0 exact
     transients: int = 0  # frames that each show their own coloured bar
     jpeg: bool = True  # write camera-processed previews to jpg/
-    sensor: Sensor = Sensor()
+    sensor: Sensor = dataclasses.field(default_factory=Sensor)
 
 
 PRESETS: tuple[Preset, ...] = (
@@ -91,7 +91,7 @@ PRESETS: tuple[Preset, ...] = (
     Preset(
         name="transients",
         scene="room",
-        description="forward-facing room by day; four frames each show their own coloured bar",
+        description="forward-facing room by day; a few frames each show their own coloured bar",
         shutter_s=1 / 8,
         iso=800.0,
         f_number=2.0,
@@ -131,7 +131,9 @@ def check_preset(preset: Preset) -> None:
     if not 0 <= preset.miscalibration < 0.5:
         problems.append(f"miscalibration amplitude must be in [0, 0.5), got {preset.miscalibration}")
     if not 0 <= preset.transients <= preset.views:
-        problems.append(f"transients must be between 0 and the number of views ({preset.views}), got {preset.transients}")
+        problems.append(
+            f"transients must be between 0 and the number of views ({preset.views}), got {preset.transients}"
+        )
     s = preset.sensor
     if s.cfa_pattern not in CFA_PATTERNS:
         problems.append(f"CFA pattern {s.cfa_pattern!r} is not one of {', '.join(CFA_PATTERNS)}")

@@ -38,7 +38,9 @@ def preview_from_dn(dn: np.ndarray, sensor: Sensor, iso: float) -> np.ndarray:
     """The (H/2, W/2, 3) uint8 sRGB preview of an (H, W) uint16 raw mosaic taken at ``iso``."""
     from scipy import ndimage
 
-    camera_rgb, _ = cfa_to_binned_rgb(dn, sensor.cfa_pattern, np.asarray(sensor.black_level, dtype=_F32), sensor.white_level)
+    camera_rgb, _ = cfa_to_binned_rgb(
+        dn, sensor.cfa_pattern, np.asarray(sensor.black_level, dtype=_F32), sensor.white_level
+    )
     neutral = as_shot_neutral(sensor)
     # Clip white-balanced channels at the level where the first one saturates, so
     # blown highlights turn white instead of magenta (as in-camera processing does).

@@ -112,7 +112,9 @@ def _part(name: str, primitive: Primitive, material: Material, casts_shadow: boo
     return SceneObject(name, 0, primitive, material, casts_shadow)
 
 
-def _textured(rng: np.random.Generator, tile_m: float, palette: Sequence[Sequence[float]], side: int = 512, **layers) -> Material:
+def _textured(
+    rng: np.random.Generator, tile_m: float, palette: Sequence[Sequence[float]], side: int = 512, **layers
+) -> Material:
     return Material(albedo=texture_from_image(procedural_albedo(rng, palette, side=side, **layers), tile_m))
 
 
@@ -124,12 +126,20 @@ def _lamp(name: str, center: Sequence[float], radius: float, radiance: np.ndarra
 
 
 def _window(
-    rng: np.random.Generator, name: str, center: Sequence[float], half_w: float, half_h: float, radiance: float, samples: int = 2
+    rng: np.random.Generator,
+    name: str,
+    center: Sequence[float],
+    half_w: float,
+    half_h: float,
+    radiance: float,
+    samples: int = 2,
 ) -> tuple[SceneObject, list[PointLight]]:
     """An emissive quad facing +z showing sky, and the samples x samples points that let its light in."""
     pattern = texture_from_image(sky_pattern(rng, 256), tile_m=2 * half_h)
     quad = make_quad(center, (1, 0, 0), (0, 1, 0), half_w, half_h)
-    obj = _part(name, quad, Material(albedo=None, emission=_rgb(radiance, radiance, radiance), emission_pattern=pattern))
+    obj = _part(
+        name, quad, Material(albedo=None, emission=_rgb(radiance, radiance, radiance), emission_pattern=pattern)
+    )
     mean_sky = pattern.level_image(pattern.levels - 1).reshape(-1, 3).mean(axis=0)
     per_sample = (radiance * mean_sky * 4 * half_w * half_h / samples**2).astype(_F32)
     facing = np.array([0.0, 0.0, 1.0])
@@ -138,12 +148,19 @@ def _window(
         for j in range(samples):
             # Just inside the room, in front of the mullions.
             offset = np.array([(2 * (i + 0.5) / samples - 1) * half_w, (2 * (j + 0.5) / samples - 1) * half_h, 0.1])
-            lights.append(PointLight(f"{name}-{i}{j}", np.asarray(center) + offset, per_sample, facing, casts_shadows=False))
+            lights.append(
+                PointLight(f"{name}-{i}{j}", np.asarray(center) + offset, per_sample, facing, casts_shadows=False)
+            )
     return obj, lights
 
 
 def _assemble(
-    name: str, description: str, parts: Sequence[SceneObject], lights: Sequence[PointLight], ambient: np.ndarray, rig: Rig
+    name: str,
+    description: str,
+    parts: Sequence[SceneObject],
+    lights: Sequence[PointLight],
+    ambient: np.ndarray,
+    rig: Rig,
 ) -> Scene:
     """The scene with object ids 1, 2, ... in the order of ``parts``."""
     if len(parts) >= FIRST_TRANSIENT_ID:
@@ -171,19 +188,44 @@ def _room(name: str, description: str, window_radiance: float, lamp_radiance: fl
     # The room is convex and every light is inside it: walls never shadow, so they
     # are left out of the shadow rays.
     walls = [
-        ("floor", make_quad((cx, y0, cz), (1, 0, 0), (0, 0, 1), hx, hz),
-         _textured(rng, 2 * hz, _WOOD, side=1024, stripe_cycles=24, stripe_contrast=0.25, blobs=120, blob_radius_px=(2, 14))),
-        ("back-wall", make_quad((cx, cy, z0), (1, 0, 0), (0, 1, 0), hx, hy),
-         _textured(rng, 2 * hx, _PLASTER, side=1024, blobs=90, mark_lines=40, mark_px=9)),
-        ("left-wall", make_quad((x0, cy, cz), (0, 0, 1), (0, 1, 0), hz, hy),
-         _textured(rng, 2 * hz, _WALLPAPER, side=1024, checker_cells=36, blobs=150, blob_radius_px=(3, 20))),
-        ("right-wall", make_quad((x1, cy, cz), (0, 0, 1), (0, 1, 0), hz, hy),
-         _textured(rng, 2 * hz, _WALLPAPER, side=1024, stripe_cycles=40, blobs=150, mark_lines=20, mark_px=12)),
-        ("ceiling", make_quad((cx, y1, cz), (1, 0, 0), (0, 0, 1), hx, hz), _textured(rng, 2 * hz, _PLASTER, side=512, blobs=60)),
-        ("front-wall", make_quad((cx, cy, z1), (1, 0, 0), (0, 1, 0), hx, hy), _textured(rng, 2 * hx, _PLASTER, side=256, blobs=20)),
-        ("poster", make_quad((x0 + 0.005, 0.4, -3.6), (0, 0, 1), (0, 1, 0), 0.6, 0.45),
-         _textured(rng, 1.2, _POSTER, side=512, blobs=25, mark_lines=18, mark_px=14)),
-    ]  # fmt: skip
+        (
+            "floor",
+            make_quad((cx, y0, cz), (1, 0, 0), (0, 0, 1), hx, hz),
+            _textured(
+                rng, 2 * hz, _WOOD, side=1024, stripe_cycles=24, stripe_contrast=0.25, blobs=120, blob_radius_px=(2, 14)
+            ),
+        ),
+        (
+            "back-wall",
+            make_quad((cx, cy, z0), (1, 0, 0), (0, 1, 0), hx, hy),
+            _textured(rng, 2 * hx, _PLASTER, side=1024, blobs=90, mark_lines=40, mark_px=9),
+        ),
+        (
+            "left-wall",
+            make_quad((x0, cy, cz), (0, 0, 1), (0, 1, 0), hz, hy),
+            _textured(rng, 2 * hz, _WALLPAPER, side=1024, checker_cells=36, blobs=150, blob_radius_px=(3, 20)),
+        ),
+        (
+            "right-wall",
+            make_quad((x1, cy, cz), (0, 0, 1), (0, 1, 0), hz, hy),
+            _textured(rng, 2 * hz, _WALLPAPER, side=1024, stripe_cycles=40, blobs=150, mark_lines=20, mark_px=12),
+        ),
+        (
+            "ceiling",
+            make_quad((cx, y1, cz), (1, 0, 0), (0, 0, 1), hx, hz),
+            _textured(rng, 2 * hz, _PLASTER, side=512, blobs=60),
+        ),
+        (
+            "front-wall",
+            make_quad((cx, cy, z1), (1, 0, 0), (0, 1, 0), hx, hy),
+            _textured(rng, 2 * hx, _PLASTER, side=256, blobs=20),
+        ),
+        (
+            "poster",
+            make_quad((x0 + 0.005, 0.4, -3.6), (0, 0, 1), (0, 1, 0), 0.6, 0.45),
+            _textured(rng, 1.2, _POSTER, side=512, blobs=25, mark_lines=18, mark_px=14),
+        ),
+    ]
     parts = [_part(n, prim, mat, casts_shadow=False) for n, prim, mat in walls]
     window, window_lights = _window(rng, "window", (-1.0, 0.6, z0 + 0.005), 0.65, 0.45, window_radiance)
     frame = _textured(rng, 1.0, _WOOD[2:] + _WOOD[:2], side=128, blobs=10)
@@ -191,22 +233,49 @@ def _room(name: str, description: str, window_radiance: float, lamp_radiance: fl
         window,
         _part("mullion-v", make_box((-1.0, 0.6, z0 + 0.03), (0.05, 0.95, 0.05)), frame),
         _part("mullion-h", make_box((-1.0, 0.65, z0 + 0.03), (1.35, 0.05, 0.05)), frame),
-        _part("crate", make_box((-0.9, y0 + 0.35, -2.6), (0.7, 0.7, 0.7), yaw_deg=25),
-              _textured(rng, 1.0, _WOOD, side=512, checker_cells=8, checker_contrast=0.15, blobs=40, mark_lines=6, mark_px=16)),
-        _part("ball", make_sphere((0.75, y0 + 0.5, -2.1), 0.5), _textured(rng, np.pi, _FABRIC, side=512, checker_cells=12, blobs=50)),
-        _part("pillar", make_box((0.15, -0.1, -3.9), (0.4, 2.2, 0.4), yaw_deg=10),
-              _textured(rng, 1.0, _STONE, side=512, blobs=80, stripe_cycles=10, stripe_contrast=0.2)),
-        _part("marble", make_sphere((-0.25, y0 + 0.2, -1.5), 0.2),
-              _textured(rng, 2 * np.pi * 0.2, _ORANGE, side=256, stripe_cycles=6, blobs=30, blob_radius_px=(2, 10))),
-        _part("table", make_box((1.5, y0 + 0.35, -4.6), (1.2, 0.7, 0.8), yaw_deg=-15),
-              _textured(rng, 1.5, _WOOD, side=512, stripe_cycles=16, blobs=60, mark_lines=4)),
-        _part("globe", make_sphere((1.4, y0 + 1.0, -4.6), 0.3),
-              _textured(rng, 2 * np.pi * 0.3, _GREEN, side=512, blobs=70, blob_radius_px=(3, 25))),
-        _part("far-ball", make_sphere((-1.7, 0.1, -5.0), 0.45),
-              _textured(rng, 2 * np.pi * 0.45, _POSTER, side=512, checker_cells=16, blobs=40)),
-        _part("book", make_box((-0.95, y0 + 0.76, -2.6), (0.35, 0.12, 0.25), yaw_deg=-10),
-              _textured(rng, 0.5, _FABRIC[1:] + _FABRIC[:1], side=256, blobs=20, mark_lines=8, mark_px=8)),
-    ]  # fmt: skip
+        _part(
+            "crate",
+            make_box((-0.9, y0 + 0.35, -2.6), (0.7, 0.7, 0.7), yaw_deg=25),
+            _textured(
+                rng, 1.0, _WOOD, side=512, checker_cells=8, checker_contrast=0.15, blobs=40, mark_lines=6, mark_px=16
+            ),
+        ),
+        _part(
+            "ball",
+            make_sphere((0.75, y0 + 0.5, -2.1), 0.5),
+            _textured(rng, np.pi, _FABRIC, side=512, checker_cells=12, blobs=50),
+        ),
+        _part(
+            "pillar",
+            make_box((0.15, -0.1, -3.9), (0.4, 2.2, 0.4), yaw_deg=10),
+            _textured(rng, 1.0, _STONE, side=512, blobs=80, stripe_cycles=10, stripe_contrast=0.2),
+        ),
+        _part(
+            "marble",
+            make_sphere((-0.25, y0 + 0.2, -1.5), 0.2),
+            _textured(rng, 2 * np.pi * 0.2, _ORANGE, side=256, stripe_cycles=6, blobs=30, blob_radius_px=(2, 10)),
+        ),
+        _part(
+            "table",
+            make_box((1.5, y0 + 0.35, -4.6), (1.2, 0.7, 0.8), yaw_deg=-15),
+            _textured(rng, 1.5, _WOOD, side=512, stripe_cycles=16, blobs=60, mark_lines=4),
+        ),
+        _part(
+            "globe",
+            make_sphere((1.4, y0 + 1.0, -4.6), 0.3),
+            _textured(rng, 2 * np.pi * 0.3, _GREEN, side=512, blobs=70, blob_radius_px=(3, 25)),
+        ),
+        _part(
+            "far-ball",
+            make_sphere((-1.7, 0.1, -5.0), 0.45),
+            _textured(rng, 2 * np.pi * 0.45, _POSTER, side=512, checker_cells=16, blobs=40),
+        ),
+        _part(
+            "book",
+            make_box((-0.95, y0 + 0.76, -2.6), (0.35, 0.12, 0.25), yaw_deg=-10),
+            _textured(rng, 0.5, _FABRIC[1:] + _FABRIC[:1], side=256, blobs=20, mark_lines=8, mark_px=8),
+        ),
+    ]
     warm = _rgb(1.0, 0.78, 0.52) * _F32(lamp_radiance)
     cool = _rgb(0.85, 0.9, 1.0) * _F32(lamp_radiance)
     lamps = [
@@ -216,35 +285,65 @@ def _room(name: str, description: str, window_radiance: float, lamp_radiance: fl
     ]
     parts += [sphere for sphere, _ in lamps]
     lights = [light for _, light in lamps] + window_lights
-    rig = ForwardFacingRig(centre=(0.0, 0.0, 0.0), target=(0.0, -0.35, -3.5), radius_m=0.3, jitter_m=0.02, hfov_deg=62.0)
+    rig = ForwardFacingRig(
+        centre=(0.0, 0.0, 0.0), target=(0.0, -0.35, -3.5), radius_m=0.3, jitter_m=0.02, hfov_deg=62.0
+    )
     return _assemble(name, description, parts, lights, _rgb(ambient, ambient, ambient * 1.05), rig)
 
 
 def _tabletop() -> Scene:
     rng = np.random.default_rng(20240612)
     dome_pattern = texture_from_image(
-        procedural_albedo(rng, _PLASTER, side=1024, blobs=200, blob_radius_px=(3, 25), checker_cells=24), tile_m=2 * np.pi * 12.0
+        procedural_albedo(rng, _PLASTER, side=1024, blobs=200, blob_radius_px=(3, 25), checker_cells=24),
+        tile_m=2 * np.pi * 12.0,
     )
     parts = [
         # A self-lit textured dome: the sky and distant surroundings.
-        _part("dome", make_sphere((0.0, 0.0, 0.0), 12.0),
-              Material(albedo=None, emission=_rgb(0.35, 0.38, 0.45), emission_pattern=dome_pattern), casts_shadow=False),
-        _part("floor", make_quad((0.0, 0.0, 0.0), (1, 0, 0), (0, 0, -1), 8.0, 8.0),
-              _textured(rng, 16.0, _STONE, side=1024, checker_cells=32, checker_contrast=0.2, blobs=300, blob_radius_px=(2, 12)),
-              casts_shadow=False),
-        _part("plinth", make_box((0.0, 0.1, 0.0), (1.8, 0.2, 1.8), yaw_deg=15),
-              _textured(rng, 2.0, _WOOD, side=512, stripe_cycles=20, blobs=60, mark_lines=6)),
-        _part("cube", make_box((0.45, 0.5, 0.3), (0.55, 0.6, 0.55), yaw_deg=30),
-              _textured(rng, 1.0, _ORANGE, side=512, checker_cells=10, blobs=40, mark_lines=8, mark_px=14)),
-        _part("ball", make_sphere((-0.45, 0.55, 0.35), 0.35),
-              _textured(rng, 2 * np.pi * 0.35, _FABRIC, side=512, checker_cells=14, blobs=50)),
-        _part("tower", make_box((-0.15, 0.8, -0.5), (0.3, 1.2, 0.3), yaw_deg=-20),
-              _textured(rng, 1.0, _STONE, side=512, stripe_cycles=12, blobs=60)),
-        _part("pebble", make_sphere((0.45, 0.42, -0.45), 0.22),
-              _textured(rng, 2 * np.pi * 0.22, _GREEN, side=256, blobs=40, blob_radius_px=(2, 12))),
-        _part("slab", make_box((-0.5, 0.3, -0.05), (0.4, 0.2, 0.25), yaw_deg=60),
-              _textured(rng, 0.6, _POSTER, side=256, blobs=20, mark_lines=10, mark_px=8)),
-    ]  # fmt: skip
+        _part(
+            "dome",
+            make_sphere((0.0, 0.0, 0.0), 12.0),
+            Material(albedo=None, emission=_rgb(0.35, 0.38, 0.45), emission_pattern=dome_pattern),
+            casts_shadow=False,
+        ),
+        _part(
+            "floor",
+            make_quad((0.0, 0.0, 0.0), (1, 0, 0), (0, 0, -1), 8.0, 8.0),
+            _textured(
+                rng, 16.0, _STONE, side=1024, checker_cells=32, checker_contrast=0.2, blobs=300, blob_radius_px=(2, 12)
+            ),
+            casts_shadow=False,
+        ),
+        _part(
+            "plinth",
+            make_box((0.0, 0.1, 0.0), (1.8, 0.2, 1.8), yaw_deg=15),
+            _textured(rng, 2.0, _WOOD, side=512, stripe_cycles=20, blobs=60, mark_lines=6),
+        ),
+        _part(
+            "cube",
+            make_box((0.45, 0.5, 0.3), (0.55, 0.6, 0.55), yaw_deg=30),
+            _textured(rng, 1.0, _ORANGE, side=512, checker_cells=10, blobs=40, mark_lines=8, mark_px=14),
+        ),
+        _part(
+            "ball",
+            make_sphere((-0.45, 0.55, 0.35), 0.35),
+            _textured(rng, 2 * np.pi * 0.35, _FABRIC, side=512, checker_cells=14, blobs=50),
+        ),
+        _part(
+            "tower",
+            make_box((-0.15, 0.8, -0.5), (0.3, 1.2, 0.3), yaw_deg=-20),
+            _textured(rng, 1.0, _STONE, side=512, stripe_cycles=12, blobs=60),
+        ),
+        _part(
+            "pebble",
+            make_sphere((0.45, 0.42, -0.45), 0.22),
+            _textured(rng, 2 * np.pi * 0.22, _GREEN, side=256, blobs=40, blob_radius_px=(2, 12)),
+        ),
+        _part(
+            "slab",
+            make_box((-0.5, 0.3, -0.05), (0.4, 0.2, 0.25), yaw_deg=60),
+            _textured(rng, 0.6, _POSTER, side=256, blobs=20, mark_lines=10, mark_px=8),
+        ),
+    ]
     lamps = [
         _lamp("lamp-1", (0.95, 1.35, -0.35), 0.04, _rgb(1.0, 0.8, 0.55) * _F32(150.0)),
         _lamp("lamp-2", (-0.85, 1.0, 0.95), 0.04, _rgb(0.85, 0.9, 1.0) * _F32(150.0)),
@@ -252,9 +351,13 @@ def _tabletop() -> Scene:
     parts += [sphere for sphere, _ in lamps]
     rig = OrbitRig(centre=(0.0, 0.45, 0.0), radius_m=3.2, height_m=1.1, height_wave_m=0.25, hfov_deg=50.0)
     return _assemble(
-        "tabletop", "objects on a plinth inside a textured dome, two small lamps (orbit rig)",
-        parts, [light for _, light in lamps], _rgb(0.12, 0.12, 0.13), rig,
-    )  # fmt: skip
+        "tabletop",
+        "objects on a plinth inside a textured dome, two small lamps (orbit rig)",
+        parts,
+        [light for _, light in lamps],
+        _rgb(0.12, 0.12, 0.13),
+        rig,
+    )
 
 
 SCENE_NAMES = ("room", "room-night", "tabletop")

@@ -150,7 +150,7 @@ def value_noise(rng: np.random.Generator, side: int, octaves: Sequence[int], per
 def _paint(image: np.ndarray, y0: int, y1: int, x0: int, x1: int, rgb: np.ndarray) -> None:
     """Fills rows y0..y1-1, columns x0..x1-1 with ``rgb``, wrapping around the tile."""
     side = image.shape[0]
-    if 0 <= y0 and y1 <= side and 0 <= x0 and x1 <= side:
+    if y0 >= 0 and y1 <= side and x0 >= 0 and x1 <= side:
         image[y0:y1, x0:x1] = rgb
     else:
         image[np.ix_(np.arange(y0, y1) % side, np.arange(x0, x1) % side)] = rgb
@@ -166,7 +166,7 @@ def _paint_disc(image: np.ndarray, cy: float, cx: float, radius: float, rgb: np.
     xs = np.arange(x0, x0 + n)
     dist = np.hypot(ys[:, None] + 0.5 - cy, xs[None, :] + 0.5 - cx)
     cover = (alpha * np.clip(radius - dist + 0.5, 0, 1)).astype(_F32)[..., None]
-    if 0 <= y0 and y0 + n <= side and 0 <= x0 and x0 + n <= side:
+    if y0 >= 0 and y0 + n <= side and x0 >= 0 and x0 + n <= side:
         win: tuple = (slice(y0, y0 + n), slice(x0, x0 + n))
     else:
         win = np.ix_(ys % side, xs % side)
@@ -178,7 +178,9 @@ def _paint_marks(rng: np.random.Generator, image: np.ndarray, glyph_px: int, rgb
     side = image.shape[0]
     line_h = int(glyph_px * 1.8)
     stroke = max(1, glyph_px // 5)
-    y0s = rng.choice(np.arange(0, side - line_h, line_h), size=min(lines, max(1, (side - line_h) // line_h)), replace=False)
+    y0s = rng.choice(
+        np.arange(0, side - line_h, line_h), size=min(lines, max(1, (side - line_h) // line_h)), replace=False
+    )
     for y0 in y0s:
         x = int(rng.integers(0, side // 4))
         x_end = int(x + rng.integers(side // 3, side))

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from rawnerf.cli.develop import DevelopConfig, main, plan_jobs, run
-from rawnerf.isp.colour_dng import D65_XY, load_colour, neutral_from_white_xy, profile_from_metadata
-from rawnerf.isp.synthetic import colour_chart, raw_from_rec709
+from rawnerf.isp.colour_dng import D65_XY, neutral_from_white_xy, profile_from_metadata
+from rawnerf.isp.synthetic import raw_from_rec709
 from rawnerf.rawio import Metadata, RawnerfError, read_exr, write_dng, write_exr
 
 CM_D65 = np.array([[0.664, -0.1847, -0.0503], [-0.5238, 1.301, 0.2474], [-0.0993, 0.1673, 0.6527]], np.float32)
@@ -23,13 +23,20 @@ def camera_metadata(orientation: int = 1) -> Metadata:
         make="rawnerf", model="cli-test", color_matrix_1=CM_D65, calibration_illuminant_1=21,
         exposure_time_s=0.01, iso=200.0, f_number=2.8, orientation=orientation, is_dng=True, matrix_source="dng",
     )  # fmt: skip
-    load_colour()
     neutral = neutral_from_white_xy(profile_from_metadata(meta), np.array(D65_XY))
     return dataclasses.replace(meta, as_shot_neutral=neutral.astype(np.float32))
 
 
+def scene(height: int, width: int) -> np.ndarray:
+    """(height, width, 3) float32 linear Rec.709: colour ramps, and a neutral ramp 0..0.625 in rows 17-19."""
+    y, x = np.mgrid[0:height, 0:width].astype(np.float32)
+    image = np.stack([x / width, y / height, 1 - x / width], axis=-1) * np.float32(0.4) + np.float32(0.05)
+    image[17:20] = (np.linspace(0, 1.25, width, dtype=np.float32) * np.float32(0.5))[None, :, None]
+    return image
+
+
 def make_dng(path: Path, orientation: int = 1, height: int = 24, width: int = 40) -> Path:
-    write_dng(path, raw_from_rec709(colour_chart(height, width) * np.float32(0.5), camera_metadata(orientation)))
+    write_dng(path, raw_from_rec709(scene(height, width), camera_metadata(orientation)))
     return path
 
 
@@ -65,7 +72,7 @@ def test_folder_to_several_formats_with_options(tmp_path):
     shots.mkdir()
     make_dng(shots / "a.dng")
     make_dng(shots / "b.dng")
-    cfg = config(shots, output=tmp_path / "dev", format=("png", "exr", "tif"), ev=-1.0, tonemap="reinhard",
+    cfg = config(shots, output=tmp_path / "dev", format=("png", "exr", "tif"), ev=(-1.0,), tonemap="reinhard",
                  bit_depth=16, exr_pixel="float", auto_exposure_percentile=0.0)  # fmt: skip
     assert run(cfg) == 0
     for stem in ("a", "b"):
@@ -87,8 +94,9 @@ def test_bad_input_is_skipped_and_reported(tmp_path, capsys):
     (shots / "broken.dng").write_bytes(b"not a raw file at all")
     status = run(config(shots, output=tmp_path / "dev"))
     assert status == 1
-    err = capsys.readouterr().err
-    assert "rawnerf-develop: error:" in err and "broken.dng" in err
+    lines = [line for line in capsys.readouterr().err.splitlines() if "error:" in line]
+    assert len(lines) == 1 and lines[0].startswith("rawnerf-develop: error:")
+    assert "broken.dng" in lines[0] and lines[0].endswith("(skipped)")
     assert (tmp_path / "dev" / "good.png").is_file() and not (tmp_path / "dev" / "broken.png").exists()
 
 
@@ -101,6 +109,16 @@ def test_exr_input_to_png(tmp_path):
     half = read_exr(tmp_path / "render.exr")[0]
     expected = linear_to_display_codes(half, 8)
     assert np.abs(read_png(tmp_path / "render.png").astype(int) - expected).max() <= 1
+
+
+def test_half_exr_overflow_warns_on_one_line(tmp_path, capsys):
+    hot = np.full((4, 6, 3), 2e5, np.float32)
+    write_exr(tmp_path / "hot.exr", hot, pixel_type="float")
+    assert run(config(tmp_path / "hot.exr", output=tmp_path / "out.exr", auto_exposure_percentile=0.0)) == 0
+    warning = [line for line in capsys.readouterr().err.splitlines() if "warning:" in line]
+    assert len(warning) == 1 and "exceed the half-float range" in warning[0]
+    back, _ = read_exr(tmp_path / "out.exr")
+    assert np.all(np.isfinite(back)) and back.max() == 2e5
 
 
 def test_orientation_matches_libraw(tmp_path):

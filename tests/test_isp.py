@@ -10,7 +10,6 @@ from __future__ import annotations
 import dataclasses
 import os
 import warnings
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -54,16 +53,20 @@ from rawnerf.isp import (
 from rawnerf.isp.colour_dng import (
     D50_XY,
     D65_XY,
+    BRADFORD,
+    LIGHT_SOURCE_CCT,
+    bradford,
     calibration_weight,
     illuminant_cct,
-    load_colour,
     neutral_from_white_xy,
     profile_from_metadata,
     rec709_from_xyz_d50,
+    xy_to_cct,
     xyz_d50_from_camera,
+    xyz_from_rec709,
 )
 from rawnerf.isp.stages import linear_to_display_codes
-from rawnerf.isp.synthetic import camera_from_rec709, colour_chart, raw_from_rec709
+from rawnerf.isp.synthetic import camera_from_rec709, colour_chart, load_colour, raw_from_rec709
 from rawnerf.rawio import Metadata, RawnerfError, bin_bayer, read_exr, read_raw, write_dng
 
 colour = load_colour()
@@ -102,14 +105,59 @@ def hdri_xy(neutral, cm1, cm2, cc1=np.eye(3), cc2=np.eye(3), ab=np.ones(3)):
     return colour_hdri.camera_neutral_to_xy(np.asarray(neutral, np.float64), 2850, 6500, cm1, cm2, cc1, cc2, ab)
 
 
+@pytest.fixture
+def hdri_with_our_cct(monkeypatch):
+    """colour-hdri's DNG maths with our CCT in place of Robertson's, to compare the matrix maths exactly."""
+
+    def cct_of_uv(uv):
+        u, v = np.asarray(uv, dtype=np.float64)
+        d = 2 * u - 8 * v + 4
+        return xy_to_cct(np.array([3 * u / d, 2 * v / d])), 0.0
+
+    monkeypatch.setattr(colour_hdri.models.dng, "uv_to_CCT_Robertson1968", cct_of_uv)
+
+
 # --- DNG colour maths ------------------------------------------------------------------------------
 
 
 def test_illuminant_temperatures_follow_the_dng_table():
-    assert illuminant_cct(21) == 6500.0
-    assert illuminant_cct(17) == 2850.0
-    assert illuminant_cct(23) == 5000.0
+    from colour_hdri.models.datasets.dng import CCT_ILLUMINANTS_ADOBEDNG, LIGHT_SOURCE_TAG_TO_DNG_ILLUMINANTS
+
+    for code, name in LIGHT_SOURCE_TAG_TO_DNG_ILLUMINANTS.items():
+        expected = CCT_ILLUMINANTS_ADOBEDNG.get(name)
+        assert illuminant_cct(code) == expected, (code, name)
+    known = {code for code, name in LIGHT_SOURCE_TAG_TO_DNG_ILLUMINANTS.items() if name in CCT_ILLUMINANTS_ADOBEDNG}
+    assert set(LIGHT_SOURCE_CCT) == known
+    assert illuminant_cct(21) == 6500.0 and illuminant_cct(17) == 2850.0
     assert illuminant_cct(0) is None and illuminant_cct(None) is None
+
+
+def test_cct_is_the_nearest_black_body_and_close_to_robertson():
+    from colour.temperature import CCT_to_uv_Ohno2013, uv_to_CCT_Robertson1968
+
+    for cct in (2000.0, 2850.0, 4300.0, 5343.0, 6500.0, 10000.0):
+        for duv in (0.0, 0.005, -0.01):
+            uv = np.asarray(CCT_to_uv_Ohno2013(np.array([cct, duv])))
+            d = 2 * uv[0] - 8 * uv[1] + 4
+            ours = xy_to_cct(np.array([3 * uv[0] / d, 2 * uv[1] / d]))
+            robertson = float(uv_to_CCT_Robertson1968(uv)[0])
+            assert abs(1e6 / ours - 1e6 / robertson) < 0.3, (cct, duv, ours, robertson)
+    assert xy_to_cct(np.array(D65_XY)) == pytest.approx(6504, abs=3)
+    assert xy_to_cct(np.array([0.2, 0.2])) == pytest.approx(15000.0)  # clamped beyond the range
+
+
+def test_bradford_and_rec709_matrices_match_colour():
+    from colour.adaptation import CHROMATIC_ADAPTATION_TRANSFORMS, matrix_chromatic_adaptation_VonKries
+
+    np.testing.assert_array_equal(np.array(BRADFORD), CHROMATIC_ADAPTATION_TRANSFORMS["Bradford"])
+    for a, b in ((D50_XY, D65_XY), ((0.4476, 0.4074), D50_XY)):
+        xyz = [np.array([p[0] / p[1], 1.0, (1 - p[0] - p[1]) / p[1]]) for p in (a, b)]
+        expected = matrix_chromatic_adaptation_VonKries(xyz[0], xyz[1], transform="Bradford")
+        np.testing.assert_allclose(bradford(a, b), expected, atol=1e-12)
+    srgb = colour.RGB_COLOURSPACES["sRGB"]
+    derived = colour.normalised_primary_matrix(srgb.primaries, srgb.whitepoint)
+    np.testing.assert_allclose(xyz_from_rec709(), derived, atol=1e-12)
+    np.testing.assert_allclose(xyz_from_rec709(), srgb.matrix_RGB_to_XYZ, atol=1e-4)  # the IEC table, 4 decimals
 
 
 def test_calibration_weight_is_linear_in_mired_and_clamped_in_either_order():
@@ -124,7 +172,7 @@ def test_calibration_weight_is_linear_in_mired_and_clamped_in_either_order():
     assert calibration_weight(float("nan"), 2850, 6500) == 0.0
 
 
-def test_white_xy_from_neutral_matches_colour_hdri():
+def test_white_xy_from_neutral_matches_colour_hdri(hdri_with_our_cct):
     neutral = np.array([0.55, 1.0, 0.62])
     meta = dual_metadata(
         camera_calibration_1=CC_1.astype(np.float32),
@@ -133,7 +181,9 @@ def test_white_xy_from_neutral_matches_colour_hdri():
     )
     ours = white_xy_from_neutral(profile_from_metadata(meta), neutral)
     cm1, cm2 = (meta.color_matrix_1.astype(np.float64), meta.color_matrix_2.astype(np.float64))
-    expected = hdri_xy(neutral, cm1, cm2, CC_1, CC_2, AB)
+    fields = ("camera_calibration_1", "camera_calibration_2", "analog_balance")
+    stored = [getattr(meta, f).astype(np.float64) for f in fields]  # the float32 values the profile holds
+    expected = hdri_xy(neutral, cm1, cm2, *stored)
     np.testing.assert_allclose(ours, expected, atol=2e-7)
     # The same profile stored the other way round (D65 first) gives the same white.
     swapped = dual_metadata(
@@ -153,19 +203,21 @@ def test_neutral_and_white_xy_are_inverse():
     np.testing.assert_allclose(white_xy_from_neutral(profile, neutral), xy, atol=1e-7)
 
 
-def test_camera_to_xyz_without_forward_matrix_matches_colour_hdri():
+def test_camera_to_xyz_without_forward_matrix_matches_colour_hdri(hdri_with_our_cct):
     meta = dual_metadata(camera_calibration_1=CC_1.astype(np.float32), analog_balance=AB.astype(np.float32))
     profile = profile_from_metadata(meta)
     neutral = np.array([0.5, 1.0, 0.7])
     xy = white_xy_from_neutral(profile, neutral)
     ours, method = xyz_d50_from_camera(profile, neutral, xy)
     cm1, cm2 = meta.color_matrix_1.astype(np.float64), meta.color_matrix_2.astype(np.float64)
-    expected = colour_hdri.matrix_camera_space_to_XYZ(xy, 2850, 6500, cm1, cm2, CC_1, np.eye(3), AB, np.eye(3), np.eye(3))
+    eye = np.eye(3)
+    cc1, ab = meta.camera_calibration_1.astype(np.float64), meta.analog_balance.astype(np.float64)  # as stored
+    expected = colour_hdri.matrix_camera_space_to_XYZ(xy, 2850, 6500, cm1, cm2, cc1, eye, ab, eye, eye)
     assert method == "color-matrix"
-    np.testing.assert_allclose(ours, expected, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(ours, expected, rtol=1e-9, atol=1e-12)
 
 
-def test_camera_to_xyz_with_forward_matrices_matches_colour_hdri():
+def test_camera_to_xyz_with_forward_matrices_matches_colour_hdri(hdri_with_our_cct):
     d50 = np.array([D50_XY[0] / D50_XY[1], 1.0, (1 - sum(D50_XY)) / D50_XY[1]])
     fm = np.array([[0.70, 0.17, 0.09], [0.28, 0.80, -0.08], [0.02, -0.20, 1.00]])
     fm1 = np.diag(d50 / fm.sum(axis=1)) @ fm  # (1, 1, 1) -> D50, as the spec requires
@@ -230,7 +282,8 @@ def test_singular_or_missing_matrix_is_a_clear_error():
     singular = CM_D65.copy()
     singular[2] = singular[0] + singular[1]
     with pytest.raises(RawnerfError, match=r"shot\.dng: ColorMatrix1 .* is singular"):
-        profile_from_metadata(Metadata(color_matrix_1=singular.astype(np.float32), calibration_illuminant_1=21), "shot.dng")
+        meta = Metadata(color_matrix_1=singular.astype(np.float32), calibration_illuminant_1=21)
+        profile_from_metadata(meta, "shot.dng")
     bad = CM_D65.copy()
     bad[0, 0] = np.inf
     with pytest.raises(RawnerfError, match="finite 3x3"):
@@ -247,8 +300,9 @@ GRID = np.concatenate([np.linspace(-0.2, 1.5, 2001), [0.0, 0.0031308, 0.04045, 1
 
 
 def test_srgb_encoding_and_decoding_match_colour():
-    np.testing.assert_allclose(linear_to_srgb(GRID), colour.models.eotf_inverse_sRGB(GRID.astype(np.float64)), atol=3e-7)
-    np.testing.assert_allclose(srgb_to_linear(GRID), colour.models.eotf_sRGB(GRID.astype(np.float64)), atol=3e-6, rtol=2e-6)
+    grid64 = GRID.astype(np.float64)
+    np.testing.assert_allclose(linear_to_srgb(GRID), colour.models.eotf_inverse_sRGB(grid64), atol=3e-7)
+    np.testing.assert_allclose(srgb_to_linear(GRID), colour.models.eotf_sRGB(grid64), atol=3e-6, rtol=2e-6)
     assert linear_to_srgb(GRID).dtype == np.float32 and srgb_to_linear(GRID).dtype == np.float32
     np.testing.assert_allclose(srgb_to_linear(linear_to_srgb(GRID)), GRID, atol=2e-6, rtol=2e-6)
     assert linear_to_srgb(np.float32(0.0)) == 0.0 and linear_to_srgb(np.float32(1.0)) == pytest.approx(1.0, abs=1e-7)
@@ -327,7 +381,8 @@ def test_reinhard_keeps_hue_and_maps_its_white_to_one():
 
 def test_aces_fit_values():
     out = tonemap_aces(np.float32([0.0, 1.0, 100.0, -1.0]))
-    np.testing.assert_allclose(out, [0.0, 2.54 / 3.16, (251.0 * 100 + 3) / (243.0 * 100 + 59 + 0.14 / 100), 0.0], rtol=1e-5)
+    at_100 = (251.0 * 100 + 3) / (243.0 * 100 + 59 + 0.14 / 100)
+    np.testing.assert_allclose(out, [0.0, 2.54 / 3.16, at_100, 0.0], rtol=1e-5)
 
 
 def test_gray_world_means_skip_saturated_pixels():
@@ -370,7 +425,8 @@ def test_stages_give_the_same_numbers_in_jax_under_jit():
         got = jitted(jnp.asarray(rgb), jnp.asarray(sat))
         assert isinstance(got, jax.Array) and got.dtype == jnp.float32
         np.testing.assert_allclose(np.asarray(got), expected, atol=1e-6)
-    np.testing.assert_allclose(np.asarray(develop_linear(jnp.asarray(rgb), plan)), develop_linear(rgb, plan), rtol=1e-6, atol=1e-6)
+    linear = develop_linear(jnp.asarray(rgb), plan)
+    np.testing.assert_allclose(np.asarray(linear), develop_linear(rgb, plan), rtol=1e-6, atol=1e-6)
     codes = develop_display_codes(jnp.asarray(rgb), plan, 16, jnp.asarray(sat))
     assert np.abs(np.asarray(codes).astype(int) - develop_display_codes(rgb, plan, 16, sat)).max() <= 1
     assert float(auto_exposure_gain(jnp.asarray(rgb))) == pytest.approx(float(auto_exposure_gain(rgb)), rel=1e-6)
@@ -420,7 +476,8 @@ def test_numerical_extremes():
         np.testing.assert_array_equal(display[0, 1], 0.0)  # below black is black on screen
         assert linear[0, 1].min() < 0  # ... and kept negative in linear
     assert develop_display(rgb, plan)[0, 2].tolist() == [1.0, 1.0, 1.0]
-    np.testing.assert_allclose(develop_linear(rgb, plan)[0, 2], 1e4 * 2.0**20 * (tx.rec709_from_raw_camera() @ np.ones(3)), rtol=1e-5)
+    expected = 1e4 * 2.0**20 * (tx.rec709_from_raw_camera() @ np.ones(3))
+    np.testing.assert_allclose(develop_linear(rgb, plan)[0, 2], expected, rtol=1e-5)
 
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
@@ -513,7 +570,8 @@ def test_synthetic_dng_round_trip_recovers_the_scene(tmp_path, chart, case):
     write_dng(path, raw_from_rec709(chart, meta, cfa_pattern="GRBG"))
     raw = read_raw(path)
     rgb, sat = bin_bayer(raw)
-    plan = plan_develop(rgb, raw.metadata, DevelopParams(auto_exposure_percentile=None), saturated=sat, source=str(path))
+    params = DevelopParams(auto_exposure_percentile=None)
+    plan = plan_develop(rgb, raw.metadata, params, saturated=sat, source=str(path))
     assert plan.colour.method == ("forward-matrix" if case.startswith("forward") else "color-matrix")
     np.testing.assert_allclose(plan.colour.white_xy, xy, atol=2e-5)
     linear = develop_linear(rgb, plan)
@@ -534,7 +592,9 @@ def test_real_arw_agrees_with_libraw_when_using_its_matrix(sony_arw):
     import rawpy
 
     with rawpy.imread(str(sony_arw)) as r:
-        reference = r.postprocess(half_size=True, use_camera_wb=True, no_auto_bright=True, gamma=(2.4, 12.92), output_bps=16)
+        reference = r.postprocess(
+            half_size=True, use_camera_wb=True, no_auto_bright=True, gamma=(2.4, 12.92), output_bps=16
+        )
         cam_xyz = np.array(r.rgb_xyz_matrix, dtype=np.float64)[:3]
     raw = read_raw(sony_arw)
     rgb, sat = bin_bayer(raw)
@@ -545,7 +605,7 @@ def test_real_arw_agrees_with_libraw_when_using_its_matrix(sony_arw):
     params = DevelopParams(auto_exposure_percentile=None)
 
     def mean_de(codes: np.ndarray) -> float:
-        a, b = (srgb_to_linear(c[::4, ::4].astype(np.float32) / np.float32(65535)).astype(np.float64) for c in (codes, reference))
+        a, b = (srgb_to_linear(c[::4, ::4] / np.float32(65535)).astype(np.float64) for c in (codes, reference))
         lab = [colour.XYZ_to_Lab(colour.RGB_to_XYZ(v, "sRGB"), np.array(D65_XY)) for v in (a, b)]
         return float(np.mean(colour.delta_E(lab[0], lab[1], method="CIE 2000")))
 
@@ -603,7 +663,8 @@ def test_write_developed_exr_is_linear_rec709_with_metadata(tmp_path):
     plan = DevelopPlan(colour=tx, exposure_gain=2.0)
     rgb = np.random.default_rng(9).random((6, 8, 3), dtype=np.float32)
     meta = dual_metadata(exposure_time_s=0.01, f_number=4.0, iso=800.0)
-    write_developed(tmp_path / "a.exr", rgb, plan, options=OutputOptions(exr_pixel="float"), metadata=meta, orientation=6)
+    options = OutputOptions(exr_pixel="float")
+    write_developed(tmp_path / "a.exr", rgb, plan, options=options, metadata=meta, orientation=6)
     back, attrs = read_exr(tmp_path / "a.exr")
     np.testing.assert_allclose(back, orient(develop_linear(rgb, plan), 6), rtol=1e-7)
     np.testing.assert_allclose(attrs["chromaticities"], (0.64, 0.33, 0.30, 0.60, 0.15, 0.06, 0.3127, 0.3290), atol=1e-6)
@@ -670,7 +731,57 @@ def test_exr_input_develops_with_identity(tmp_path):
     np.testing.assert_allclose(develop_display(loaded.rgb, plan), linear_to_srgb(linear), atol=1e-6)
 
 
-def test_no_warnings_from_colour_on_import():
+def test_the_develop_does_not_import_colour():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, numpy as np; from rawnerf.isp import *; from rawnerf.isp.colour_dng import *;"
+        "from rawnerf.rawio import Metadata;"
+        "m = Metadata(color_matrix_1=np.eye(3, dtype=np.float32) * 0.9, calibration_illuminant_1=21);"
+        "plan_develop(np.ones((4, 4, 3), np.float32), m, DevelopParams(white_balance='daylight'));"
+        "print('colour' in sys.modules, 'jax' in sys.modules)"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    assert done.stdout.split() == ["False", "False"]
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         load_colour()
+
+
+def test_records_are_immutable_and_inputs_untouched():
+    tx = colour_transform_from_neutral(dual_metadata(), np.array([0.55, 1.0, 0.62]))
+    with pytest.raises(ValueError):
+        tx.wb_gains[0] = 5.0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        tx.method = "x"  # type: ignore[misc]
+    rgb = np.random.default_rng(12).random((4000, 5, 3), dtype=np.float32) * np.float32(1.5)
+    sat = rgb.max(axis=-1) > 1.2
+    before, sat_before = rgb.copy(), sat.copy()
+    plan = plan_develop(rgb, dual_metadata(), DevelopParams(white_balance="auto"), saturated=sat)
+    develop_display(rgb, plan, sat)
+    develop_display_codes(rgb, plan, 8, sat)
+    develop_linear(rgb, plan)
+    np.testing.assert_array_equal(rgb, before)
+    np.testing.assert_array_equal(sat, sat_before)
+
+
+def test_exr_in_another_rgb_space_is_converted_by_its_chromaticities(tmp_path):
+    from rawnerf.rawio import write_exr
+
+    aces = colour.RGB_COLOURSPACES["ACES2065-1"]
+    chroma = tuple(float(v) for v in np.concatenate([np.ravel(aces.primaries), aces.whitepoint]))
+    linear = np.random.default_rng(13).random((4, 5, 3), dtype=np.float32)
+    write_exr(tmp_path / "aces.exr", linear, pixel_type="float", chromaticities=chroma)
+    loaded = load_input(tmp_path / "aces.exr")
+    assert loaded.colour.method == "exr-chromaticities"
+    plan = plan_develop(loaded.rgb, None, DevelopParams(auto_exposure_percentile=None), colour=loaded.colour)
+    c = np.asarray(chroma, dtype=np.float32).astype(np.float64)  # as the header stores them
+    # Matrices derived from primaries and white on both sides (colour's sRGB table has 4 decimals).
+    source = colour.RGB_Colourspace("aces", c[:6].reshape(3, 2), c[6:], use_derived_matrix_RGB_to_XYZ=True,
+                                    use_derived_matrix_XYZ_to_RGB=True)  # fmt: skip
+    srgb = colour.RGB_COLOURSPACES["sRGB"]
+    target = colour.RGB_Colourspace("srgb", srgb.primaries, srgb.whitepoint, use_derived_matrix_RGB_to_XYZ=True,
+                                    use_derived_matrix_XYZ_to_RGB=True)  # fmt: skip
+    expected = colour.RGB_to_RGB(linear.astype(np.float64), source, target, "Bradford")
+    np.testing.assert_allclose(develop_linear(loaded.rgb, plan), expected, atol=2e-6, rtol=2e-6)

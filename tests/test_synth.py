@@ -16,10 +16,20 @@ import colour_hdri
 import numpy as np
 import pytest
 from PIL import Image
-
 from rawnerf.cli.synth import main as synth_main
 from rawnerf.rawio import RawnerfError, bin_bayer, cfa_to_binned_rgb, read_exr, read_raw, write_dng
-from rawnerf.synth import Exposure, Sensor, camera_from_fov, look_at, make_capture, plan_capture, preset_by_name, simulate_frame
+from rawnerf.synth import (
+    SCENE_NAMES,
+    Exposure,
+    Sensor,
+    camera_from_fov,
+    look_at,
+    make_capture,
+    make_scene,
+    plan_capture,
+    preset_by_name,
+    simulate_frame,
+)
 from rawnerf.synth.camera import (
     as_shot_neutral,
     binned_from_mosaic,
@@ -34,6 +44,7 @@ from rawnerf.synth.camera import (
     xyz_from_rec709_matrix,
 )
 from rawnerf.synth.geometry import binned_camera, make_box, make_quad, make_sphere
+from rawnerf.synth.presets import Preset
 from rawnerf.synth.render import render_geometry, render_radiance
 from rawnerf.synth.rigs import ForwardFacingRig
 from rawnerf.synth.scenes import FIRST_TRANSIENT_ID, Material, PointLight, Scene, SceneObject
@@ -42,12 +53,18 @@ from rawnerf.synth.textures import constant_texture
 SMALL = {"width": 128, "height": 96, "test_views": 1}
 
 
-def _small(name: str, **changes) -> object:
+def _small(name: str, **changes) -> Preset:
     return dataclasses.replace(preset_by_name(name), **{**SMALL, **changes})
 
 
 @pytest.fixture(scope="module")
-def captures(tmp_path_factory) -> dict[str, Path]:
+def scenes() -> dict[str, Scene]:
+    """Every named scene, built once (a second or two each)."""
+    return {name: make_scene(name) for name in SCENE_NAMES}
+
+
+@pytest.fixture(scope="module")
+def captures(tmp_path_factory, scenes) -> dict[str, Path]:
     """One small capture per preset, made once for the module."""
     root = tmp_path_factory.mktemp("captures")
     presets = {
@@ -56,7 +73,7 @@ def captures(tmp_path_factory) -> dict[str, Path]:
         "orbit": _small("orbit", views=8),
         "transients": _small("transients", views=6, transients=2),
     }
-    return {name: make_capture(root / name, p, seed=7).out_dir for name, p in presets.items()}
+    return {name: make_capture(root / name, p, seed=7, scene=scenes[p.scene]).out_dir for name, p in presets.items()}
 
 
 def _manifest(path: Path) -> dict:
@@ -85,7 +102,9 @@ def _analytic_directions(camera) -> np.ndarray:
 
 def test_depth_of_a_plane_facing_the_camera_is_constant_and_ray_distance_is_z_over_cos():
     distance = 3.0
-    scene = _flat_scene([SceneObject("wall", 1, make_quad((0, 0, -distance), (1, 0, 0), (0, 1, 0), np.inf, np.inf), _grey())])
+    scene = _flat_scene(
+        [SceneObject("wall", 1, make_quad((0, 0, -distance), (1, 0, 0), (0, 1, 0), np.inf, np.inf), _grey())]
+    )
     camera = camera_from_fov(64, 48, 70.0, np.eye(4))
     geo = render_geometry(scene, camera)
     np.testing.assert_allclose(geo.z, distance, rtol=1e-6)
@@ -99,7 +118,9 @@ def test_depth_of_a_plane_facing_the_camera_is_constant_and_ray_distance_is_z_ov
 def test_depth_of_an_oblique_plane_from_a_turned_camera_matches_the_analytic_value():
     eye = np.array([0.3, -0.2, 1.0])
     camera = camera_from_fov(48, 36, 60.0, look_at(eye, (1.5, 0.4, -4.0)))
-    scene = _flat_scene([SceneObject("wall", 3, make_quad((0, 0, -3.0), (1, 0, 0), (0, 1, 0), np.inf, np.inf), _grey())])
+    scene = _flat_scene(
+        [SceneObject("wall", 3, make_quad((0, 0, -3.0), (1, 0, 0), (0, 1, 0), np.inf, np.inf), _grey())]
+    )
     geo = render_geometry(scene, camera)
     dirs = _analytic_directions(camera)
     t = (-3.0 - eye[2]) / dirs[..., 2]
@@ -148,7 +169,9 @@ def _edge_pixels(mask: np.ndarray) -> np.ndarray:
 
 
 def test_binned_camera_halves_intrinsics_and_sees_the_same_depths():
-    scene = _flat_scene([SceneObject("wall", 1, make_quad((0, 0, -2.0), (1, 0, 0), (0, 1, 0), np.inf, np.inf), _grey())])
+    scene = _flat_scene(
+        [SceneObject("wall", 1, make_quad((0, 0, -2.0), (1, 0, 0), (0, 1, 0), np.inf, np.inf), _grey())]
+    )
     camera = camera_from_fov(64, 48, 50.0, look_at((0.2, 0.1, 0.5), (0.0, 0.0, -2.0)))
     half = binned_camera(camera)
     assert (half.width, half.height) == (32, 24)
@@ -202,9 +225,9 @@ def test_clean_signal_scales_exactly_with_shutter_iso_and_aperture():
     assert exposure_scale(sensor, base) == pytest.approx(sensor.sensitivity * 0.01 * 2 / 16)
 
 
-def test_bracketed_frames_scale_by_their_stops_times_the_hidden_miscalibration():
+def test_bracketed_frames_scale_by_their_stops_times_the_hidden_miscalibration(scenes):
     preset = _small("hdr-bracket", views=3, width=32, height=24, test_views=0)
-    plan = plan_capture(preset, seed=3)
+    plan = plan_capture(preset, seed=3, scene=scenes["room"])
     first = simulate_frame(plan, plan.frames[0])
     k0 = np.asarray(plan.frames[0].exposure.miscalibration)
     k1 = np.asarray(plan.frames[1].exposure.miscalibration)
@@ -311,9 +334,9 @@ def test_capture_writes_every_documented_file(captures):
     assert miscal["frames"]["IMG_0000"] == [1.0, 1.0, 1.0]
 
 
-def test_raw_metadata_round_trips_through_rawio(captures):
+def test_raw_metadata_round_trips_through_rawio(captures, scenes):
     root = captures["transients"]
-    plan = plan_capture(_small("transients", views=6, transients=2), seed=7)
+    plan = plan_capture(_small("transients", views=6, transients=2), seed=7, scene=scenes["room"])
     sensor = plan.preset.sensor
     frame = plan.frames[1]
     raw = read_raw(root / "raw" / f"{frame.name}.dng")
@@ -348,15 +371,17 @@ def test_binned_raw_of_a_capture_matches_its_ground_truth_within_the_noise(captu
         assert float(attrs["ExposureTime"]) == pytest.approx(entry["shutter_s"])
 
 
-def test_rec709_ground_truth_is_the_camera_ground_truth_developed(captures):
+def test_rec709_ground_truth_is_the_camera_ground_truth_developed(captures, scenes):
     # On a uniform surface the sites' sampling offsets do not matter: exact up to rounding.
     wall = SceneObject("wall", 1, make_quad((0, 0, -2.0), (1, 0, 0), (0, 1, 0), np.inf, np.inf), _grey(0.3))
     tinted = dataclasses.replace(wall, material=Material(albedo=constant_texture((0.6, 0.3, 0.1))))
     preset = _small("orbit", views=1, width=16, height=12, test_views=1)
-    plan = plan_capture(preset, seed=0)
+    plan = plan_capture(preset, seed=0, scene=scenes["tabletop"])
     for obj in (wall, tinted):
         plan = dataclasses.replace(plan, scene=_flat_scene([obj]))
-        view = simulate_frame(plan, dataclasses.replace(plan.test_frames[0], camera=camera_from_fov(16, 12, 40.0, np.eye(4))))
+        view = simulate_frame(
+            plan, dataclasses.replace(plan.test_frames[0], camera=camera_from_fov(16, 12, 40.0, np.eye(4)))
+        )
         developed = view.camera_rgb @ np.linalg.inv(camera_from_rec709_matrix(preset.sensor)).T
         np.testing.assert_allclose(developed, view.rec709, rtol=1e-5)
         expected = 0.5 * obj.material.albedo.texels[0] * exposure_scale(preset.sensor, plan.test_frames[0].exposure)
@@ -373,6 +398,26 @@ def test_rec709_ground_truth_is_the_camera_ground_truth_developed(captures):
     away = ~(lamps | np.roll(lamps, 1, 0) | np.roll(lamps, -1, 0) | np.roll(lamps, 1, 1) | np.roll(lamps, -1, 1))
     developed = cam @ np.linalg.inv(camera_from_rec709_matrix(Sensor())).T
     np.testing.assert_allclose(developed[away].mean(0), rec[away].mean(0), rtol=0.03)
+
+
+def test_previews_are_brightened_and_blown_lights_are_white(captures):
+    root = captures["dark-room"]
+    m = _manifest(root)
+    entry = m["frames"][0]
+    preview = np.asarray(Image.open(root / entry["files"]["jpg"])).astype(np.float64)
+    linear = np.where(preview / 255 <= 0.04045, preview / 255 / 12.92, ((preview / 255 + 0.055) / 1.055) ** 2.4)
+    luminance = linear @ [0.2126, 0.7152, 0.0722]
+    assert 0.1 < luminance.mean() < 0.3  # a ~2 % signal lifted to about mid grey
+    _, saturated = bin_bayer(read_raw(root / entry["files"]["raw"]))
+    core = (
+        saturated
+        & np.roll(saturated, 1, 0)
+        & np.roll(saturated, -1, 0)
+        & np.roll(saturated, 1, 1)
+        & np.roll(saturated, -1, 1)
+    )
+    assert core.any()
+    assert np.all(preview[core].min(axis=-1) > 200)  # white, not the magenta of unbalanced clipping
 
 
 def test_dark_room_is_high_iso_dim_and_very_noisy(captures):
@@ -450,22 +495,30 @@ def test_each_transient_is_seen_in_exactly_one_frame_with_its_mask(captures):
     assert all(len(frames) == 1 for frames in seen.values()), seen
 
 
-def test_same_seed_gives_identical_files_and_another_seed_differs(tmp_path):
+def test_same_seed_gives_identical_files_and_another_seed_differs(tmp_path, scenes):
     preset = _small("transients", views=2, transients=1, width=48, height=32, miscalibration=0.1)
 
     def digest(root: Path) -> dict[str, str]:
-        return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(root.rglob("*")) if p.is_file()}
+        return {
+            str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*"))
+            if p.is_file()
+        }
 
-    a = digest(make_capture(tmp_path / "a", preset, seed=11, threads=1).out_dir)
-    b = digest(make_capture(tmp_path / "b", preset, seed=11, threads=2).out_dir)
-    c = digest(make_capture(tmp_path / "c", preset, seed=12).out_dir)
+    a = digest(make_capture(tmp_path / "a", preset, seed=11, threads=1).out_dir)  # builds its own scene
+    b = digest(make_capture(tmp_path / "b", preset, seed=11, threads=2, scene=scenes["room"]).out_dir)
+    c = digest(make_capture(tmp_path / "c", preset, seed=12, scene=scenes["room"]).out_dir)
     assert a == b and len(a) > 10
     assert a["raw/IMG_0000.dng"] != c["raw/IMG_0000.dng"]
 
 
-def test_a_frame_does_not_depend_on_how_many_frames_there_are():
-    small = plan_capture(_small("hdr-bracket", views=2, width=32, height=24, test_views=0), seed=5)
-    large = plan_capture(_small("hdr-bracket", views=4, width=32, height=24, test_views=0), seed=5)
+def test_a_frame_does_not_depend_on_how_many_frames_there_are(scenes):
+    small = plan_capture(
+        _small("hdr-bracket", views=2, width=32, height=24, test_views=0), seed=5, scene=scenes["room"]
+    )
+    large = plan_capture(
+        _small("hdr-bracket", views=4, width=32, height=24, test_views=0), seed=5, scene=scenes["room"]
+    )
     assert small.frames[1].exposure == large.frames[1].exposure  # miscalibration included
     # Noise too: the same frame at the same pose digitises identically.
     frame = dataclasses.replace(large.frames[1], camera=small.frames[1].camera)
@@ -477,8 +530,29 @@ def test_a_frame_does_not_depend_on_how_many_frames_there_are():
 
 def test_cli_writes_a_capture_and_refuses_a_non_empty_directory(tmp_path, capsys):
     out = tmp_path / "cap"
-    args = [str(out), "--scene", "orbit", "--views", "2", "--test-views", "0", "--width", "32", "--height", "24",
-            "--iso", "1600", "--cfa-pattern", "GRBG", "--margins", "1", "2", "3", "4", "--no-jpeg"]  # fmt: skip
+    args = [
+        str(out),
+        "--scene",
+        "orbit",
+        "--views",
+        "2",
+        "--test-views",
+        "0",
+        "--width",
+        "32",
+        "--height",
+        "24",
+        "--iso",
+        "1600",
+        "--cfa-pattern",
+        "GRBG",
+        "--margins",
+        "1",
+        "2",
+        "3",
+        "4",
+        "--no-jpeg",
+    ]
     with pytest.raises(SystemExit) as exit_info:
         synth_main(args)
     assert exit_info.value.code == 0
@@ -499,8 +573,11 @@ def test_cli_writes_a_capture_and_refuses_a_non_empty_directory(tmp_path, capsys
 
 @pytest.mark.parametrize(
     ("option", "message"),
-    [(["--width", "63"], "width must be even"), (["--shutter", "-1"], "shutter must be positive"),
-     (["--transients", "9"], "transients must be between")],  # fmt: skip
+    [
+        (["--width", "63"], "width must be even"),
+        (["--shutter", "-1"], "shutter must be positive"),
+        (["--transients", "9"], "transients must be between"),
+    ],
 )
 def test_cli_reports_bad_options_on_one_line(tmp_path, capsys, option, message):
     with pytest.raises(SystemExit) as exit_info:

@@ -1,0 +1,99 @@
+"""Writing renders of a trained run: linear EXR, developed sRGB, depth, exposure sweeps.
+
+For each view ``NAME`` (a source image's name, or ``path_0007``) in the output folder:
+
+- ``NAME.exr``: linear Rec.709 (half float), developed by :mod:`rawnerf.isp` with the
+  reference frame's colour transform and the set's single exposure;
+- ``NAME.png`` (or the ``display_format``): the same, tone-mapped and sRGB-encoded;
+  with several EVs, ``NAME_ev+2.png`` ... instead;
+- ``NAME_depth.exr`` (1 channel, scene units of the normalised dataset: expected
+  depth along the camera's -z axis) and ``NAME_depth.png`` (inverse depth, turbo).
+
+The exposure is measured once, by auto-exposure on the first view, and reused for
+all views (no flicker along a path).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..isp.colour_dng import ColourTransform
+from ..isp.develop import DevelopParams, DevelopPlan, plan_develop
+from ..isp.output import OutputOptions, write_developed, write_display_image
+from ..rawio import Metadata, write_exr
+from .report import depth_to_colour
+from .views import LoadedRun, ViewSet, renderer, view_list
+
+
+@dataclasses.dataclass(frozen=True)
+class ExportOptions:
+    views: ViewSet = "test"
+    evs: tuple[float, ...] = (0.0,)
+    params: DevelopParams = DevelopParams()
+    display_format: str = "png"
+    path_frames: int = 60
+    depth: bool = True
+
+
+def colour_of(frame: dict[str, Any]) -> ColourTransform:
+    """The frame's as-shot colour transform from the manifest (identity when unknown)."""
+    d = frame.get("develop")
+    if d is None:
+        return ColourTransform.identity()
+    return ColourTransform(
+        wb_gains=np.asarray(d["wb_gains"], np.float32),
+        rec709_from_camera=np.asarray(d["rec709_from_camera"], np.float32),
+        method=d.get("method", "given"),
+        white_balance=d.get("white_balance", ""),
+    )
+
+
+def export_views(
+    run: LoadedRun, out_dir: Path, options: ExportOptions = ExportOptions(), progress: Callable[[int, int], None] = lambda d, t: None
+) -> list[dict[str, Any]]:
+    """Renders and writes every view of ``options.views``; returns one record per view (name, files, seconds)."""
+    views = view_list(run, options.views, options.path_frames)
+    render = renderer(run)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    plan: DevelopPlan | None = None
+    records = []
+    depth_range: tuple[float, float] | None = None
+    for k, (name, pose, frame) in enumerate(views):
+        t0 = time.perf_counter()
+        out = render(run.field_params, pose)
+        rgb = np.ascontiguousarray(out["rgb"], dtype=np.float32)
+        meta = Metadata.from_json(frame["metadata"]) if frame.get("metadata") else None
+        if plan is None:
+            plan = plan_develop(rgb, meta, options.params, colour=colour_of(frame), source=str(run.run_dir))
+        files = []
+        exr = out_dir / f"{name}.exr"
+        write_developed(exr, rgb, plan, metadata=meta, source=str(run.run_dir))
+        files.append(exr.name)
+        for ev in options.evs:
+            p = dataclasses.replace(plan, exposure_gain=plan.exposure_gain * 2.0**ev)
+            suffix = "" if len(options.evs) == 1 and ev == 0 else f"_ev{ev:+g}"
+            path = out_dir / f"{name}{suffix}.{options.display_format}"
+            write_developed(path, rgb, p, options=OutputOptions())
+            files.append(path.name)
+        if options.depth:
+            depth = np.asarray(out["depth"], np.float32)
+            write_exr(out_dir / f"{name}_depth.exr", depth[..., None], pixel_type="float", attributes={"rawnerf:depth": "expected camera z, normalised scene units"})
+            if depth_range is None:
+                inv = 1.0 / np.maximum(depth.astype(np.float64), 1e-6)
+                depth_range = (float(np.percentile(inv, 1)), float(np.percentile(inv, 99)))
+            write_display_image(out_dir / f"{name}_depth.png", depth_to_colour(depth, *depth_range))
+            files += [f"{name}_depth.exr", f"{name}_depth.png"]
+        records.append({"name": name, "files": files, "seconds": time.perf_counter() - t0})
+        progress(k + 1, len(views))
+    return records
+
+
+def export_summary(records: Sequence[dict[str, Any]]) -> str:
+    secs = [r["seconds"] for r in records]
+    return f"{len(records)} views, {np.median(secs):.2f} s per view (median)" if secs else "no views"

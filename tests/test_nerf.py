@@ -1,0 +1,190 @@
+"""nerf: the raw loss, exposure model, rendering maths, calibration recovery, checkpoints and resume."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rawnerf.nerf.checkpoint import list_checkpoints, load_latest_checkpoint, save_checkpoint
+from rawnerf.nerf.field import FieldConfig
+from rawnerf.nerf.metrics import affine_fit, psnr, raw_psnr, ssim
+from rawnerf.nerf.model import ModelConfig, TrainData, init_state, make_train_step, mean_radiance
+from rawnerf.nerf.optim import OptimConfig
+from rawnerf.nerf.rawloss import expose, raw_loss
+from rawnerf.nerf.rays import Intrinsics, contract, pixel_rays, rays_to_ndc
+from rawnerf.nerf.render import RenderConfig, SceneSpace, composite, distortion_loss
+
+
+def test_raw_loss_equals_formula_by_hand() -> None:
+    pred = jnp.asarray([[0.5, 0.0, 1.0]], jnp.float32)
+    target = jnp.asarray([[0.4, 0.01, 1.0]], jnp.float32)
+    expected = np.mean([((0.5 - 0.4) / 0.501) ** 2, ((0.0 - 0.01) / 0.001) ** 2, 0.0])
+    assert float(raw_loss(pred, target)) == pytest.approx(expected, rel=1e-5)
+
+
+def test_raw_loss_gradient_uses_stopped_weight() -> None:
+    # d/dp ((p - y) / (sg(p) + eps))^2 = 2 (p - y) / (p + eps)^2, the weight not differentiated.
+    p, y = 0.2, 0.1
+    g = jax.grad(lambda x: raw_loss(x[None, None], jnp.asarray([[y]], jnp.float32)))(jnp.float32(p))
+    assert float(g) == pytest.approx(2 * (p - y) / (p + 1e-3) ** 2, rel=1e-5)
+
+
+def test_raw_loss_minimiser_is_the_noisy_mean() -> None:
+    """Unbiased: for noisy samples of a dark value the loss is stationary at their mean.
+
+    Were the weight 1/(y_hat + eps) differentiated too, the minimum would move away
+    from the mean and bias dark regions.
+    """
+    rng = np.random.default_rng(0)
+    y = jnp.asarray(rng.normal(0.002, 0.01, size=(20000, 1)), jnp.float32)
+    mean = float(jnp.mean(y))
+    grad = jax.grad(lambda c: raw_loss(jnp.full((20000, 1), c), y))
+    assert abs(float(grad(jnp.float32(mean)))) < 1e-3 * abs(float(grad(jnp.float32(mean + 0.002))))
+    assert float(grad(jnp.float32(mean - 0.001))) < 0 < float(grad(jnp.float32(mean + 0.001)))
+
+
+@pytest.mark.parametrize("value", [0.0, 1e-8, 0.5, 1.0, 40.0])
+@pytest.mark.parametrize("exposure", [1e-4, 1.0, 1e4])
+def test_gradients_finite_at_extremes(value: float, exposure: float) -> None:
+    rgb = jnp.full((4, 3), value, jnp.float32)
+    calib = jnp.zeros((2, 3), jnp.float32)
+
+    def loss(rgb: jnp.ndarray, calib: jnp.ndarray) -> jnp.ndarray:
+        pred = expose(rgb, jnp.full((4,), exposure, jnp.float32), calib, jnp.asarray([0, 1, 1, 0], jnp.int32), 0)
+        return raw_loss(pred, jnp.full((4, 3), 0.3, jnp.float32))
+
+    l, grads = jax.value_and_grad(loss, argnums=(0, 1))(rgb, calib)
+    assert bool(jnp.isfinite(l)) and all(bool(jnp.all(jnp.isfinite(g))) for g in grads)
+    # The reference group's calibration never moves.
+    assert float(jnp.abs(grads[1][0]).sum()) == 0.0
+
+
+def test_expose_clips_at_white_and_holds_reference() -> None:
+    calib = jnp.asarray([[0.5, 0.5, 0.5], [0.1, -0.2, 0.0]], jnp.float32)
+    out = expose(jnp.full((2, 3), 0.4, jnp.float32), jnp.asarray([1.0, 4.0], jnp.float32), calib, jnp.asarray([0, 1], jnp.int32), 0)
+    np.testing.assert_allclose(np.asarray(out), [[0.4, 0.4, 0.4], [1.0, 1.0, 1.0]], rtol=1e-6)
+    out = expose(jnp.full((1, 3), 0.1, jnp.float32), jnp.asarray([2.0], jnp.float32), calib, jnp.asarray([1], jnp.int32), 0)
+    np.testing.assert_allclose(np.asarray(out), [[0.22, 0.16, 0.2]], rtol=1e-6)
+
+
+def test_composite_by_hand() -> None:
+    density = jnp.asarray([[0.0, 1e6, 5.0]], jnp.float32)
+    radiance = jnp.asarray([[[9.0, 9.0, 9.0], [0.25, 0.5, 1.0], [7.0, 7.0, 7.0]]], jnp.float32)
+    edges = jnp.asarray([[0.0, 0.1, 0.2, 0.3]], jnp.float32)
+    depth = jnp.asarray([[1.0, 2.0, 3.0]], jnp.float32)
+    out = composite(density, radiance, edges, depth)
+    np.testing.assert_allclose(np.asarray(out["rgb"]), [[0.25, 0.5, 1.0]], rtol=1e-5)
+    assert float(out["acc"][0]) == pytest.approx(1.0) and float(out["depth"][0]) == pytest.approx(2.0)
+
+
+def test_distortion_loss_matches_quadratic_form() -> None:
+    rng = np.random.default_rng(1)
+    w = rng.random((3, 6)).astype(np.float32) / 6
+    t = np.sort(rng.random((3, 7)).astype(np.float32), axis=1)
+    m, d = 0.5 * (t[:, 1:] + t[:, :-1]), t[:, 1:] - t[:, :-1]
+    ref = np.mean([(w[r][:, None] * w[r][None, :] * np.abs(m[r][:, None] - m[r][None, :])).sum() + (w[r] ** 2 * d[r]).sum() / 3 for r in range(3)])
+    assert float(distortion_loss(jnp.asarray(w), jnp.asarray(t))) == pytest.approx(float(ref), rel=1e-5)
+
+
+def test_ndc_maps_near_plane_and_infinity() -> None:
+    k = Intrinsics(100.0, 100.0, 32.0, 24.0, 64, 48)
+    o, d = pixel_rays(k, jnp.eye(4, dtype=jnp.float32)[None].repeat(2, 0), jnp.asarray([31.5, 0.0], jnp.float32), jnp.asarray([23.5, 0.0], jnp.float32))
+    on, dn = rays_to_ndc(o, d, k, near=1.0)
+    assert float(on[0, 2]) == pytest.approx(-1.0) and float((on + dn)[0, 2]) == pytest.approx(1.0)
+    # A world point at depth 3 on the first ray lands at NDC z = 1 - 2 near / 3.
+    t = (1 - 2 / 3 - on[0, 2]) / dn[0, 2]
+    assert float(t) == pytest.approx((1 - 2 / 3 + 1) / 2, rel=1e-5)
+
+
+def test_contract_keeps_unit_ball_and_bounds_infinity() -> None:
+    x = jnp.asarray([[0.3, -0.2, 0.1], [1e6, 0.0, 0.0], [0.0, -3.0, 0.0]], jnp.float32)
+    y = np.asarray(contract(x))
+    np.testing.assert_allclose(y[0], [0.15, -0.1, 0.05], rtol=1e-6)
+    assert np.linalg.norm(y[1]) == pytest.approx(1.0, abs=1e-5) and np.linalg.norm(y[2]) == pytest.approx((2 - 1 / 3) / 2, rel=1e-6)
+
+
+def _constant_scene(groups: np.ndarray, truth_scale: np.ndarray, relative: np.ndarray, value: np.ndarray) -> TrainData:
+    """Frames of a uniform, diffuse scene: each frame's pixels = value x exposure x true channel scale."""
+    n = len(groups)
+    images = np.empty((n, 6, 8, 3), np.float16)
+    for i in range(n):
+        images[i] = (value * relative[i] * truth_scale[groups[i]])[None, None, :]
+    poses = np.tile(np.eye(4, dtype=np.float32)[None], (n, 1, 1))
+    return TrainData(jnp.asarray(images), jnp.asarray(poses), jnp.asarray(relative, jnp.float32), jnp.asarray(groups, jnp.int32))
+
+
+def test_calibration_recovers_injected_miscalibration() -> None:
+    """+-20% per-channel shutter errors of a 3-group bracket are learned to within 2%."""
+    truth = np.asarray([[1.0, 1.0, 1.0], [1.2, 0.8, 1.1], [0.85, 1.15, 0.9]], np.float32)
+    groups = np.asarray([0, 0, 1, 1, 2, 2])
+    relative = np.asarray([1.0, 1.0, 4.0, 4.0, 0.25, 0.25], np.float32)
+    data = _constant_scene(groups, truth, relative, np.asarray([0.08, 0.1, 0.06], np.float32))
+    cfg = ModelConfig(
+        field=FieldConfig(resolution=(4, 4, 4), levels=1, features=4, hidden=0),
+        render=RenderConfig(samples=8),
+        optim=OptimConfig(lr_init=5e-2, lr_final=5e-3, warmup_steps=10, total_steps=600, calibration_lr_scale=0.5),
+        rays_per_step=256,
+    )
+    space = SceneSpace("box", 0.1, 2.0, Intrinsics(8.0, 8.0, 4.0, 3.0, 8, 6))
+    state = init_state(jax.random.PRNGKey(0), cfg, 3, mean_radiance(data))
+    step = make_train_step(cfg, space, reference_group=0)
+    key = jax.random.PRNGKey(1)
+    for _ in range(600):
+        state, metrics = step(state, data, key)
+    learned = 1.0 + np.asarray(state.params["calibration"])
+    np.testing.assert_allclose(learned[1:], truth[1:], rtol=0.02)
+    np.testing.assert_array_equal(np.asarray(state.params["calibration"])[0], 0.0)
+    assert not bool(metrics["skipped"])
+
+
+def test_nan_step_is_skipped() -> None:
+    cfg = ModelConfig(field=FieldConfig(resolution=(4, 4, 4), features=4, hidden=8), render=RenderConfig(samples=4), rays_per_step=16)
+    data = _constant_scene(np.zeros(2, int), np.ones((1, 3), np.float32), np.ones(2, np.float32), np.full(3, 0.1, np.float32))
+    bad = data._replace(images=data.images.at[0, 0, 0, 0].set(jnp.nan))
+    bad = bad._replace(images=jnp.full_like(bad.images, jnp.nan))
+    space = SceneSpace("box", 0.1, 2.0, Intrinsics(8.0, 8.0, 4.0, 3.0, 8, 6))
+    state = init_state(jax.random.PRNGKey(0), cfg, 1)
+    new, metrics = make_train_step(cfg, space, 0)(state, bad, jax.random.PRNGKey(0))
+    assert bool(metrics["skipped"]) and int(new.step) == 1
+    for a, b in zip(jax.tree_util.tree_leaves(new.params), jax.tree_util.tree_leaves(state.params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_checkpoint_round_trip_and_fallback(tmp_path: Path) -> None:
+    cfg = ModelConfig(field=FieldConfig(resolution=(4, 4, 4), features=4, hidden=8))
+    state = init_state(jax.random.PRNGKey(3), cfg, 2)
+    key = jax.random.PRNGKey(7)
+    for s in (10, 20, 30, 40):
+        save_checkpoint(tmp_path, state._replace(step=jnp.asarray(s, jnp.int32)), key, s, keep=3)
+    assert [p.name for p in list_checkpoints(tmp_path)] == ["ckpt_00000020.npz", "ckpt_00000030.npz", "ckpt_00000040.npz"]
+    loaded, key_data, step = load_latest_checkpoint(tmp_path, state)
+    assert step == 40 and int(loaded.step) == 40
+    np.testing.assert_array_equal(key_data, np.asarray(key))
+    # Corrupt the newest: the previous one is used, with a warning.
+    newest = list_checkpoints(tmp_path)[-1]
+    data = bytearray(newest.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    newest.write_bytes(bytes(data))
+    with pytest.warns(UserWarning, match="checksum"):
+        _, _, step = load_latest_checkpoint(tmp_path, state)
+    assert step == 30
+
+
+def test_metrics_against_known_values() -> None:
+    rng = np.random.default_rng(0)
+    y = rng.random((40, 50, 3)).astype(np.float32)
+    # An affine copy scores perfectly after the fit; plain PSNR of a constant offset is known.
+    assert raw_psnr(2.0 * y + 0.1, y) > 100
+    assert psnr(y + 0.01, y) == pytest.approx(40.0, abs=1e-3)
+    np.testing.assert_allclose(affine_fit(0.5 * y - 0.2, y), y, atol=1e-5)
+    from skimage.metrics import structural_similarity
+
+    z = np.clip(y + rng.normal(0, 0.1, y.shape), 0, 1).astype(np.float32)
+    ref = structural_similarity(y, z, channel_axis=2, data_range=1.0, gaussian_weights=True, sigma=1.5, use_sample_covariance=False)
+    assert ssim(y, z) == pytest.approx(ref, abs=0.01)
