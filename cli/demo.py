@@ -56,6 +56,7 @@ def run(args: DemoArgs) -> int:
     from ..isp.output import write_developed
     from ..nerf.evaluate import evaluate_run
     from ..nerf.export import ExportOptions, export_summary, export_views
+    from ..nerf.report import describe_held_out
     from ..nerf.train import RunConfig, train
     from ..nerf.views import load_run
     from ..rawio import RawnerfError
@@ -103,11 +104,8 @@ def run(args: DemoArgs) -> int:
     for label, p in (("capture", "capture"), ("developed raw", "develop"), ("dataset", "dataset"), ("run", "run"),
                      ("plots", "run/plots"), ("held-out renders", "renders/test"), ("path renders", "renders/path")):  # fmt: skip
         print(f"  {label:17s} {out / p}")
-    print(f"Held-out raw PSNR vs the noisy inputs: {h['raw_psnr_vs_input']:.2f} dB (sRGB {h['srgb_psnr_vs_input']:.2f} dB)")
-    if "raw_psnr_vs_clean" in h:
-        print(f"Held-out raw PSNR vs the clean ground truth: {h['raw_psnr_vs_clean']:.2f} dB "
-              f"(the noisy input itself: {h['input_raw_psnr_vs_clean']:.2f} dB); "
-              f"sRGB {h['srgb_psnr_vs_clean']:.2f} dB (noisy input {h['input_srgb_psnr_vs_clean']:.2f} dB)")  # fmt: skip
+    for line in describe_held_out(h):
+        print(line[0].upper() + line[1:])
     print(f"Total {time.perf_counter() - t0:.0f} s")
     return 0
 

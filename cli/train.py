@@ -51,6 +51,7 @@ def _fmt_time(s: float) -> str:
 
 def run(args: TrainArgs) -> int:
     from ..nerf.evaluate import evaluate_run
+    from ..nerf.report import describe_held_out
     from ..nerf.train import LogLine, RunConfig, train
     from ..rawio import RawnerfError
 
@@ -81,11 +82,7 @@ def run(args: TrainArgs) -> int:
     h = metrics["held_out"]
     print(f"trained {result.steps} steps in {_fmt_time(result.train_seconds)} ({result.rays_per_s / 1000:.1f}k rays/s), "
           f"peak memory {metrics['peak_memory_mib']:.0f} MiB, total {_fmt_time(time.perf_counter() - t0)}")  # fmt: skip
-    if h:
-        line = f"held-out views: raw PSNR {h['raw_psnr_vs_input']:.2f} dB, sRGB PSNR {h['srgb_psnr_vs_input']:.2f} dB vs the noisy inputs"
-        if "raw_psnr_vs_clean" in h:
-            line += (f"; vs clean truth: raw {h['raw_psnr_vs_clean']:.2f} dB (noisy input {h['input_raw_psnr_vs_clean']:.2f}), "
-                     f"sRGB {h['srgb_psnr_vs_clean']:.2f} dB (noisy input {h['input_srgb_psnr_vs_clean']:.2f})")  # fmt: skip
+    for line in describe_held_out(h):
         print(line)
     for c in metrics["calibration"]:
         if not c["reference"]:

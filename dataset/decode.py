@@ -9,13 +9,12 @@ process pipe.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..rawio import RawnerfError, bin_bayer, read_exr, read_raw
+from ..rawio import RawnerfError, bin_bayer, read_exr, read_raw, sha256_of
 
 #: A frame whose mean binned signal is below this fraction of white is "very dark".
 DARK_MEAN = 0.01
@@ -50,14 +49,6 @@ class DecodedFrame:
     saturated_fraction: float = 0.0
     problems: tuple[str, ...] = ()
     decode_s: float = 0.0
-
-
-def sha256_of(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def load_linear(job: DecodeJob) -> tuple[np.ndarray, np.ndarray, dict[str, Any], str, list[list[float]], float]:

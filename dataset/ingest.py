@@ -168,7 +168,9 @@ def _ingest_into(
     if config.poses == "file" and capture.pose_source is None:
         raise RawnerfError(capture.root, "--poses file given but no sparse/0, poses_bounds.npy or transforms.json found")
     proxy_dir = tmp / "sfm" / "images"
-    if run_sfm:
+    # Camera JPEGs (processed, denoised) beat proxies, but SfM shares one camera: all or none.
+    use_jpegs = len(capture.jpegs) == len(capture.images)
+    if run_sfm and not use_jpegs:
         proxy_dir.mkdir(parents=True)
     jobs = [
         DecodeJob(
@@ -178,7 +180,7 @@ def _ingest_into(
             images_path=str(images_path),
             saturated_path=str(saturated_path),
             shape=shape,
-            proxy_path=str(proxy_dir / f"{p.stem}.png") if run_sfm and p.stem not in capture.jpegs else None,
+            proxy_path=str(proxy_dir / f"{p.stem}.png") if run_sfm and not use_jpegs else None,
             proxy_max_side=config.proxy_max_side,
             exposure_time_s=config.exposure_time_s,
         )
@@ -204,11 +206,8 @@ def _ingest_into(
     from .posing import pose_frames
 
     names = [Path(f.source).stem for f in good]
-    sfm_images = {}
-    for f in good:
-        stem = Path(f.source).stem
-        sfm_images[stem] = capture.jpegs.get(stem, proxy_dir / f"{stem}.png")
-    posed = pose_frames(capture, names, sfm_images, shape, tmp / "sfm", config, progress)
+    sfm_images = {n: capture.jpegs[n] if use_jpegs else proxy_dir / f"{n}.png" for n in names}
+    posed = pose_frames(capture, names, sfm_images, shape, tmp / "sfm", config, progress, proxies=not use_jpegs)
     timings["poses_s"] = time.perf_counter() - t2
     for name, reason in posed.dropped:
         dropped.append((name, reason))

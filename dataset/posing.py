@@ -65,10 +65,18 @@ def pose_frames(
     work_dir: Path,
     config: IngestConfig,
     progress: Callable[[str, int, int], None],
+    *,
+    proxies: bool,
 ) -> PosedFrames:
-    """Poses the frames ``names`` (see the module docstring)."""
+    """Poses the frames ``names`` (see the module docstring).
+
+    ``proxies``: the SfM images are proxies made from the binned frames (integer
+    block means, remainder cropped), not camera JPEGs of the whole frame; this
+    decides how their intrinsics map to the binned resolution.
+    """
     from ..poses.conventions import bounds_from_points, classify_rig, normalize_scene
     from ..poses.formats import match_by_stem, read_poses
+    from ..poses.proxies import proxy_factor
     from ..poses.sfm import SfmConfig, solve_poses
 
     use_file = config.poses == "file" or (config.poses == "auto" and capture.pose_file is not None)
@@ -96,9 +104,14 @@ def pose_frames(
         raise RawnerfError(capture.root, "no frame could be posed")
     h, w = binned_shape
     k0 = poses.intrinsics[0]
-    # Intrinsics are in pixels of the images the poses were solved on (proxies, JPEGs or the
-    # pose file's own images): rescale the whole frame to the binned size.
-    poses = poses.rescaled(w, h) if (k0.width, k0.height) != (w, h) else poses
+    # Intrinsics are in pixels of the images the poses were solved on. Proxies are f x f
+    # block means of the binned frame (the remainder cropped): scale by f exactly. JPEGs
+    # and pose files describe the whole frame: rescale it to the binned size.
+    if source == "sfm" and proxies:
+        f = proxy_factor(h, w, config.proxy_max_side)
+        poses = poses.scaled(f, f, w, h)
+    elif (k0.width, k0.height) != (w, h):
+        poses = poses.rescaled(w, h)
     if poses.bounds is None and poses.points is not None and len(poses.points):
         poses = dataclasses.replace(poses, bounds=bounds_from_points(poses.world_from_cam, poses.points))
     rig = classify_rig(poses.world_from_cam)

@@ -11,7 +11,6 @@ it, and a corrupt or unreadable latest checkpoint falls back to the one before
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import re
@@ -22,15 +21,9 @@ from typing import Any
 import jax
 import numpy as np
 
+from ..rawio import sha256_of
+
 _NAME = re.compile(r"^ckpt_(\d{8})\.npz$")
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def save_checkpoint(directory: Path, state: Any, base_key: jax.Array, step: int, keep: int = 3) -> Path:
@@ -45,7 +38,7 @@ def save_checkpoint(directory: Path, state: Any, base_key: jax.Array, step: int,
         np.savez(f, **arrays)
         f.flush()
         os.fsync(f.fileno())
-    meta = {"step": step, "leaves": len(leaves), "sha256": _sha256(tmp)}
+    meta = {"step": step, "leaves": len(leaves), "sha256": sha256_of(tmp)}
     meta_tmp = directory / f".ckpt_{step:08d}.tmp.json"
     meta_tmp.write_text(json.dumps(meta) + "\n")
     os.replace(tmp, path)
@@ -69,7 +62,7 @@ def list_checkpoints(directory: Path) -> list[Path]:
 
 def _load_one(path: Path, template: Any) -> tuple[Any, np.ndarray, int]:
     meta = json.loads(path.with_suffix(".json").read_text())
-    if _sha256(path) != meta["sha256"]:
+    if sha256_of(path) != meta["sha256"]:
         raise ValueError("checksum mismatch")
     leaves, treedef = jax.tree_util.tree_flatten(template)
     with np.load(path, allow_pickle=False) as data:

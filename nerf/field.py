@@ -140,3 +140,23 @@ def query_field(params: Params, cfg: FieldConfig, points: jnp.ndarray) -> tuple[
     density = jnp.exp(jnp.minimum(out[:, 0] + cfg.density_bias, 15.0))
     radiance = jnp.exp(jnp.minimum(out[:, 1:4] - RADIANCE_SHIFT, 20.0))
     return density, radiance
+
+
+def total_variation(params: Params, cfg: FieldConfig, key: jax.Array, samples: int = 4096) -> jnp.ndarray:
+    """Mean squared difference of grid features with their +x, +y, +z neighbours, a scalar.
+
+    Taken on ``samples`` random cells per dense level (hashed levels have no
+    neighbourhood to smooth): a cheap stochastic version of Plenoxels' TV prior,
+    which keeps the grid from fitting each training image's noise.
+    """
+    terms = []
+    keys = jax.random.split(key, cfg.levels)
+    for table, res, k in zip(params["tables"], level_resolutions(cfg), keys):
+        if res[0] * res[1] * res[2] > table.shape[0]:
+            continue
+        cells = jax.random.randint(k, (samples, 3), 0, jnp.asarray([[res[0] - 1, res[1] - 1, res[2] - 1]], jnp.int32))
+        here = (cells[:, 0] * res[1] + cells[:, 1]) * res[2] + cells[:, 2]
+        f = jnp.take(table, here, axis=0)
+        for step in (res[1] * res[2], res[2], 1):
+            terms.append(jnp.mean(jnp.square(jnp.take(table, here + step, axis=0) - f)))
+    return jnp.sum(jnp.stack(terms)) if terms else jnp.zeros((), jnp.float32)

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from .field import FieldConfig, init_field
+from .field import FieldConfig, init_field, total_variation
 from .optim import OptimConfig, make_optimizer
 from .rawloss import expose, raw_loss
 from .rays import pixel_rays
@@ -38,6 +38,7 @@ class ModelConfig:
     optim: OptimConfig = OptimConfig()
     rays_per_step: int = 4096
     distortion_weight: float = 0.0  # mip-NeRF 360 distortion regulariser (0: off)
+    tv_weight: float = 0.0  # total variation of the dense grid levels (0: off)
 
 
 class TrainData(NamedTuple):
@@ -80,7 +81,7 @@ def make_train_step(cfg: ModelConfig, space: SceneSpace, reference_group: int):
     optimizer = make_optimizer(cfg.optim)
 
     def loss_fn(params: dict[str, Any], data: TrainData, key: jax.Array) -> tuple[jnp.ndarray, dict[str, jnp.ndarray]]:
-        k_rays, k_samples = jax.random.split(key)
+        k_rays, k_samples, k_tv = jax.random.split(key, 3)
         n, h, w = data.images.shape[:3]
         idx = jax.random.randint(k_rays, (cfg.rays_per_step,), 0, n * h * w)
         frame = idx // (h * w)
@@ -94,6 +95,8 @@ def make_train_step(cfg: ModelConfig, space: SceneSpace, reference_group: int):
         loss = data_loss
         if cfg.distortion_weight:
             loss = loss + cfg.distortion_weight * distortion_loss(out["weights"], out["edges"])
+        if cfg.tv_weight:
+            loss = loss + cfg.tv_weight * total_variation(params["field"], cfg.field, k_tv)
         return loss, {"mse": jnp.mean(jnp.square(pred - target)), "data_loss": data_loss}
 
     @jax.jit

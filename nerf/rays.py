@@ -4,9 +4,9 @@ Conventions for the whole module (and the ``nerf`` package):
 
 - Cameras use **OpenGL** axes: x right, y up, the camera looks down -z.
   ``world_from_cam`` is (..., 4, 4) and maps camera coordinates to world ones.
-- Intrinsics ``(fx, fy, cx, cy)`` are in pixels of the image the rays are for (the
-  binned, half-resolution images of a dataset); pixel (u, v) has its centre at
-  (u + 0.5, v + 0.5), v grows downwards.
+- Intrinsics (:class:`rawnerf.poses.cameras.Intrinsics`, pinhole part only) are in
+  pixels of the image the rays are for (the binned, half-resolution images of a
+  dataset); pixel (u, v) has its centre at (u + 0.5, v + 0.5), v grows downwards.
 - ``origins``, ``directions``: (..., 3) float32 world-space ray origins and
   directions (not normalised: the z component in camera space is -1, so a ray
   parameter ``t`` is the camera-space depth z).
@@ -26,24 +26,14 @@ All functions are pure jax.numpy and run unchanged on CPU or GPU.
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Literal
 
 import jax.numpy as jnp
 
+from ..poses.cameras import Intrinsics
+
 Parameterisation = Literal["ndc", "contract", "box"]
-
-
-@dataclasses.dataclass(frozen=True)
-class Intrinsics:
-    """Pinhole intrinsics in pixels, for images of ``width`` x ``height``."""
-
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    width: int
-    height: int
+__all__ = ["Intrinsics", "Parameterisation", "contract", "pixel_rays", "rays_to_ndc"]
 
 
 def pixel_rays(

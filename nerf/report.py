@@ -66,6 +66,20 @@ def summarise(per_view: Sequence[dict[str, float]]) -> dict[str, float]:
     return {k: float(np.mean([v[k] for v in per_view if k in v])) for k in keys}
 
 
+def describe_held_out(h: dict[str, float]) -> list[str]:
+    """People's lines for summarised held-out metrics (see :func:`summarise`)."""
+    if not h:
+        return ["no held-out views to score"]
+    lines = [f"held-out raw PSNR vs the noisy inputs: {h['raw_psnr_vs_input']:.2f} dB (sRGB {h['srgb_psnr_vs_input']:.2f} dB)"]
+    if "raw_psnr_vs_clean" in h:
+        lines.append(
+            f"held-out raw PSNR vs the clean ground truth: {h['raw_psnr_vs_clean']:.2f} dB "
+            f"(the noisy input itself: {h['input_raw_psnr_vs_clean']:.2f} dB); "
+            f"sRGB {h['srgb_psnr_vs_clean']:.2f} dB (noisy input {h['input_srgb_psnr_vs_clean']:.2f} dB)"
+        )
+    return lines
+
+
 def write_plots(run_dir: Path, history: Sequence[Any], evals: Sequence[tuple[int, float, float]]) -> list[Path]:
     """loss.png and psnr.png (training batch PSNR, and held-out raw PSNR at eval steps) over time."""
     import matplotlib

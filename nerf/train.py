@@ -68,14 +68,9 @@ class LogLine:
 def space_from_manifest(manifest: dict[str, Any], downscale: int = 1) -> SceneSpace:
     """The scene parameterisation and intrinsics (binned resolution / ``downscale``)."""
     k = manifest["intrinsics"]
-    intr = Intrinsics(
-        fx=k["fx"] / downscale,
-        fy=k["fy"] / downscale,
-        cx=k["cx"] / downscale,
-        cy=k["cy"] / downscale,
-        width=int(k["width"]) // downscale,
-        height=int(k["height"]) // downscale,
-    )
+    intr = Intrinsics(fx=k["fx"], fy=k["fy"], cx=k["cx"], cy=k["cy"], width=int(k["width"]), height=int(k["height"]))
+    if downscale > 1:
+        intr = intr.rescaled(intr.width // downscale, intr.height // downscale)
     scene = manifest["scene"]
     return SceneSpace(parameterisation=scene["parameterisation"], near=float(scene["near"]), far=float(scene["far"]), intrinsics=intr)
 
@@ -104,6 +99,7 @@ def model_from_json(d: dict[str, Any]) -> ModelConfig:
         optim=OptimConfig(**d["optim"]),
         rays_per_step=int(d["rays_per_step"]),
         distortion_weight=float(d.get("distortion_weight", 0.0)),
+        tv_weight=float(d.get("tv_weight", 0.0)),
     )
 
 
@@ -259,8 +255,5 @@ def renderer_for(result: TrainResult, downscale: int = 1):
     space = result.space
     if downscale > 1:
         k = space.intrinsics
-        space = dataclasses.replace(
-            space,
-            intrinsics=Intrinsics(k.fx / downscale, k.fy / downscale, k.cx / downscale, k.cy / downscale, k.width // downscale, k.height // downscale),
-        )
+        space = dataclasses.replace(space, intrinsics=k.rescaled(k.width // downscale, k.height // downscale))
     return make_image_renderer(result.model, space)

@@ -10,7 +10,7 @@
 Every failure on bad input is a :class:`RawnerfError` naming the file.
 """
 
-from .atomic import atomic_directory, atomic_output
+from .atomic import atomic_directory, atomic_output, sha256_of
 from .bayer import bin_bayer, cfa_to_binned_rgb
 from .dng import DngTags, read_dng_tags
 from .dng_write import write_dng
@@ -33,6 +33,7 @@ __all__ = [
     "read_dng_tags",
     "read_exr",
     "read_raw",
+    "sha256_of",
     "write_dng",
     "write_exr",
 ]

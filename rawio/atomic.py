@@ -1,4 +1,4 @@
-"""Writing outputs atomically: to a temporary name, renamed into place at the end.
+"""Safe files: outputs written atomically (to a temporary name, renamed into place at the end), checksums.
 
 A crash or an error part-way never leaves a half-written file under the final
 name, and an existing file is replaced in one step.
@@ -7,6 +7,7 @@ name, and an existing file is replaced in one step.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
 import shutil
 import tempfile
@@ -74,3 +75,12 @@ def atomic_directory(path: str | os.PathLike[str], *, overwrite: bool = False) -
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def sha256_of(path: str | os.PathLike[str]) -> str:
+    """Hex SHA-256 of a file's bytes, read in 1 MiB blocks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()

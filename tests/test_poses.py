@@ -607,3 +607,22 @@ def test_model_choice_prefers_trusted_models_of_about_the_same_size():
     assert _pick([suspect, _Model("global", None, 95, 0.3)], 0.5).mapper == "global"
     assert _pick([suspect, _Model("global", None, 50, 0.3)], 0.5).mapper == "incremental"
     assert _pick([_Model("incremental", None, 30, 0.2), _Model("global", None, 31, 0.25)], 0.5).size == 31
+
+
+def test_sequential_matching_needs_no_vocabulary_tree(tmp_path):
+    # Views around an ellipse in capture order: each overlaps its neighbours, which is what
+    # sequential matching pairs (loop detection, which needs a download, is off).
+    rng = np.random.default_rng(13)
+    k = Intrinsics(160.0, 160.0, 80.0, 60.0, 160, 120)
+    planes = textured_planes(rng)
+    rig = forward_facing_rig(10, radius=0.8)
+    images = []
+    for i, pose in enumerate(rig):
+        path = tmp_path / f"s{i:02d}.png"
+        write_proxy(path, proxy_from_linear(np.repeat(render(pose, planes, k)[..., None], 3, axis=2)))
+        images.append((f"s{i:02d}", path))
+    config = SfmConfig(matcher="sequential", sequential_overlap=3, num_threads=1, max_reprojection_px=0.25)
+    result = solve_poses(images, tmp_path / "work", config)
+    assert result.notes[0] == "sequential matching of 10 images"
+    assert len(result.registered) == 10
+    assert compare_poses(result.poses, CameraPoses(result.registered, rig, shared(10, k))).rotation_deg.max() < 1.0

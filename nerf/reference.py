@@ -1,0 +1,371 @@
+"""The RawNeRF paper's model in this codebase: a big MLP with coarse-to-fine sampling, as a baseline.
+
+This is the architecture and sampling of "NeRF in the Dark" (RawNeRF, CVPR 2022),
+rebuilt on this package's rays, scene spaces, exposure model, loss and optimiser,
+so that benchmarks compare *models* and nothing else. It is far too slow for a CPU
+(tens of rays per second: an 8x256 MLP queried at every sample) and is not a
+user-facing preset; ``bench/train.py`` trains it beside the ``fast`` preset.
+
+The model, per ray:
+
+- **Encoding**: plain NeRF positional encoding (not mip-NeRF's integrated one),
+  ``gamma(x) = (x, sin(2^k x), cos(2^k x))`` for k = 0 .. L-1, with
+  ``position_frequencies`` (10) octaves on the field-cube point and
+  ``direction_frequencies`` (4) on the unit viewing direction: (3 + 6 L) channels.
+  Points are those of the scene space (NDC or contracted, in [-1, 1]^3), so no
+  cone footprint is available for an integrated encoding; plain encoding is what
+  NeRF itself used with NDC.
+- **MLP**: ``depth`` (8) ReLU layers of ``width`` (256), the position encoding
+  concatenated again before layer ``skip_layer`` (4, 0-based: after four layers);
+  a linear density head, softplus(x + ``density_shift``) (mip-NeRF's activation);
+  a linear ``width`` bottleneck concatenated with the direction encoding, one ReLU
+  layer of ``colour_width`` (128) and a linear RGB head with RawNeRF's
+  ``exp(x - 5)`` activation (unbounded linear radiance).
+- **Sampling**: ``coarse_samples`` stratified intervals in the space's ray
+  parameter, then ``fine_samples`` intervals drawn by inverse-CDF importance
+  resampling of the coarse weights (mip-NeRF's resampling of interval *edges*,
+  with its 2-tap max blur and ``resample_padding`` added to every weight). Two
+  separate MLPs, one per pass, as in NeRF: with a plain (scale-unaware) encoding
+  one MLP cannot serve both sample densities, which is why mip-NeRF could share
+  one only with its integrated encoding. The paper used 128 + 128 samples
+  (:data:`PAPER_REFERENCE`); the default here is 64 + 64, which halves the cost
+  on a CPU.
+- **Loss**: RawNeRF's weighted L2 (:func:`rawnerf.nerf.rawloss.raw_loss`) on the
+  exposed, clipped prediction (:func:`rawnerf.nerf.rawloss.expose`) of *both* the
+  coarse and the fine pass, the coarse term weighted by ``coarse_loss_weight``.
+- **Optimiser**: :func:`rawnerf.nerf.optim.make_optimizer` with the reference's
+  recipe: Adam, lr 1e-3 -> 1e-5 log-linear, warm-up, gradients clipped to 0.1 by
+  value and global norm.
+
+Names and shapes: R rays, Sc / Sf coarse / fine samples per ray.
+
+- ``params``: ``{"coarse": mlp, "fine": mlp}``, each a dict of float32 arrays
+  (``"trunk"``: a list of ``{"w", "b"}``, and ``"density"``, ``"bottleneck"``,
+  ``"colour_hidden"``, ``"colour"``); in a :class:`~rawnerf.nerf.model.TrainState`
+  it sits under ``params["field"]`` beside ``params["calibration"]`` (G, 3).
+- ``edges``: (R, S + 1) float32 interval edges in the ray parameter u in [0, 1]
+  that :func:`rawnerf.nerf.render.composite` integrates over (NDC depth,
+  disparity-warped distance, or the near-far fraction; see :mod:`.render`).
+- ``weights``: (R, S) float32 compositing weights, ``rgb`` (R, 3) float32 linear
+  camera RGB, ``depth`` and ``acc`` (R,) float32 (camera depth, world units; opacity).
+
+All functions are pure; randomness comes from explicit PRNG keys (``None``:
+deterministic, for rendering).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from .field import RADIANCE_SHIFT
+from .model import TrainData, TrainState
+from .optim import OptimConfig, make_optimizer
+from .rawloss import expose, raw_loss
+from .rays import contract, pixel_rays, rays_to_ndc
+from .render import CONTRACT_RADIUS, SceneSpace, composite
+
+Params = dict[str, Any]
+
+
+@dataclasses.dataclass(frozen=True)
+class ReferenceConfig:
+    """The reference model and its optimisation (see the module docstring)."""
+
+    position_frequencies: int = 10
+    direction_frequencies: int = 4
+    depth: int = 8
+    width: int = 256
+    skip_layer: int = 4
+    colour_width: int = 128
+    density_shift: float = -1.0
+    coarse_samples: int = 64
+    fine_samples: int = 64
+    resample_padding: float = 0.01
+    coarse_loss_weight: float = 1.0
+    # The paper's 16384 rays a step take minutes each on a CPU; 1024 gives a baseline
+    # that at least takes steps within a benchmark's budget.
+    rays_per_step: int = 1024
+    optim: OptimConfig = OptimConfig(
+        lr_init=1e-3, lr_final=1e-5, warmup_steps=2500, total_steps=500_000, clip_value=0.1, clip_norm=0.1
+    )
+
+
+#: The paper's sampling and batch: 128 + 128 samples, 16384 rays a step, 500k steps.
+PAPER_REFERENCE = ReferenceConfig(coarse_samples=128, fine_samples=128, rays_per_step=16384)
+
+
+def reference_config(total_steps: int | None = None, base: ReferenceConfig = ReferenceConfig()) -> ReferenceConfig:
+    """``base`` with its schedule stretched to ``total_steps`` (warm-up at most a tenth of it)."""
+    if total_steps is None:
+        return base
+    warm = min(base.optim.warmup_steps, max(1, total_steps // 10))
+    return dataclasses.replace(base, optim=dataclasses.replace(base.optim, total_steps=total_steps, warmup_steps=warm))
+
+
+# --- encoding and MLP --------------------------------------------------------------------------
+
+
+def positional_encoding(x: jnp.ndarray, frequencies: int) -> jnp.ndarray:
+    """NeRF's encoding: (..., C) float32 -> (..., C (1 + 2 L)) float32, L = ``frequencies``.
+
+    The output is ``[x, sin(2^0 x) .. sin(2^(L-1) x), cos(2^0 x) .. cos(2^(L-1) x)]``
+    with each block of C channels ordered like ``x``.
+    """
+    scales = jnp.asarray(2.0 ** np.arange(frequencies), jnp.float32).reshape((1,) * (x.ndim - 1) + (frequencies, 1))
+    scaled = (x[..., None, :] * scales).reshape(*x.shape[:-1], frequencies * x.shape[-1])
+    return jnp.concatenate([x, jnp.sin(scaled), jnp.cos(scaled)], axis=-1)
+
+
+def encoding_width(channels: int, frequencies: int) -> int:
+    return channels * (1 + 2 * frequencies)
+
+
+def _dense(key: jax.Array, fan_in: int, fan_out: int) -> Params:
+    # He-uniform weights (for ReLU), zero bias: the initialisation mip-NeRF uses.
+    limit = np.float32(np.sqrt(6.0 / fan_in))
+    return {"w": jax.random.uniform(key, (fan_in, fan_out), jnp.float32, -limit, limit), "b": jnp.zeros((fan_out,), jnp.float32)}
+
+
+def init_mlp(key: jax.Array, cfg: ReferenceConfig, radiance: np.ndarray | None = None) -> Params:
+    """One pass's MLP (float32); the RGB bias starts at ``radiance`` (3,) linear camera RGB."""
+    pos_width = encoding_width(3, cfg.position_frequencies)
+    dir_width = encoding_width(3, cfg.direction_frequencies)
+    keys = jax.random.split(key, cfg.depth + 4)
+    trunk = []
+    fan_in = pos_width
+    for i in range(cfg.depth):
+        if i == cfg.skip_layer:
+            fan_in += pos_width
+        trunk.append(_dense(keys[i], fan_in, cfg.width))
+        fan_in = cfg.width
+    colour = _dense(keys[cfg.depth + 3], cfg.colour_width, 3)
+    start = np.full(3, np.exp(-RADIANCE_SHIFT)) if radiance is None else np.maximum(np.asarray(radiance, np.float64), 1e-6)
+    colour["b"] = jnp.asarray(np.log(start) + RADIANCE_SHIFT, jnp.float32)
+    return {
+        "trunk": trunk,
+        "density": _dense(keys[cfg.depth], cfg.width, 1),
+        "bottleneck": _dense(keys[cfg.depth + 1], cfg.width, cfg.width),
+        "colour_hidden": _dense(keys[cfg.depth + 2], cfg.width + dir_width, cfg.colour_width),
+        "colour": colour,
+    }
+
+
+def _apply(layer: Params, x: jnp.ndarray) -> jnp.ndarray:
+    return x @ layer["w"] + layer["b"][None, :]
+
+
+def query_mlp(mlp: Params, cfg: ReferenceConfig, points: jnp.ndarray, view_dirs: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """Density (P,) and linear radiance (P, 3) at (P, 3) cube points seen along (P, 3) unit directions."""
+    enc = positional_encoding(points, cfg.position_frequencies)
+    h = enc
+    for i, layer in enumerate(mlp["trunk"]):
+        if i == cfg.skip_layer:
+            h = jnp.concatenate([h, enc], axis=-1)
+        h = jax.nn.relu(_apply(layer, h))
+    density = jax.nn.softplus(_apply(mlp["density"], h)[:, 0] + cfg.density_shift)
+    feat = jnp.concatenate([_apply(mlp["bottleneck"], h), positional_encoding(view_dirs, cfg.direction_frequencies)], axis=-1)
+    colour = _apply(mlp["colour"], jax.nn.relu(_apply(mlp["colour_hidden"], feat)))
+    radiance = jnp.exp(jnp.minimum(colour - RADIANCE_SHIFT, 20.0))  # RawNeRF's exp(x - 5), overflow-safe
+    return density, radiance
+
+
+def init_reference(key: jax.Array, cfg: ReferenceConfig, num_groups: int, radiance: np.ndarray | None = None) -> TrainState:
+    """A fresh :class:`TrainState`: both MLPs, zero calibration (G, 3), the optimiser state."""
+    k_coarse, k_fine = jax.random.split(key)
+    params = {
+        "field": {"coarse": init_mlp(k_coarse, cfg, radiance), "fine": init_mlp(k_fine, cfg, radiance)},
+        "calibration": jnp.zeros((num_groups, 3), jnp.float32),
+    }
+    opt_state = make_optimizer(cfg.optim).init(params)
+    return TrainState(params=params, opt_state=opt_state, step=jnp.zeros((), jnp.int32))
+
+
+# --- sampling ----------------------------------------------------------------------------------
+
+
+def stratified_edges(num_rays: int, samples: int, key: jax.Array | None) -> jnp.ndarray:
+    """(R, S + 1) float32 edges in [0, 1]: uniform, interior edges jittered within their bin if ``key``."""
+    u = jnp.broadcast_to(jnp.linspace(0.0, 1.0, samples + 1, dtype=jnp.float32)[None, :], (num_rays, samples + 1))
+    if key is None:
+        return u
+    jitter = jax.random.uniform(key, (num_rays, samples + 1), jnp.float32, -0.5, 0.5) / samples
+    return jnp.clip(u + jitter.at[:, 0].set(0.0).at[:, -1].set(0.0), 0.0, 1.0)
+
+
+def resample_edges(key: jax.Array | None, edges: jnp.ndarray, weights: jnp.ndarray, count: int, padding: float = 0.01) -> jnp.ndarray:
+    """Inverse-CDF importance sampling of ``count`` sorted edges per ray.
+
+    Args:
+        key: jitters the CDF positions within their strata (training); None takes
+            them evenly spaced (rendering).
+        edges: (R, S + 1) float32 sorted interval edges.
+        weights: (R, S) float32 non-negative interval weights (gradients are stopped).
+        count: edges to draw (``count - 1`` new intervals); the first and last equal
+            ``edges``'s, so the new intervals cover the same span.
+        padding: added to every (max-blurred) weight, so no interval is left without
+            samples.
+
+    Returns:
+        (R, count) float32 sorted edges within ``[edges[:, 0], edges[:, -1]]``.
+    """
+    w = jax.lax.stop_gradient(weights)
+    # mip-NeRF's 2-tap max blur: a thin surface also draws samples in its neighbours.
+    w_pad = jnp.concatenate([w[:, :1], w, w[:, -1:]], axis=-1)
+    w_max = jnp.maximum(w_pad[:, :-1], w_pad[:, 1:])
+    w = 0.5 * (w_max[:, :-1] + w_max[:, 1:]) + padding
+    pdf = w / jnp.sum(w, axis=-1, keepdims=True)
+    cdf = jnp.concatenate([jnp.zeros_like(pdf[:, :1]), jnp.minimum(jnp.cumsum(pdf, axis=-1), 1.0)], axis=-1)
+    cdf = cdf.at[:, -1].set(1.0)
+    r = edges.shape[0]
+    s = stratified_edges(r, count - 1, key)  # (R, count), 0 and 1 at the ends
+    # Bin of each position: the number of interior CDF knots at or below it.
+    idx = jnp.sum(s[:, :, None] >= cdf[:, None, 1:-1], axis=-1)
+    lo_c = jnp.take_along_axis(cdf, idx, axis=-1)
+    hi_c = jnp.take_along_axis(cdf, idx + 1, axis=-1)
+    lo_e = jnp.take_along_axis(edges, idx, axis=-1)
+    hi_e = jnp.take_along_axis(edges, idx + 1, axis=-1)
+    frac = jnp.clip((s - lo_c) / jnp.maximum(hi_c - lo_c, 1e-12), 0.0, 1.0)
+    return jax.lax.stop_gradient(lo_e + frac * (hi_e - lo_e))
+
+
+def ray_points(space: SceneSpace, origins: jnp.ndarray, directions: jnp.ndarray, mid: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """Field-cube points (R, S, 3) and camera depths (R, S) at ray parameters ``mid`` (R, S) in [0, 1].
+
+    The same mapping from the ray parameter to points as :mod:`rawnerf.nerf.render`
+    uses for its own samples (a test checks they agree), for arbitrary parameters.
+    """
+    if space.parameterisation == "ndc":
+        o, d = rays_to_ndc(origins, directions, space.intrinsics, space.near)
+        pts = o[:, None, :] + mid[..., None] * d[:, None, :]
+        return pts, 2.0 * space.near / jnp.maximum(1.0 - pts[..., 2], 1e-6)
+    if space.parameterisation == "contract":
+        inner = jnp.minimum(mid * 2.0, 1.0)
+        outer = jnp.maximum(mid * 2.0 - 1.0, 0.0)
+        t_inner = space.near + inner * (CONTRACT_RADIUS - space.near)
+        t_outer = 1.0 / (1.0 / CONTRACT_RADIUS + outer * (1.0 / space.far - 1.0 / CONTRACT_RADIUS))
+        t = jnp.where(mid < 0.5, t_inner, t_outer)
+        return contract(origins[:, None, :] + t[..., None] * directions[:, None, :]), t
+    t = space.near + mid * (space.far - space.near)
+    return origins[:, None, :] + t[..., None] * directions[:, None, :], t
+
+
+def _render_pass(
+    mlp: Params, cfg: ReferenceConfig, space: SceneSpace, origins: jnp.ndarray, directions: jnp.ndarray, view_dirs: jnp.ndarray, edges: jnp.ndarray
+) -> dict[str, jnp.ndarray]:
+    mid = 0.5 * (edges[:, 1:] + edges[:, :-1])
+    pts, depth = ray_points(space, origins, directions, mid)
+    r, s, _ = pts.shape
+    dirs = jnp.broadcast_to(view_dirs[:, None, :], (r, s, 3)).reshape(r * s, 3)
+    density, radiance = query_mlp(mlp, cfg, pts.reshape(r * s, 3), dirs)
+    out = composite(density.reshape(r, s), radiance.reshape(r, s, 3), edges, depth)
+    out["edges"] = edges
+    return out
+
+
+def render_reference_rays(
+    params: Params, cfg: ReferenceConfig, space: SceneSpace, origins: jnp.ndarray, directions: jnp.ndarray, key: jax.Array | None = None
+) -> dict[str, dict[str, jnp.ndarray]]:
+    """Coarse and fine renders of (R, 3) world rays: ``{"coarse": ..., "fine": ...}``.
+
+    Each pass gives ``rgb`` (R, 3), ``acc``, ``depth``, ``median_depth`` (R,),
+    ``weights`` (R, S) and ``edges`` (R, S + 1) (see :func:`rawnerf.nerf.render.composite`).
+    ``key`` jitters both passes' samples (training); None is deterministic.
+    """
+    k_coarse, k_fine = (None, None) if key is None else jax.random.split(key)
+    view_dirs = directions / jnp.linalg.norm(directions, axis=-1, keepdims=True)
+    coarse_edges = stratified_edges(origins.shape[0], cfg.coarse_samples, k_coarse)
+    coarse = _render_pass(params["coarse"], cfg, space, origins, directions, view_dirs, coarse_edges)
+    fine_edges = resample_edges(k_fine, coarse_edges, coarse["weights"], cfg.fine_samples + 1, cfg.resample_padding)
+    fine = _render_pass(params["fine"], cfg, space, origins, directions, view_dirs, fine_edges)
+    return {"coarse": coarse, "fine": fine}
+
+
+# --- training and rendering --------------------------------------------------------------------
+
+
+def _all_finite(tree: Any) -> jnp.ndarray:
+    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree) if jnp.issubdtype(x.dtype, jnp.floating)]
+    return jnp.all(jnp.stack(leaves))
+
+
+def make_reference_step(cfg: ReferenceConfig, space: SceneSpace, reference_group: int):
+    """A jitted ``step(state, data, base_key) -> (state, metrics)``, the contract of
+    :func:`rawnerf.nerf.model.make_train_step`: step k draws its rays with
+    ``fold_in(base_key, k)``; a non-finite step is skipped and reported in
+    ``metrics["skipped"]``; ``metrics["mse"]`` is the fine pass's against the noisy target.
+    """
+    optimizer = make_optimizer(cfg.optim)
+
+    def loss_fn(params: Params, data: TrainData, key: jax.Array) -> tuple[jnp.ndarray, dict[str, jnp.ndarray]]:
+        k_rays, k_samples = jax.random.split(key)
+        n, h, w = data.images.shape[:3]
+        idx = jax.random.randint(k_rays, (cfg.rays_per_step,), 0, n * h * w)
+        frame = idx // (h * w)
+        pix = idx % (h * w)
+        v, u = pix // w, pix % w
+        target = data.images[frame, v, u].astype(jnp.float32)
+        origins, directions = pixel_rays(space.intrinsics, data.world_from_cam[frame], u.astype(jnp.float32), v.astype(jnp.float32))
+        out = render_reference_rays(params["field"], cfg, space, origins, directions, k_samples)
+        exposure, group = data.relative_exposure[frame], data.group[frame]
+        pred_coarse = expose(out["coarse"]["rgb"], exposure, params["calibration"], group, reference_group)
+        pred_fine = expose(out["fine"]["rgb"], exposure, params["calibration"], group, reference_group)
+        loss = cfg.coarse_loss_weight * raw_loss(pred_coarse, target) + raw_loss(pred_fine, target)
+        return loss, {"mse": jnp.mean(jnp.square(pred_fine - target))}
+
+    @jax.jit
+    def step(state: TrainState, data: TrainData, base_key: jax.Array) -> tuple[TrainState, dict[str, jnp.ndarray]]:
+        key = jax.random.fold_in(base_key, state.step)
+        (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, data, key)
+        ok = jnp.logical_and(jnp.isfinite(loss), _all_finite(grads))
+        # optax's Adam bias correction mixes a float and an int32 count (strict promotion refuses).
+        with jax.numpy_dtype_promotion("standard"):
+            updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
+        new_state = TrainState(
+            params=jax.tree_util.tree_map(keep, params, state.params),
+            opt_state=jax.tree_util.tree_map(keep, opt_state, state.opt_state),
+            step=state.step + 1,
+        )
+        return new_state, {"loss": loss, "mse": aux["mse"], "skipped": jnp.logical_not(ok)}
+
+    return step
+
+
+def make_reference_renderer(cfg: ReferenceConfig, space: SceneSpace, chunk: int = 2048):
+    """``render(field_params, world_from_cam (4, 4)) -> {"rgb": (H, W, 3), "depth", "acc": (H, W)}``.
+
+    Float32 numpy arrays of the fine pass for every pixel of the space's intrinsics,
+    rendered deterministically in fixed-size chunks (one compilation, the last
+    chunk padded), like :func:`rawnerf.nerf.model.make_image_renderer`.
+    """
+    intr = space.intrinsics
+
+    @jax.jit
+    def render_chunk(field_params: Params, pose: jnp.ndarray, u: jnp.ndarray, v: jnp.ndarray) -> dict[str, jnp.ndarray]:
+        o, d = pixel_rays(intr, jnp.broadcast_to(pose, (u.shape[0], 4, 4)), u, v)
+        fine = render_reference_rays(field_params, cfg, space, o, d, None)["fine"]
+        return {k: fine[k] for k in ("rgb", "depth", "acc")}
+
+    def render(field_params: Params, world_from_cam: np.ndarray) -> dict[str, np.ndarray]:
+        h, w = intr.height, intr.width
+        vv, uu = np.meshgrid(np.arange(h, dtype=np.float32), np.arange(w, dtype=np.float32), indexing="ij")
+        n = h * w
+        pad = (-n) % chunk
+        u = np.concatenate([uu.ravel(), np.zeros(pad, np.float32)])
+        v = np.concatenate([vv.ravel(), np.zeros(pad, np.float32)])
+        pose = jnp.asarray(world_from_cam, jnp.float32)
+        parts: dict[str, list[np.ndarray]] = {}
+        for s in range(0, u.size, chunk):
+            out = render_chunk(field_params, pose, jnp.asarray(u[s : s + chunk]), jnp.asarray(v[s : s + chunk]))
+            for k, val in out.items():
+                parts.setdefault(k, []).append(np.asarray(val))
+        return {k: np.concatenate(c)[:n].reshape(h, w, *c[0].shape[1:]) for k, c in parts.items()}
+
+    return render
