@@ -50,7 +50,13 @@ class PosedFrames:
 
 def _space(rig: str, poses: CameraPoses) -> dict[str, Any]:
     if rig == "forward-facing":
-        return {"parameterisation": "ndc", "near": 1.0, "far": float("1e6")}
+        if poses.bounds is None:
+            return {"parameterisation": "ndc", "near": 1.0, "start": 1.0, "far": 1e6}
+        # Sample from a little before the nearest content to well beyond the farthest:
+        # NDC puts its samples uniformly in disparity over that range.
+        start = max(1.0, 0.9 * float(poses.bounds[:, 0].min()))
+        far = 4.0 * float(poses.bounds[:, 1].max())
+        return {"parameterisation": "ndc", "near": 1.0, "start": start, "far": far}
     near = 0.05
     if poses.bounds is not None:
         near = max(0.02, float(np.percentile(poses.bounds[:, 0], 5)) * 0.5)

@@ -34,12 +34,20 @@ CONTRACT_RADIUS = 2.0
 
 @dataclasses.dataclass(frozen=True)
 class SceneSpace:
-    """Where the field lives for one dataset: the parameterisation and its bounds (world units)."""
+    """Where the field lives for one dataset: the parameterisation and its bounds (world units).
+
+    ``near``: for "ndc" the NDC near plane (camera depth), else where sampling starts;
+    ``far``: where sampling ends (camera depth). ``start``: for "ndc", the depth where
+    sampling starts (the scene's nearest content, from its bounds), at or beyond the
+    near plane: NDC spreads its samples uniformly in disparity from there, so a tight
+    start puts them on the scene instead of in the empty space before it.
+    """
 
     parameterisation: Parameterisation
     near: float
     far: float
     intrinsics: Intrinsics
+    start: float = 0.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,6 +71,11 @@ def _ray_samples(
     mid = 0.5 * (u[:, 1:] + u[:, :-1])
     if space.parameterisation == "ndc":
         o, d = rays_to_ndc(origins, directions, space.intrinsics, space.near)
+        # NDC ray parameter of camera depth z is 1 - near / z: sample between start and far.
+        lo = 1.0 - space.near / max(space.start, space.near)
+        hi = 1.0 - space.near / space.far
+        u = lo + u * (hi - lo)
+        mid = lo + mid * (hi - lo)
         pts = o[:, None, :] + mid[..., None] * d[:, None, :]
         # NDC z back to camera depth: z_ndc = 1 + 2 near / z  =>  depth = -z = 2 near / (1 - z_ndc).
         depth = 2.0 * space.near / jnp.maximum(1.0 - pts[..., 2], 1e-6)

@@ -72,7 +72,13 @@ def space_from_manifest(manifest: dict[str, Any], downscale: int = 1) -> SceneSp
     if downscale > 1:
         intr = intr.rescaled(intr.width // downscale, intr.height // downscale)
     scene = manifest["scene"]
-    return SceneSpace(parameterisation=scene["parameterisation"], near=float(scene["near"]), far=float(scene["far"]), intrinsics=intr)
+    return SceneSpace(
+        parameterisation=scene["parameterisation"],
+        near=float(scene["near"]),
+        far=float(scene["far"]),
+        intrinsics=intr,
+        start=float(scene.get("start", 0.0)),
+    )
 
 
 def train_data(dataset: Dataset, indices: list[int]) -> TrainData:

@@ -184,3 +184,28 @@ def test_manifest_paths_cannot_escape(dataset: Path, tmp_path: Path) -> None:
     (bad / "manifest.json").write_text(json.dumps(m))
     with pytest.raises(RawnerfError, match="escapes"):
         load_dataset(bad)
+
+
+def test_rawnerf_reference_layout_with_poses_bounds(tmp_path: Path, capture: Path) -> None:
+    """A folder laid out like the RawNeRF scenes (raw/*.dng + poses_bounds.npy) ingests as it is."""
+    from rawnerf.poses.cameras import CameraPoses, Intrinsics
+    from rawnerf.poses.formats import write_poses_bounds
+
+    cap = tmp_path / "scene"
+    shutil.copytree(capture / "raw", cap / "raw")
+    gt = _gt_poses(capture)
+    names = sorted(gt)
+    k = Intrinsics(fx=160.0, fy=160.0, cx=80.0, cy=60.0, width=160, height=120)
+    bounds = np.tile([[1.2, 6.0]], (len(names), 1))
+    write_poses_bounds(cap / "poses_bounds.npy", CameraPoses(tuple(names), np.stack([gt[n] for n in names]), (k,) * len(names), bounds=bounds))
+    ingest(cap, tmp_path / "ds", IngestConfig(workers=1))
+    ds = load_dataset(tmp_path / "ds")
+    m = ds.manifest
+    assert m["pose_source"] == "llff" and m["rig"] == "forward-facing" and len(ds.indices("train")) + len(ds.indices("test")) == 12
+    # Normalised so the nearest bound sits at 1 / 0.75 in front of the NDC near plane.
+    assert min(f["near_far"][0] for f in ds.frames) == pytest.approx(1 / 0.75, rel=1e-6)
+    assert m["scene"]["start"] == pytest.approx(0.9 / 0.75, rel=1e-6)
+    est = ds.world_from_cam().astype(np.float64)
+    true = np.stack([gt[f["name"]] for f in ds.frames])
+    aligned = align_to_truth(est, true).apply_to_poses(est)
+    np.testing.assert_allclose(aligned[:, :3, 3], true[:, :3, 3], atol=1e-5)

@@ -23,7 +23,7 @@ from rawnerf.synth.presets import preset_by_name
 
 @pytest.fixture(scope="module")
 def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A 12-view dark-room capture of 128x96 with its true poses as a transforms.json."""
+    """A 12-view dark-room capture of 128x96 with its true poses and depth bounds as a transforms.json."""
     root = tmp_path_factory.mktemp("tiny")
     preset = dataclasses.replace(preset_by_name("dark-room"), views=12, test_views=1, width=128, height=96, jpeg=False)
     make_capture(root / "capture", preset, seed=5)
@@ -31,8 +31,13 @@ def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     b = cams["binned"]
     k = Intrinsics(fx=b["fx"], fy=b["fy"], cx=b["cx"], cy=b["cy"], width=b["width"], height=b["height"])
     frames = cams["frames"]
+    truth = root / "capture" / "ground_truth" / "train"
+    bounds = np.array([np.percentile(read_exr(truth / f"{f['name']}_depth_z.exr")[0], [0.1, 99.9]) for f in frames])
     poses = CameraPoses(
-        tuple(f"raw/{f['name']}.dng" for f in frames), np.stack([np.asarray(f["camera_to_world"]) for f in frames]), (k,) * len(frames)
+        tuple(f"raw/{f['name']}.dng" for f in frames),
+        np.stack([np.asarray(f["camera_to_world"]) for f in frames]),
+        (k,) * len(frames),
+        bounds=bounds,
     )
     write_transforms_json(root / "capture" / "transforms.json", poses)
     ingest(root / "capture", root / "dataset", IngestConfig(workers=1, holdout_every=6))

@@ -1,0 +1,624 @@
+"""Benchmark: training on a dark synthetic capture, the ``fast`` preset against the RawNeRF reference.
+
+One run on this machine (issue 6's targets):
+
+1. **Capture**: a ``dark-room`` capture from :mod:`rawnerf.synth` (ISO 12800, a few
+   electrons a site), 24 views of a 512x384 mosaic (``--quick``: 12 views of
+   256x192), ingested with its *true* poses (a ``transforms.json`` beside the raws)
+   so pose error does not confound the comparison of models. Every 8th frame is
+   held out; its clean, noise-free binned raw (the synthetic ground truth) is the
+   reference of every metric.
+2. **fast**: :func:`rawnerf.nerf.train.train` with ``RunConfig(preset="fast")``,
+   checkpointing every few steps and keeping all of them. The PSNR-over-time curve
+   is rendered *after* the run from the checkpoints, at the checkpoint's
+   ``elapsed_s`` in ``log.jsonl``: that clock starts before the first step, so it
+   includes the jit compilation and the checkpoint writes (both count against the
+   fast preset) and excludes the evaluation. Final held-out metrics come from
+   :func:`rawnerf.nerf.evaluate.evaluate_run` (full images).
+3. **reference**: :mod:`rawnerf.nerf.reference` (8x256 MLP, 64 + 64 samples by
+   default, ``--reference-rays`` rays a step), trained by a loop here for the same
+   training wall-clock as the fast run (its clock likewise includes its
+   compilation; a probe of a few steps first sizes its lr schedule, uncounted),
+   evaluated every ``--reference-eval-every-s`` seconds of training with the clock
+   paused.
+4. **Baselines** on the noisy held-out binned raws: the input itself, and
+   scikit-image non-local means tuned by an oracle: ``h`` picked per view from a
+   grid (multiples of the true RMS noise, noisy - clean) by the best PSNR against
+   the clean truth, once on the linear raw and once on the developed sRGB image.
+
+Metrics (see :mod:`rawnerf.nerf.metrics`): raw PSNR in linear space after a
+per-channel affine fit; sRGB PSNR by the RawNeRF protocol (97th-percentile
+exposure, 8-bit, 16-pixel border crop). A full-image render of the reference takes
+minutes a view here, so the curves and the four-way table also use a fixed random
+sample of ``--eval-pixels`` held-out pixels (inside the crop border), the same for
+every method: raw PSNR after one affine fit over the sample, and sRGB PSNR of the
+developed, quantised sample. The NLM-on-sRGB baseline is scored on developed
+images directly (no linear estimate to fit).
+
+Targets: fast trains at >= 20k rays/s; held-out raw PSNR beats the noisy input by
+>= 10 dB and the NLM baseline by >= 2 dB; fast reaches the reference's best
+(sampled) raw PSNR at least 100x sooner than the reference did.
+
+Run: ``.venv/bin/python bench/train.py`` (about 15-20 minutes on 2 cores) or
+``--quick`` (about 5). Writes ``bench/results/train.json`` (``train_quick.json``)
+and the curves as ``train.png`` (``train_quick.png``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import tyro
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import RESULTS, print_table, write_json
+from rawnerf.dataset.format import Dataset, load_dataset
+from rawnerf.dataset.ingest import IngestConfig, ingest
+from rawnerf.isp.stages import linear_to_srgb
+from rawnerf.nerf.checkpoint import list_checkpoints, load_latest_checkpoint
+from rawnerf.nerf.evaluate import evaluate_run, synthetic_clean_loader
+from rawnerf.nerf.metrics import affine_fit, psnr, raw_psnr, srgb_protocol
+from rawnerf.nerf.model import init_state, mean_radiance
+from rawnerf.nerf.presets import preset
+from rawnerf.nerf.rays import pixel_rays
+from rawnerf.nerf.reference import (
+    ReferenceConfig,
+    init_reference,
+    make_reference_step,
+    reference_config,
+    render_reference_rays,
+)
+from rawnerf.nerf.render import render_rays
+from rawnerf.nerf.report import held_out, rec709_from_raw
+from rawnerf.nerf.train import RunConfig, space_from_manifest, train, train_data
+from rawnerf.poses.cameras import CameraPoses, Intrinsics
+from rawnerf.poses.formats import write_transforms_json
+from rawnerf.rawio import atomic_output
+from rawnerf.synth.capture import make_capture
+from rawnerf.synth.presets import preset_by_name
+
+TARGET_RAYS_PER_S = 20_000.0
+TARGET_OVER_NOISY_DB = 10.0
+TARGET_OVER_NLM_DB = 2.0
+TARGET_SPEEDUP = 100.0
+CROP = 16  # the sRGB protocol's border crop, px
+
+
+@dataclasses.dataclass(frozen=True)
+class BenchConfig:
+    quick: bool = False
+    """Small capture and short runs (about 5 minutes in all)."""
+    views: int | None = None
+    """Raw frames in the capture (default 24; quick 12)."""
+    width: int | None = None
+    """Mosaic width (default 512; quick 256); the height is 3/4 of it."""
+    fast_steps: int | None = None
+    """Steps of the fast preset (default 1000; quick 250)."""
+    reference_seconds: float | None = None
+    """Training wall-clock of the reference; default: the fast run's."""
+    reference_rays: int = 256
+    """Rays per reference step (the paper: 16384, minutes a step here)."""
+    reference_samples: tuple[int, int] = (64, 64)
+    """Coarse and fine samples per ray of the reference (the paper: 128 128)."""
+    reference_eval_every_s: float | None = None
+    """Seconds of reference training between evaluations (default 60; quick 25)."""
+    eval_pixels: int | None = None
+    """Held-out pixels sampled for the curves (default 2048; quick 1024)."""
+    nlm_h: tuple[float, ...] = (0.3, 0.5, 0.7, 0.9, 1.1, 1.4, 1.8)
+    """NLM strengths tried, as multiples of the view's true RMS noise."""
+    sfm_steps: int = 0
+    """If > 0: also ingest with SfM poses and train fast for this many steps."""
+    seed: int = 0
+    workdir: Path | None = None
+    """Keep the capture, datasets and runs here (default: a temporary folder, removed)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class HeldOutSet:
+    """The held-out views and the fixed pixel sample every method is scored on.
+
+    ``noisy``/``clean``: K views of (H, W, 3) float32 binned raw; ``rec709``:
+    (K, 3, 3) float32 develop matrices; ``gains``: (K,) the protocol's exposure
+    (1 / 97th percentile of the developed clean view); ``view``, ``v``, ``u``: (N,)
+    int view index, row and column of the sampled pixels.
+    """
+
+    indices: tuple[int, ...]
+    frames: tuple[dict[str, Any], ...]
+    poses: np.ndarray
+    noisy: np.ndarray
+    clean: np.ndarray
+    rec709: np.ndarray
+    gains: np.ndarray
+    view: np.ndarray
+    v: np.ndarray
+    u: np.ndarray
+
+    def sample(self, images: np.ndarray) -> np.ndarray:
+        """(K, H, W, 3) -> (N, 3) at the sampled pixels."""
+        return images[self.view, self.v, self.u]
+
+
+def _log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')} load {os.getloadavg()[0]:.1f}] {msg}", flush=True)
+
+
+# --- capture ------------------------------------------------------------------------------------
+
+
+def make_dataset(root: Path, views: int, width: int, seed: int, poses: str) -> tuple[Path, float]:
+    """A dark-room capture under ``root/capture`` (made once) ingested into ``root/dataset_<poses>``."""
+    capture = root / "capture"
+    t0 = time.perf_counter()
+    if not capture.is_dir():
+        p = dataclasses.replace(preset_by_name("dark-room"), views=views, test_views=0, width=width, height=width * 3 // 4, jpeg=False)
+        make_capture(capture, p, seed=seed)
+        cams = json.loads((capture / "ground_truth" / "cameras.json").read_text())
+        b = cams["binned"]
+        k = Intrinsics(fx=b["fx"], fy=b["fy"], cx=b["cx"], cy=b["cy"], width=b["width"], height=b["height"])
+        frames = cams["frames"]
+        true = CameraPoses(
+            tuple(f"raw/{f['name']}.dng" for f in frames),
+            np.stack([np.asarray(f["camera_to_world"]) for f in frames]),
+            (k,) * len(frames),
+        )
+        write_transforms_json(capture / "transforms.json", true)
+    out = root / f"dataset_{poses}"
+    ingest(capture, out, IngestConfig(workers=2, holdout_every=8, poses=poses))  # type: ignore[arg-type]
+    return out, time.perf_counter() - t0
+
+
+def held_out_set(dataset: Dataset, pixels: int, seed: int) -> HeldOutSet:
+    held = held_out(dataset, synthetic_clean_loader(dataset))
+    if not held.indices or any(c is None for c in held.clean):
+        raise SystemExit(f"{dataset.root}: no held-out views with synthetic ground truth")
+    clean = np.stack(held.clean)  # type: ignore[arg-type]
+    frames = tuple(dataset.frames[i] for i in held.indices)
+    rec709 = np.stack([rec709_from_raw(f) for f in frames])
+    gains = np.array([1.0 / np.percentile(c @ m.T, 97.0) for c, m in zip(clean, rec709)], np.float32)
+    k, h, w = clean.shape[:3]
+    crop = CROP if min(h, w) > 4 * CROP else 0
+    rng = np.random.default_rng(seed)
+    return HeldOutSet(
+        indices=held.indices,
+        frames=frames,
+        poses=dataset.world_from_cam()[list(held.indices)],
+        noisy=np.stack(held.noisy),
+        clean=clean,
+        rec709=rec709,
+        gains=gains,
+        view=rng.integers(0, k, pixels),
+        v=rng.integers(crop, h - crop, pixels),
+        u=rng.integers(crop, w - crop, pixels),
+    )
+
+
+# --- scoring ------------------------------------------------------------------------------------
+
+
+def _develop(lin: np.ndarray, m: np.ndarray, gain: np.ndarray) -> np.ndarray:
+    """(N, 3) camera RGB -> 8-bit-quantised sRGB in [0, 1], per-pixel matrix (N, 3, 3) and gain (N,)."""
+    out = np.clip(np.einsum("nij,nj->ni", m, lin) * gain[:, None], 0.0, 1.0).astype(np.float32)
+    return np.round(np.asarray(linear_to_srgb(out)) * 255.0) / 255.0
+
+
+def sample_scores(estimate: np.ndarray, held: HeldOutSet) -> dict[str, float]:
+    """Raw and sRGB PSNR of (N, 3) estimates at the sampled pixels against the clean truth."""
+    clean = held.sample(held.clean)
+    fitted = affine_fit(estimate, clean)
+    m, g = held.rec709[held.view], held.gains[held.view]
+    return {"raw_psnr": psnr(fitted, clean), "srgb_psnr": psnr(_develop(fitted, m, g), _develop(clean, m, g))}
+
+
+def _exposed(rgb: np.ndarray, held: HeldOutSet, calibration: np.ndarray, reference_group: int) -> np.ndarray:
+    """(N, 3) radiance -> each sampled pixel's frame's expected raw, clipped at white."""
+    exposure = np.array([f["relative_exposure"] for f in held.frames], np.float32)[held.view]
+    group = np.array([int(f["exposure_group"]) for f in held.frames])[held.view]
+    delta = np.where((group == reference_group)[:, None], 0.0, np.asarray(calibration)[group]).astype(np.float32)
+    return np.minimum(rgb * (exposure[:, None] * (1.0 + delta)), 1.0).astype(np.float32)
+
+
+def make_sample_renderer(render_fn, held: HeldOutSet, intrinsics: Intrinsics, chunk: int):  # noqa: ANN001
+    """``render(field_params) -> (N, 3)`` radiance at the sampled pixels; ``render_fn(params, o, d)``."""
+    o, d = pixel_rays(
+        intrinsics, jnp.asarray(held.poses[held.view]), jnp.asarray(held.u, jnp.float32), jnp.asarray(held.v, jnp.float32)
+    )
+    n = o.shape[0]
+    pad = (-n) % chunk
+    o = jnp.concatenate([o, jnp.broadcast_to(o[:1], (pad, 3))])
+    d = jnp.concatenate([d, jnp.broadcast_to(d[:1], (pad, 3))])
+    fn = jax.jit(render_fn)
+
+    def render(params: Any) -> np.ndarray:
+        parts = [np.asarray(fn(params, o[s : s + chunk], d[s : s + chunk])) for s in range(0, o.shape[0], chunk)]
+        return np.concatenate(parts)[:n]
+
+    return render
+
+
+# --- baselines ----------------------------------------------------------------------------------
+
+
+def _nlm(image: np.ndarray, h: float, sigma: float) -> np.ndarray:
+    from skimage.restoration import denoise_nl_means
+
+    out = denoise_nl_means(image, h=h, sigma=sigma, patch_size=5, patch_distance=6, fast_mode=True, channel_axis=-1, preserve_range=True)
+    return out.astype(np.float32)
+
+
+def _developed_view(img: np.ndarray, m: np.ndarray, gain: float) -> np.ndarray:
+    lin = np.clip((img @ m.T) * np.float32(gain), 0.0, 1.0).astype(np.float32)
+    return np.asarray(linear_to_srgb(lin))
+
+
+def _cropped_8bit_psnr(a: np.ndarray, b: np.ndarray) -> float:
+    a, b = np.round(a * 255.0) / 255.0, np.round(b * 255.0) / 255.0
+    if min(a.shape[:2]) > 4 * CROP:
+        a, b = a[CROP:-CROP, CROP:-CROP], b[CROP:-CROP, CROP:-CROP]
+    return psnr(a, b)
+
+
+def baselines(held: HeldOutSet, h_grid: tuple[float, ...]) -> dict[str, Any]:
+    """Noisy input and oracle-tuned NLM (raw and sRGB), full images and at the sampled pixels."""
+    noisy_full = {"raw_psnr": [], "srgb_psnr": []}
+    nlm_raw = {"raw_psnr": [], "srgb_psnr": [], "h_over_sigma": [], "sigma": []}
+    nlm_srgb = {"srgb_psnr": [], "h_over_sigma": [], "sigma": []}
+    raw_denoised = []
+    for k in range(len(held.indices)):
+        noisy, clean, m, gain = held.noisy[k], held.clean[k], held.rec709[k], float(held.gains[k])
+        noisy_full["raw_psnr"].append(raw_psnr(noisy, clean))
+        noisy_full["srgb_psnr"].append(srgb_protocol(noisy, clean, m)["psnr"])
+        # The oracle's noise level (RMS of noisy - clean), the scale of the h grid.
+        sigma = float(np.std(noisy - clean))
+        tries = [(raw_psnr(d, clean), f, d) for f in h_grid for d in [_nlm(noisy, f * sigma, sigma)]]
+        best = max(tries, key=lambda t: t[0])
+        raw_denoised.append(best[2])
+        nlm_raw["raw_psnr"].append(best[0])
+        nlm_raw["srgb_psnr"].append(srgb_protocol(best[2], clean, m)["psnr"])
+        nlm_raw["h_over_sigma"].append(best[1])
+        nlm_raw["sigma"].append(sigma)
+        dev_noisy, dev_clean = _developed_view(noisy, m, gain), _developed_view(clean, m, gain)
+        s_sigma = float(np.std(dev_noisy - dev_clean))
+        tries_s = [(_cropped_8bit_psnr(np.clip(_nlm(dev_noisy, f * s_sigma, s_sigma), 0.0, 1.0), dev_clean), f) for f in h_grid]
+        best_s = max(tries_s, key=lambda t: t[0])
+        nlm_srgb["srgb_psnr"].append(best_s[0])
+        nlm_srgb["h_over_sigma"].append(best_s[1])
+        nlm_srgb["sigma"].append(s_sigma)
+    mean = lambda d: {k: float(np.mean(v)) for k, v in d.items()}  # noqa: E731
+    return {
+        "noisy": {"full": mean(noisy_full), "sample": sample_scores(held.sample(held.noisy), held)},
+        "nlm_raw": {"full": mean(nlm_raw), "per_view": nlm_raw, "sample": sample_scores(held.sample(np.stack(raw_denoised)), held)},
+        "nlm_srgb": {"full": mean(nlm_srgb), "per_view": nlm_srgb},
+        "h_grid_over_sigma": list(h_grid),
+    }
+
+
+# --- the two models -----------------------------------------------------------------------------
+
+
+def run_fast(dataset_dir: Path, run_dir: Path, steps: int, every: int, seed: int, held: HeldOutSet) -> dict[str, Any]:
+    """Trains the fast preset, then scores every checkpoint at the sampled pixels (see the module docstring)."""
+    _log(f"fast: {steps} steps, a checkpoint every {every}")
+    run = RunConfig(preset="fast", steps=steps, seed=seed, log_every=every, checkpoint_every=every, keep_checkpoints=10**6)
+    result = train(dataset_dir, run_dir, run)
+    _log(f"fast: trained in {result.train_seconds:.1f} s; scoring {len(list_checkpoints(run_dir / 'checkpoints'))} checkpoints")
+    dataset = load_dataset(dataset_dir)
+    ref_group = int(dataset.manifest["exposure"]["reference_group"])
+    num_groups = len(dataset.manifest["exposure"]["groups"])
+    model = result.model
+    init_key = jax.random.split(jax.random.PRNGKey(seed))[0]  # as train() does
+    data = train_data(dataset, dataset.indices("train"))
+    render = make_sample_renderer(
+        lambda p, o, d: render_rays(p, model.field, result.space, model.render, o, d, None)["rgb"], held, result.space.intrinsics, 4096
+    )
+    start = init_state(init_key, model, num_groups, mean_radiance(data))
+    s0 = sample_scores(_exposed(render(start.params["field"]), held, np.asarray(start.params["calibration"]), ref_group), held)
+    curve = [{"seconds": 0.0, "seconds_no_compile": 0.0, "step": 0, **s0}]
+    elapsed = {h.step: h.elapsed_s for h in result.history}
+    # The first log interval also holds the jit compilation: its excess over a typical interval.
+    marks = [0.0] + [h.elapsed_s for h in result.history]
+    intervals = np.diff(marks)
+    compile_s = float(max(0.0, intervals[0] - np.median(intervals[1:]))) if len(intervals) > 1 else 0.0
+    with tempfile.TemporaryDirectory(prefix="bench-ckpt-") as tmp:
+        for path in list_checkpoints(run_dir / "checkpoints"):
+            one = Path(tmp) / path.stem
+            one.mkdir()
+            for suffix in (".npz", ".json"):
+                (one / path.with_suffix(suffix).name).symlink_to(path.with_suffix(suffix))
+            loaded = load_latest_checkpoint(one, start)
+            assert loaded is not None, path
+            state, _, step = loaded
+            rgb = _exposed(render(state.params["field"]), held, np.asarray(state.params["calibration"]), ref_group)
+            t = float(elapsed[step])
+            curve.append({"seconds": t, "seconds_no_compile": max(0.0, t - compile_s), "step": step, **sample_scores(rgb, held)})
+    _log("fast: full-image evaluation of the held-out views")
+    payload = evaluate_run(result, dataset_dir)
+    sheet = run_dir / "plots" / "contact_sheet.png"
+    return {
+        "steps": steps,
+        "rays_per_step": model.rays_per_step,
+        "train_seconds": result.train_seconds,
+        "compile_seconds_estimate": compile_s,
+        "rays_per_s_median": statistics.median(h.rays_per_s for h in result.history),
+        "rays_per_s_overall": result.rays_per_s,
+        "curve": curve,
+        "final_sample": curve[-1],
+        "held_out": payload["held_out"],
+        "contact_sheet": sheet if sheet.is_file() else None,
+    }
+
+
+def run_reference(
+    dataset_dir: Path, base: ReferenceConfig, budget_s: float, eval_every_s: float, seed: int, held: HeldOutSet
+) -> dict[str, Any]:
+    """Trains the reference for ``budget_s`` seconds of (timed) training, scoring it along the way."""
+    dataset = load_dataset(dataset_dir)
+    space = space_from_manifest(dataset.manifest)
+    data = train_data(dataset, dataset.indices("train"))
+    ref_group = int(dataset.manifest["exposure"]["reference_group"])
+    num_groups = len(dataset.manifest["exposure"]["groups"])
+    radiance = mean_radiance(data)
+    init_key, step_key = jax.random.split(jax.random.PRNGKey(seed))
+    # Probe: the lr schedule needs the step count that fits in the budget (not timed).
+    probe_cfg = reference_config(1000, base)
+    probe = make_reference_step(probe_cfg, space, ref_group)
+    state = init_reference(init_key, probe_cfg, num_groups, radiance)
+    state, m = probe(state, data, step_key)
+    jax.block_until_ready(m["loss"])
+    times = []
+    for _ in range(2):
+        t0 = time.perf_counter()
+        state, m = probe(state, data, step_key)
+        jax.block_until_ready(m["loss"])
+        times.append(time.perf_counter() - t0)
+    total = max(10, int(budget_s / min(times)))
+    _log(f"reference: {min(times):.2f} s a step of {base.rays_per_step} rays; {total} steps fit in {budget_s:.0f} s")
+    cfg = reference_config(total, base)
+    step_fn = make_reference_step(cfg, space, ref_group)
+    state = init_reference(init_key, cfg, num_groups, radiance)
+    render = make_sample_renderer(
+        lambda p, o, d: render_reference_rays(p, cfg, space, o, d, None)["fine"]["rgb"], held, space.intrinsics, 512
+    )
+
+    render_s: list[float] = []
+
+    def score(s: Any) -> dict[str, float]:
+        t0 = time.perf_counter()
+        rgb = render(s.params["field"])
+        render_s.append(time.perf_counter() - t0)
+        return sample_scores(_exposed(rgb, held, np.asarray(s.params["calibration"]), ref_group), held)
+
+    curve = [{"seconds": 0.0, "seconds_no_compile": 0.0, "step": 0, **score(state)}]
+    clock, next_eval, step_s, done = 0.0, eval_every_s, [], 0
+    while done < total and clock < budget_s:
+        t0 = time.perf_counter()
+        state, m = step_fn(state, data, step_key)
+        jax.block_until_ready(m["loss"])
+        dt = time.perf_counter() - t0
+        clock += dt
+        done += 1
+        step_s.append(dt)
+        if clock >= next_eval or done == total or clock >= budget_s:
+            # The first step holds the compilation: its excess over a typical step.
+            compile_s = max(0.0, step_s[0] - float(np.median(step_s[1:]))) if len(step_s) > 1 else 0.0
+            point = {"seconds": clock, "seconds_no_compile": clock - compile_s, "step": done, "loss": float(m["loss"])}
+            curve.append(point | score(state))
+            _log(f"reference: step {done}/{total}, {clock:.0f} s, sampled raw PSNR {curve[-1]['raw_psnr']:.2f} dB")
+            next_eval = clock + eval_every_s
+    typical = float(np.median(step_s[1:] if len(step_s) > 1 else step_s))
+    return {
+        "config": {k: v for k, v in dataclasses.asdict(cfg).items() if k != "optim"} | {"optim": dataclasses.asdict(cfg.optim)},
+        "steps": done,
+        "train_seconds": clock,
+        "compile_seconds_estimate": max(0.0, step_s[0] - typical),
+        "rays_per_s_median": cfg.rays_per_step / typical,
+        "render_rays_per_s": len(held.view) / min(render_s[1:] or render_s),  # the first one compiles
+        "curve": curve,
+        "final_sample": curve[-1],
+    }
+
+
+def time_to_reach(curve: list[dict[str, Any]], level: float, clock: str) -> dict[str, float | None]:
+    """First time on ``clock`` a curve's raw PSNR reaches ``level``: at an evaluation, and interpolated before it."""
+    for k, point in enumerate(curve):
+        if point["raw_psnr"] >= level:
+            if k == 0:
+                return {"at_eval_s": 0.0, "interpolated_s": 0.0}
+            prev = curve[k - 1]
+            f = (level - prev["raw_psnr"]) / max(point["raw_psnr"] - prev["raw_psnr"], 1e-12)
+            return {"at_eval_s": point[clock], "interpolated_s": prev[clock] + f * (point[clock] - prev[clock])}
+    return {"at_eval_s": None, "interpolated_s": None}
+
+
+def speedups(fast_curve: list[dict[str, Any]], ref_best: dict[str, Any]) -> dict[str, Any]:
+    """Reference's time to its best over fast's time to the same PSNR, on both clocks."""
+    out: dict[str, Any] = {}
+    for clock in ("seconds", "seconds_no_compile"):
+        reach = time_to_reach(fast_curve, ref_best["raw_psnr"], clock)
+        out[clock] = {
+            "fast_s": reach,
+            "reference_s": ref_best[clock],
+            **{
+                f"ratio_{k}": (None if v is None else (float("inf") if v <= 0 else ref_best[clock] / v))
+                for k, v in (("at_eval", reach["at_eval_s"]), ("interpolated", reach["interpolated_s"]))
+            },
+        }
+    return out
+
+
+def write_curves(path: Path, fast: dict[str, Any], ref: dict[str, Any], base: dict[str, Any], title: str) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), dpi=100)
+    for ax, key, label in ((axes[0], "raw_psnr", "raw PSNR"), (axes[1], "srgb_psnr", "sRGB PSNR")):
+        for run, name, style in ((fast, "fast", "o-"), (ref, "reference", "s-")):
+            pts = [p for p in run["curve"] if p["seconds"] > 0]
+            ax.plot([p["seconds"] for p in pts], [p[key] for p in pts], style, ms=3, label=name)
+        ax.axhline(base["noisy"]["sample"][key], color="grey", ls="--", label="noisy input")
+        ax.axhline(base["nlm_raw"]["sample"][key], color="k", ls=":", label="NLM (raw, oracle h)")
+        ax.set_xscale("log")
+        ax.set_xlabel("training seconds (log)")
+        ax.set_ylabel(f"held-out {label} vs clean (dB, sampled pixels)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp)
+    plt.close(fig)
+    return path
+
+
+def main(cfg: BenchConfig) -> None:
+    quick = cfg.quick
+    views = cfg.views or (12 if quick else 24)
+    width = cfg.width or (256 if quick else 512)
+    fast_steps = cfg.fast_steps or (250 if quick else 1000)
+    pixels = cfg.eval_pixels or (1024 if quick else 2048)
+    eval_every_s = cfg.reference_eval_every_s or (25.0 if quick else 60.0)
+    name = "train_quick" if quick else "train"
+    load = {"start": os.getloadavg()}
+    t_bench = time.perf_counter()
+    root = Path(cfg.workdir) if cfg.workdir else Path(tempfile.mkdtemp(prefix="bench-train-"))
+    root.mkdir(parents=True, exist_ok=True)
+    try:
+        _log(f"capture: dark-room, {views} views of {width}x{width * 3 // 4} into {root}")
+        dataset_dir, capture_s = make_dataset(root, views, width, cfg.seed, "file")
+        dataset = load_dataset(dataset_dir)
+        held = held_out_set(dataset, pixels, cfg.seed)
+        _log(f"baselines on {len(held.indices)} held-out views")
+        base = baselines(held, cfg.nlm_h)
+        every = max(10, fast_steps // 40)
+        fast = run_fast(dataset_dir, root / "run_fast", fast_steps, every, cfg.seed, held)
+        load["after_fast"] = os.getloadavg()
+        ref_base = ReferenceConfig(
+            rays_per_step=cfg.reference_rays, coarse_samples=cfg.reference_samples[0], fine_samples=cfg.reference_samples[1]
+        )
+        budget = cfg.reference_seconds or fast["train_seconds"]
+        ref = run_reference(dataset_dir, ref_base, budget, eval_every_s, cfg.seed, held)
+        load["after_reference"] = os.getloadavg()
+        sfm = None
+        if cfg.sfm_steps > 0:
+            _log("SfM-posed run")
+            sfm_dir, sfm_s = make_dataset(root, views, width, cfg.seed, "sfm")
+            sfm_ds = load_dataset(sfm_dir)
+            res = train(sfm_dir, root / "run_sfm", RunConfig(preset="fast", steps=cfg.sfm_steps, seed=cfg.seed, log_every=max(10, cfg.sfm_steps // 20)))
+            sfm = {
+                "ingest_seconds": sfm_s,
+                "posed_frames": len(sfm_ds.indices("train")) + len(sfm_ds.indices("test")),
+                "frames": len(sfm_ds.frames),
+                "steps": cfg.sfm_steps,
+                "rays_per_s_median": statistics.median(h.rays_per_s for h in res.history),
+                "held_out": evaluate_run(res, sfm_dir)["held_out"],
+            }
+        ref_best = max(ref["curve"], key=lambda p: p["raw_psnr"])
+        speed = speedups(fast["curve"], ref_best)
+        # Judged strictly: wall-clock with compilation, fast's first evaluation at or above the level.
+        speedup = speed["seconds"]["ratio_at_eval"]
+        h = fast["held_out"]
+        over_noisy = h["raw_psnr_vs_clean"] - base["noisy"]["full"]["raw_psnr"]
+        over_nlm = h["raw_psnr_vs_clean"] - base["nlm_raw"]["full"]["raw_psnr"]
+        targets = {
+            "fast_rays_per_s": {"value": fast["rays_per_s_median"], "target": TARGET_RAYS_PER_S, "met": fast["rays_per_s_median"] >= TARGET_RAYS_PER_S},
+            "raw_psnr_over_noisy_db": {"value": over_noisy, "target": TARGET_OVER_NOISY_DB, "met": over_noisy >= TARGET_OVER_NOISY_DB},
+            "raw_psnr_over_nlm_db": {"value": over_nlm, "target": TARGET_OVER_NLM_DB, "met": over_nlm >= TARGET_OVER_NLM_DB},
+            "speedup_to_reference_best": {"value": speedup, "target": TARGET_SPEEDUP, "met": speedup is not None and speedup >= TARGET_SPEEDUP},
+        }  # fmt: skip
+        load["end"] = os.getloadavg()
+        sheet = fast.pop("contact_sheet")
+        if sheet is not None:
+            shutil.copyfile(sheet, RESULTS / f"{name}_fast_contact_sheet.png")
+        plot = write_curves(
+            RESULTS / f"{name}.png", fast, ref, base,
+            f"dark-room, {views} views {width}x{width * 3 // 4}: fast vs RawNeRF reference ({pixels} sampled held-out pixels)",
+        )  # fmt: skip
+
+        print_table(
+            "Throughput (training, median of log lines)",
+            ["model", "rays/s", "steps", "train s", "rays/step"],
+            [
+                ["fast", fast["rays_per_s_median"], fast["steps"], fast["train_seconds"], fast["rays_per_step"]],
+                ["reference", ref["rays_per_s_median"], ref["steps"], ref["train_seconds"], ref["config"]["rays_per_step"]],
+            ],
+        )
+        print_table(
+            f"Held-out vs clean truth, full images ({len(held.indices)} views, mean)",
+            ["method", "raw PSNR dB", "sRGB PSNR dB", "sRGB SSIM"],
+            [
+                ["noisy input", base["noisy"]["full"]["raw_psnr"], base["noisy"]["full"]["srgb_psnr"], "-"],
+                ["NLM on raw (oracle h)", base["nlm_raw"]["full"]["raw_psnr"], base["nlm_raw"]["full"]["srgb_psnr"], "-"],
+                ["NLM on sRGB (oracle h)", "-", base["nlm_srgb"]["full"]["srgb_psnr"], "-"],
+                ["fast", h["raw_psnr_vs_clean"], h["srgb_psnr_vs_clean"], h["srgb_ssim_vs_clean"]],
+                ["reference", "(too slow to render)", "-", "-"],
+            ],
+        )
+        print_table(
+            f"Held-out vs clean truth at {pixels} sampled pixels",
+            ["method", "raw PSNR dB", "sRGB PSNR dB", "at s"],
+            [
+                ["noisy input", base["noisy"]["sample"]["raw_psnr"], base["noisy"]["sample"]["srgb_psnr"], "-"],
+                ["NLM on raw (oracle h)", base["nlm_raw"]["sample"]["raw_psnr"], base["nlm_raw"]["sample"]["srgb_psnr"], "-"],
+                ["fast (final)", fast["final_sample"]["raw_psnr"], fast["final_sample"]["srgb_psnr"], fast["final_sample"]["seconds"]],
+                ["reference (final)", ref["final_sample"]["raw_psnr"], ref["final_sample"]["srgb_psnr"], ref["final_sample"]["seconds"]],
+                ["reference (best)", ref_best["raw_psnr"], ref_best["srgb_psnr"], ref_best["seconds"]],
+            ],
+        )
+        print_table(
+            "Targets",
+            ["target", "value", "needed", "met"],
+            [[k, "n/a" if t["value"] is None else t["value"], t["target"], t["met"]] for k, t in targets.items()],
+        )
+        print_table(
+            f"Time to the reference's best sampled raw PSNR ({ref_best['raw_psnr']:.2f} dB)",
+            ["clock", "reference s", "fast s (at eval)", "fast s (interp.)", "ratio (at eval)", "ratio (interp.)"],
+            [
+                [clock, v["reference_s"], v["fast_s"]["at_eval_s"], v["fast_s"]["interpolated_s"], v["ratio_at_eval"], v["ratio_interpolated"]]
+                for clock, v in speed.items()
+            ],
+        )
+        print(f"compilation (estimated): fast {fast['compile_seconds_estimate']:.1f} s, reference {ref['compile_seconds_estimate']:.1f} s")
+        print(f"load average (1, 5, 15 min): {load}")
+        if sfm is not None:
+            print(f"SfM-posed fast run: {sfm['posed_frames']}/{sfm['frames']} frames posed, held-out {sfm['held_out']}")
+        write_json(
+            name,
+            {
+                "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(cfg).items()},
+                "capture": {"preset": "dark-room", "views": views, "mosaic": [width, width * 3 // 4], "held_out": [f["name"] for f in held.frames],
+                            "capture_and_ingest_s": capture_s, "poses": "true (transforms.json)"},
+                "eval_pixels": pixels,
+                "baselines": base,
+                "fast": fast,
+                "reference": ref,
+                "reference_best": ref_best,
+                "speedup_to_reference_best": speed,
+                "targets": targets,
+                "sfm_run": sfm,
+                "load_average": load,
+                "devices": [str(d) for d in jax.devices()],
+                "plot": str(plot.relative_to(RESULTS.parent.parent)),
+                "bench_seconds": time.perf_counter() - t_bench,
+            },
+        )  # fmt: skip
+    finally:
+        if cfg.workdir is None:
+            shutil.rmtree(root, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main(tyro.cli(BenchConfig))
