@@ -94,6 +94,7 @@ TARGET_OVER_NOISY_DB = 10.0
 TARGET_OVER_NLM_DB = 2.0
 TARGET_SPEEDUP = 100.0
 CROP = 16  # the sRGB protocol's border crop, px
+DARK = 0.2  # "dark" sampled pixels: every channel of the clean truth below this (raw, white = 1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -215,11 +216,20 @@ def _develop(lin: np.ndarray, m: np.ndarray, gain: np.ndarray) -> np.ndarray:
 
 
 def sample_scores(estimate: np.ndarray, held: HeldOutSet) -> dict[str, float]:
-    """Raw and sRGB PSNR of (N, 3) estimates at the sampled pixels against the clean truth."""
+    """Raw and sRGB PSNR of (N, 3) estimates at the sampled pixels against the clean truth.
+
+    ``raw_psnr_dark`` is the raw PSNR over the dark pixels only (see ``DARK``): the
+    few bright lamps and window otherwise dominate a linear-space error.
+    """
     clean = held.sample(held.clean)
     fitted = affine_fit(estimate, clean)
     m, g = held.rec709[held.view], held.gains[held.view]
-    return {"raw_psnr": psnr(fitted, clean), "srgb_psnr": psnr(_develop(fitted, m, g), _develop(clean, m, g))}
+    dark = np.max(clean, axis=-1) < DARK
+    return {
+        "raw_psnr": psnr(fitted, clean),
+        "raw_psnr_dark": psnr(fitted[dark], clean[dark]),
+        "srgb_psnr": psnr(_develop(fitted, m, g), _develop(clean, m, g)),
+    }
 
 
 def _exposed(rgb: np.ndarray, held: HeldOutSet, calibration: np.ndarray, reference_group: int) -> np.ndarray:
@@ -463,6 +473,7 @@ def write_curves(path: Path, fast: dict[str, Any], ref: dict[str, Any], base: di
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), dpi=100)
     for ax, key, label in ((axes[0], "raw_psnr", "raw PSNR"), (axes[1], "srgb_psnr", "sRGB PSNR")):
@@ -472,6 +483,7 @@ def write_curves(path: Path, fast: dict[str, Any], ref: dict[str, Any], base: di
         ax.axhline(base["noisy"]["sample"][key], color="grey", ls="--", label="noisy input")
         ax.axhline(base["nlm_raw"]["sample"][key], color="k", ls=":", label="NLM (raw, oracle h)")
         ax.set_xscale("log")
+        ax.xaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
         ax.set_xlabel("training seconds (log)")
         ax.set_ylabel(f"held-out {label} vs clean (dB, sampled pixels)")
         ax.grid(alpha=0.3)
@@ -564,18 +576,21 @@ def main(cfg: BenchConfig) -> None:
                 ["NLM on raw (oracle h)", base["nlm_raw"]["full"]["raw_psnr"], base["nlm_raw"]["full"]["srgb_psnr"], "-"],
                 ["NLM on sRGB (oracle h)", "-", base["nlm_srgb"]["full"]["srgb_psnr"], "-"],
                 ["fast", h["raw_psnr_vs_clean"], h["srgb_psnr_vs_clean"], h["srgb_ssim_vs_clean"]],
-                ["reference", "(too slow to render)", "-", "-"],
+                ["reference", f"(not rendered: ~{held.clean[0].size // 3 / ref['render_rays_per_s']:.0f} s a view)", "-", "-"],
             ],
         )
         print_table(
             f"Held-out vs clean truth at {pixels} sampled pixels",
-            ["method", "raw PSNR dB", "sRGB PSNR dB", "at s"],
+            ["method", "raw PSNR dB", f"raw, dark (<{DARK}) dB", "sRGB PSNR dB", "at s"],
             [
-                ["noisy input", base["noisy"]["sample"]["raw_psnr"], base["noisy"]["sample"]["srgb_psnr"], "-"],
-                ["NLM on raw (oracle h)", base["nlm_raw"]["sample"]["raw_psnr"], base["nlm_raw"]["sample"]["srgb_psnr"], "-"],
-                ["fast (final)", fast["final_sample"]["raw_psnr"], fast["final_sample"]["srgb_psnr"], fast["final_sample"]["seconds"]],
-                ["reference (final)", ref["final_sample"]["raw_psnr"], ref["final_sample"]["srgb_psnr"], ref["final_sample"]["seconds"]],
-                ["reference (best)", ref_best["raw_psnr"], ref_best["srgb_psnr"], ref_best["seconds"]],
+                [label, p["raw_psnr"], p["raw_psnr_dark"], p["srgb_psnr"], p.get("seconds", "-")]
+                for label, p in (
+                    ("noisy input", base["noisy"]["sample"]),
+                    ("NLM on raw (oracle h)", base["nlm_raw"]["sample"]),
+                    ("fast (final)", fast["final_sample"]),
+                    ("reference (final)", ref["final_sample"]),
+                    ("reference (best)", ref_best),
+                )
             ],
         )
         print_table(

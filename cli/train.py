@@ -74,7 +74,8 @@ def run(args: TrainArgs) -> int:
 
     t0 = time.perf_counter()
     try:
-        result = train(args.dataset_dir, args.output, run_cfg, resume=args.resume, on_log=show)
+        result = train(args.dataset_dir, args.output, run_cfg, resume=args.resume, on_log=show,
+                       on_note=lambda note: print(f"model: {note}", flush=True))  # fmt: skip
         metrics = evaluate_run(result, args.dataset_dir)
     except RawnerfError as exc:
         print(f"rawnerf-train: error: {exc}", file=sys.stderr)

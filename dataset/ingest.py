@@ -49,6 +49,7 @@ class IngestConfig:
     exposure_time_s: float | None = None  # for files that lack ExposureTime
     proxy_max_side: int = 1024  # SfM proxy size (pixels, longest side)
     min_registered: float = 0.5  # fraction of frames SfM must pose
+    sfm_threads: int = -1  # COLMAP threads (-1: all cores; 1: slower but reproducible)
     overwrite: bool = False
 
 

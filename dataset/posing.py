@@ -98,7 +98,7 @@ def pose_frames(
         report = f"poses imported from {capture.pose_file} ({len(poses)} of {len(names)} frames)"
         progress("poses", 1, 1)
     else:
-        sfm = SfmConfig(min_registered_fraction=config.min_registered)
+        sfm = SfmConfig(min_registered_fraction=config.min_registered, num_threads=config.sfm_threads)
         progress("poses", 0, 1)
         result = solve_poses([(n, Path(sfm_images[n])) for n in names], work_dir, sfm)
         progress("poses", 1, 1)

@@ -44,6 +44,23 @@ PRESETS: dict[str, ModelConfig] = {
 }
 
 
+def fit_to_images(cfg: ModelConfig, width: int) -> tuple[ModelConfig, str]:
+    """Caps the grid at half a cell per pixel of ``width``-pixel images; returns the reason.
+
+    A grid finer than the images lets each cell see only a few noisy rays, so the
+    field learns the noise (measured: on 96-pixel-wide dark frames a 128-cell grid
+    rendered held-out views as noisy as the inputs, a 48-cell one denoised them).
+    """
+    finest = max(cfg.field.resolution)
+    cap = max(16, width // 2)
+    if finest <= cap:
+        return cfg, f"grid {cfg.field.resolution} as the preset has it (images are {width} px wide)"
+    scale = cap / finest
+    res = tuple(max(4, int(round(r * scale))) for r in cfg.field.resolution)
+    field = dataclasses.replace(cfg.field, resolution=res)
+    return dataclasses.replace(cfg, field=field), f"grid {res} instead of {cfg.field.resolution}: images are only {width} px wide"
+
+
 def preset(name: str, total_steps: int | None = None) -> ModelConfig:
     """The named preset, with its schedule stretched to ``total_steps`` if given."""
     if name not in PRESETS:

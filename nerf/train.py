@@ -33,7 +33,7 @@ from .checkpoint import load_latest_checkpoint, save_checkpoint
 from .field import FieldConfig
 from .model import ModelConfig, TrainData, TrainState, init_state, make_image_renderer, make_train_step, mean_radiance
 from .optim import OptimConfig
-from .presets import preset
+from .presets import fit_to_images, preset
 from .rays import Intrinsics
 from .render import RenderConfig, SceneSpace
 
@@ -146,6 +146,7 @@ def train(
     *,
     resume: bool = False,
     on_log: Callable[[LogLine], None] = lambda line: None,
+    on_note: Callable[[str], None] = lambda note: None,
     stop_after: int | None = None,
 ) -> TrainResult:
     """Trains the dataset into ``run_dir`` (see the module docstring).
@@ -153,6 +154,7 @@ def train(
     Args:
         resume: continue from the newest valid checkpoint, with the saved config.
         on_log: called with each progress line.
+        on_note: called with each model decision and its reason (for people).
         stop_after: stop (after checkpointing) at this step without finishing; for
             tests of interruption and resumption.
     """
@@ -176,7 +178,8 @@ def train(
     else:
         if (run_dir / "checkpoints").is_dir() and any((run_dir / "checkpoints").iterdir()):
             raise RawnerfError(run_dir, "already holds a run; pass --resume to continue it or choose another directory")
-        model = preset(run.preset, run.steps)
+        model, why = fit_to_images(preset(run.preset, run.steps), space.intrinsics.width)
+        on_note(why)
         total = run.steps or model.optim.total_steps
     base_key = jax.random.PRNGKey(run.seed)
     init_key, step_key = jax.random.split(base_key)
@@ -185,7 +188,7 @@ def train(
     state = init_state(init_key, model, num_groups, radiance)
     if not resume and run.minutes is not None and run.steps is None:
         total = _steps_for_minutes(step_fn, state, data, step_key, run.minutes)
-        model = preset(run.preset, total)
+        model, _ = fit_to_images(preset(run.preset, total), space.intrinsics.width)
         step_fn = make_train_step(model, space, reference_group)
         state = init_state(init_key, model, num_groups, radiance)
     run_dir.mkdir(parents=True, exist_ok=True)

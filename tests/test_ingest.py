@@ -30,8 +30,8 @@ def _gt_poses(capture: Path) -> dict[str, np.ndarray]:
 
 @pytest.fixture(scope="module")
 def capture(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A small forward-facing capture with previews: 12 views of 320x240 (binned 160x120)."""
-    preset = dataclasses.replace(preset_by_name("dark-room"), views=12, test_views=1, width=320, height=240)
+    """A small forward-facing capture with previews: 12 views of 384x288 (binned 192x144)."""
+    preset = dataclasses.replace(preset_by_name("dark-room"), views=12, test_views=1, width=384, height=288)
     out = tmp_path_factory.mktemp("cap") / "capture"
     make_capture(out, preset, seed=3)
     return out
@@ -40,7 +40,8 @@ def capture(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="module")
 def dataset(capture: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("ds") / "dataset"
-    ingest(capture, out, IngestConfig(workers=2))
+    # One COLMAP thread: reproducible poses, so the accuracy checks below are deterministic.
+    ingest(capture, out, IngestConfig(workers=2, sfm_threads=1))
     return out
 
 
@@ -83,7 +84,7 @@ def test_ingest_with_sfm(dataset: Path, capture: Path) -> None:
     ds = load_dataset(dataset)
     m = ds.manifest
     assert m["format"] == "rawnerf-dataset" and m["version"] == 1
-    assert ds.images.dtype == np.float16 and ds.images.shape == (12, 120, 160, 3)
+    assert ds.images.dtype == np.float16 and ds.images.shape == (12, 144, 192, 3)
     assert ds.saturated.dtype == np.bool_
     # The stored image is the binned raw, to float16 precision.
     rgb, _ = bin_bayer(read_raw(capture / "raw" / "IMG_0003.dng"))
@@ -93,7 +94,7 @@ def test_ingest_with_sfm(dataset: Path, capture: Path) -> None:
     assert m["rig"] == "forward-facing" and m["scene"]["parameterisation"] == "ndc"
     assert {f["split"] for f in posed} == {"train", "test"}
     assert [f["split"] for f in posed][::8] == ["test"] * len(posed[::8])
-    assert m["intrinsics"]["width"] == 160 and m["intrinsics"]["height"] == 120
+    assert m["intrinsics"]["width"] == 192 and m["intrinsics"]["height"] == 144
     assert all(f["develop"] is not None and len(f["develop"]["rec709_from_raw"]) == 3 for f in ds.frames)
     assert all(f["sha256"] and f["source"].startswith("raw/") for f in ds.frames)
     t = json.loads((dataset / "transforms.json").read_text())
@@ -104,7 +105,7 @@ def test_ingest_with_sfm(dataset: Path, capture: Path) -> None:
     est = np.stack([np.asarray(f["world_from_cam"]) for f in posed])
     true = np.stack([gt[n] for n in names])
     aligned = align_to_truth(est, true).apply_to_poses(est)
-    # Tiny 160x120 previews and a 0.3 m camera baseline: centimetre accuracy is what SfM gives.
+    # Small 192x144 previews and a 0.3 m camera baseline: centimetre accuracy is what SfM gives.
     spread = np.linalg.norm(true[:, :3, 3] - true[:, :3, 3].mean(0), axis=1).max()
     err = np.linalg.norm(aligned[:, :3, 3] - true[:, :3, 3], axis=1)
     # SfM is not bit-reproducible (threads): medians keep this test stable; bench/poses.py measures accuracy.
@@ -128,7 +129,7 @@ def test_import_transforms_json_and_skip_bad_files(tmp_path: Path, capture: Path
     from rawnerf.poses.cameras import CameraPoses, Intrinsics
 
     names = sorted(gt)
-    k = Intrinsics(fx=200.0, fy=200.0, cx=80.0, cy=60.0, width=160, height=120)
+    k = Intrinsics(fx=240.0, fy=240.0, cx=96.0, cy=72.0, width=192, height=144)
     poses = CameraPoses(tuple(f"raw/{n}.dng" for n in names), np.stack([gt[n] for n in names]), (k,) * len(names))
     write_transforms_json(cap / "transforms.json", poses)
     (cap / "raw" / "IMG_0005.dng").write_bytes(b"not a raw file at all")
@@ -140,7 +141,7 @@ def test_import_transforms_json_and_skip_bad_files(tmp_path: Path, capture: Path
     assert ds.manifest["pose_source"] == "transforms" and len(ds.frames) == 10
     assert {name for name, _ in report.dropped} == {"IMG_0005.dng", "IMG_0006.dng"}
     assert all(f["world_from_cam"] is not None for f in ds.frames)
-    assert ds.images.shape[0] == 10 and ds.manifest["intrinsics"]["fx"] == pytest.approx(200.0)
+    assert ds.images.shape[0] == 10 and ds.manifest["intrinsics"]["fx"] == pytest.approx(240.0)
     # Imported poses go through the same normalisation; compare up to a similarity.
     est = ds.world_from_cam().astype(np.float64)
     true = np.stack([gt[f["name"]] for f in ds.frames])
@@ -195,7 +196,7 @@ def test_rawnerf_reference_layout_with_poses_bounds(tmp_path: Path, capture: Pat
     shutil.copytree(capture / "raw", cap / "raw")
     gt = _gt_poses(capture)
     names = sorted(gt)
-    k = Intrinsics(fx=160.0, fy=160.0, cx=80.0, cy=60.0, width=160, height=120)
+    k = Intrinsics(fx=192.0, fy=192.0, cx=96.0, cy=72.0, width=192, height=144)
     bounds = np.tile([[1.2, 6.0]], (len(names), 1))
     write_poses_bounds(cap / "poses_bounds.npy", CameraPoses(tuple(names), np.stack([gt[n] for n in names]), (k,) * len(names), bounds=bounds))
     ingest(cap, tmp_path / "ds", IngestConfig(workers=1))

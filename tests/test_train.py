@@ -23,9 +23,9 @@ from rawnerf.synth.presets import preset_by_name
 
 @pytest.fixture(scope="module")
 def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A 12-view dark-room capture of 128x96 with its true poses and depth bounds as a transforms.json."""
+    """A 12-view dark-room capture of 192x144 with its true poses and depth bounds as a transforms.json."""
     root = tmp_path_factory.mktemp("tiny")
-    preset = dataclasses.replace(preset_by_name("dark-room"), views=12, test_views=1, width=128, height=96, jpeg=False)
+    preset = dataclasses.replace(preset_by_name("dark-room"), views=12, test_views=1, width=192, height=144, jpeg=False)
     make_capture(root / "capture", preset, seed=5)
     cams = json.loads((root / "capture" / "ground_truth" / "cameras.json").read_text())
     b = cams["binned"]
@@ -67,7 +67,7 @@ def test_train_cli_outputs_and_improves_on_noisy_input(tiny_dataset: Path, tmp_p
         train_main([str(tiny_dataset), "-o", str(run_dir), "--steps", "300", "--log-every", "100"])
     assert info.value.code == 0
     out = capsys.readouterr().out
-    assert "step    100/300" in out and "rays/s" in out and "eta" in out
+    assert "step    100/300" in out and "model: grid" in out and "rays/s" in out and "eta" in out
     metrics = json.loads((run_dir / "metrics.json").read_text())
     h = metrics["held_out"]
     # Even a seconds-long fit averages the noise of the dark, ISO 12800 frames away.
@@ -89,7 +89,7 @@ def test_train_cli_outputs_and_improves_on_noisy_input(tiny_dataset: Path, tmp_p
     for suffix in (".exr", "_ev-2.png", "_ev+0.png", "_depth.exr", "_depth.png"):
         assert (renders / f"{name}{suffix}").is_file(), suffix
     rgb, attrs = read_exr(renders / f"{name}.exr")
-    assert rgb.shape == (48, 64, 3) and np.all(np.isfinite(rgb))
+    assert rgb.shape == (72, 96, 3) and np.all(np.isfinite(rgb))
     path = tmp_path / "path"
     with pytest.raises(SystemExit) as info:
         develop_main([str(run_dir), "-o", str(path), "--views", "path", "--path-frames", "4"])
