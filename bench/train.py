@@ -119,8 +119,9 @@ class BenchConfig:
     """Held-out pixels sampled for the curves (default 2048; quick 1024)."""
     nlm_h: tuple[float, ...] = (0.3, 0.5, 0.7, 0.9, 1.1, 1.4, 1.8)
     """NLM strengths tried, as multiples of the view's true RMS noise."""
-    sfm_steps: int = 0
-    """If > 0: also ingest with SfM poses and train fast for this many steps."""
+    sfm_steps: int | None = None
+    """Also ingest with SfM poses and train fast for this many steps (default: as many as
+    the true-pose run; quick: 0, none)."""
     seed: int = 0
     workdir: Path | None = None
     """Keep the capture, datasets and runs here (default: a temporary folder, removed)."""
@@ -429,7 +430,7 @@ def run_reference(
             next_eval = clock + eval_every_s
     typical = float(np.median(step_s[1:] if len(step_s) > 1 else step_s))
     return {
-        "config": {k: v for k, v in dataclasses.asdict(cfg).items() if k != "optim"} | {"optim": dataclasses.asdict(cfg.optim)},
+        "config": dataclasses.asdict(cfg),
         "steps": done,
         "train_seconds": clock,
         "compile_seconds_estimate": max(0.0, step_s[0] - typical),
@@ -503,6 +504,7 @@ def main(cfg: BenchConfig) -> None:
     fast_steps = cfg.fast_steps or (250 if quick else 1000)
     pixels = cfg.eval_pixels or (1024 if quick else 2048)
     eval_every_s = cfg.reference_eval_every_s or (25.0 if quick else 60.0)
+    sfm_steps = cfg.sfm_steps if cfg.sfm_steps is not None else (0 if quick else fast_steps)
     name = "train_quick" if quick else "train"
     load = {"start": os.getloadavg()}
     t_bench = time.perf_counter()
@@ -525,16 +527,18 @@ def main(cfg: BenchConfig) -> None:
         ref = run_reference(dataset_dir, ref_base, budget, eval_every_s, cfg.seed, held)
         load["after_reference"] = os.getloadavg()
         sfm = None
-        if cfg.sfm_steps > 0:
+        if sfm_steps > 0:
             _log("SfM-posed run")
             sfm_dir, sfm_s = make_dataset(root, views, width, cfg.seed, "sfm")
             sfm_ds = load_dataset(sfm_dir)
-            res = train(sfm_dir, root / "run_sfm", RunConfig(preset="fast", steps=cfg.sfm_steps, seed=cfg.seed, log_every=max(10, cfg.sfm_steps // 20)))
+            run = RunConfig(preset="fast", steps=sfm_steps, seed=cfg.seed, log_every=max(10, sfm_steps // 20))
+            res = train(sfm_dir, root / "run_sfm", run)
             sfm = {
                 "ingest_seconds": sfm_s,
                 "posed_frames": len(sfm_ds.indices("train")) + len(sfm_ds.indices("test")),
                 "frames": len(sfm_ds.frames),
-                "steps": cfg.sfm_steps,
+                "steps": sfm_steps,
+                "held_out_frames": [sfm_ds.frames[i]["name"] for i in sfm_ds.indices("test")],
                 "rays_per_s_median": statistics.median(h.rays_per_s for h in res.history),
                 "held_out": evaluate_run(res, sfm_dir)["held_out"],
             }
@@ -568,6 +572,10 @@ def main(cfg: BenchConfig) -> None:
                 ["reference", ref["rays_per_s_median"], ref["steps"], ref["train_seconds"], ref["config"]["rays_per_step"]],
             ],
         )
+        sfm_rows = []
+        if sfm is not None:
+            sh = sfm["held_out"]
+            sfm_rows.append(["fast, SfM poses (own held-out)", sh["raw_psnr_vs_clean"], sh["srgb_psnr_vs_clean"], sh["srgb_ssim_vs_clean"]])
         print_table(
             f"Held-out vs clean truth, full images ({len(held.indices)} views, mean)",
             ["method", "raw PSNR dB", "sRGB PSNR dB", "sRGB SSIM"],
@@ -576,6 +584,7 @@ def main(cfg: BenchConfig) -> None:
                 ["NLM on raw (oracle h)", base["nlm_raw"]["full"]["raw_psnr"], base["nlm_raw"]["full"]["srgb_psnr"], "-"],
                 ["NLM on sRGB (oracle h)", "-", base["nlm_srgb"]["full"]["srgb_psnr"], "-"],
                 ["fast", h["raw_psnr_vs_clean"], h["srgb_psnr_vs_clean"], h["srgb_ssim_vs_clean"]],
+                *sfm_rows,
                 ["reference", f"(not rendered: ~{held.clean[0].size // 3 / ref['render_rays_per_s']:.0f} s a view)", "-", "-"],
             ],
         )
@@ -609,7 +618,11 @@ def main(cfg: BenchConfig) -> None:
         print(f"compilation (estimated): fast {fast['compile_seconds_estimate']:.1f} s, reference {ref['compile_seconds_estimate']:.1f} s")
         print(f"load average (1, 5, 15 min): {load}")
         if sfm is not None:
-            print(f"SfM-posed fast run: {sfm['posed_frames']}/{sfm['frames']} frames posed, held-out {sfm['held_out']}")
+            print(
+                f"SfM-posed fast run: {sfm['posed_frames']}/{sfm['frames']} frames posed, held out {', '.join(sfm['held_out_frames'])}; "
+                f"its noisy input scores {sfm['held_out']['input_raw_psnr_vs_clean']:.2f} dB raw, "
+                f"{sfm['held_out']['input_srgb_psnr_vs_clean']:.2f} dB sRGB"
+            )
         write_json(
             name,
             {

@@ -36,7 +36,7 @@ import os
 import numpy as np
 from scipy import ndimage
 
-from ..rawio import RawImage, RawnerfError, atomic_output, bin_bayer
+from ..rawio import RawImage, bin_bayer
 
 #: Default longest side of a proxy (SIFT on ~1600 px is COLMAP's own default cap).
 DEFAULT_MAX_SIZE = 1600
@@ -157,23 +157,11 @@ def proxy_from_raw(raw: RawImage, *, max_size: int = DEFAULT_MAX_SIZE) -> np.nda
 
 def write_proxy(path: str | os.PathLike[str], image: np.ndarray) -> None:
     """Writes an (h, w, 3) or (h, w) uint8 image as PNG or JPEG (by extension), atomically."""
-    import OpenImageIO as oiio
+    from ..isp.output import write_display_image
 
     image = np.asarray(image)
     if image.dtype != np.uint8:
         raise ValueError(f"proxy must be uint8, got {image.dtype}")
     if image.ndim == 2:
-        image = image[..., None]  # OpenImageIO scrambles 2-D arrays
-    h, w, c = image.shape
-    spec = oiio.ImageSpec(w, h, c, "uint8")
-    if str(path).lower().endswith((".jpg", ".jpeg")):
-        spec.attribute("Compression", "jpeg:95")
-    with atomic_output(path) as tmp:
-        out = oiio.ImageOutput.create(str(tmp))
-        if out is None or not out.open(str(tmp), spec):
-            raise RawnerfError(path, f"cannot open for writing ({oiio.geterror().strip()})")
-        try:
-            if not out.write_image(np.ascontiguousarray(image)):
-                raise RawnerfError(path, f"write failed ({out.geterror().strip()})")
-        finally:
-            out.close()
+        image = np.repeat(image[..., None], 3, axis=2)
+    write_display_image(path, np.ascontiguousarray(image))
