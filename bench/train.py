@@ -4,8 +4,9 @@ One run on this machine (issue 6's targets):
 
 1. **Capture**: a ``dark-room`` capture from :mod:`rawnerf.synth` (ISO 12800, a few
    electrons a site), 24 views of a 512x384 mosaic (``--quick``: 12 views of
-   256x192), ingested with its *true* poses (a ``transforms.json`` beside the raws)
-   so pose error does not confound the comparison of models. Every 8th frame is
+   256x192), ingested with its *true* poses and depth bounds (a ``transforms.json``
+   beside the raws) so pose error does not confound the comparison of models; the
+   full bench also trains fast once more on an SfM-posed ingest of the same raws. Every 8th frame is
    held out; its clean, noise-free binned raw (the synthetic ground truth) is the
    reference of every metric.
 2. **fast**: :func:`rawnerf.nerf.train.train` with ``RunConfig(preset="fast")``,
@@ -85,7 +86,7 @@ from rawnerf.nerf.report import held_out, rec709_from_raw
 from rawnerf.nerf.train import RunConfig, space_from_manifest, train, train_data
 from rawnerf.poses.cameras import CameraPoses, Intrinsics
 from rawnerf.poses.formats import write_transforms_json
-from rawnerf.rawio import atomic_output
+from rawnerf.rawio import atomic_output, read_exr
 from rawnerf.synth.capture import make_capture
 from rawnerf.synth.presets import preset_by_name
 
@@ -161,7 +162,11 @@ def _log(msg: str) -> None:
 
 
 def make_dataset(root: Path, views: int, width: int, seed: int, poses: str) -> tuple[Path, float]:
-    """A dark-room capture under ``root/capture`` (made once) ingested into ``root/dataset_<poses>``."""
+    """A dark-room capture under ``root/capture`` (made once) ingested into ``root/dataset_<poses>``.
+
+    The capture's ``transforms.json`` holds the true poses and near/far bounds;
+    ``poses="sfm"`` ignores it and solves the poses from the raws instead.
+    """
     capture = root / "capture"
     t0 = time.perf_counter()
     if not capture.is_dir():
@@ -171,10 +176,14 @@ def make_dataset(root: Path, views: int, width: int, seed: int, poses: str) -> t
         b = cams["binned"]
         k = Intrinsics(fx=b["fx"], fy=b["fy"], cx=b["cx"], cy=b["cy"], width=b["width"], height=b["height"])
         frames = cams["frames"]
+        # True near/far too (robust extremes of the true depth), as SfM's points would give.
+        truth = capture / "ground_truth" / "train"
+        bounds = np.array([np.percentile(read_exr(truth / f"{f['name']}_depth_z.exr")[0], [0.1, 99.9]) for f in frames])
         true = CameraPoses(
             tuple(f"raw/{f['name']}.dng" for f in frames),
             np.stack([np.asarray(f["camera_to_world"]) for f in frames]),
             (k,) * len(frames),
+            bounds=bounds,
         )
         write_transforms_json(capture / "transforms.json", true)
     out = root / f"dataset_{poses}"
@@ -413,7 +422,8 @@ def run_reference(
 
     curve = [{"seconds": 0.0, "seconds_no_compile": 0.0, "step": 0, **score(state)}]
     clock, next_eval, step_s, done = 0.0, eval_every_s, [], 0
-    while done < total and clock < budget_s:
+    # Until the budget is spent, even past ``total`` (then at the final lr) if steps ran faster than probed.
+    while clock < budget_s:
         t0 = time.perf_counter()
         state, m = step_fn(state, data, step_key)
         jax.block_until_ready(m["loss"])
@@ -421,7 +431,7 @@ def run_reference(
         clock += dt
         done += 1
         step_s.append(dt)
-        if clock >= next_eval or done == total or clock >= budget_s:
+        if clock >= next_eval or clock >= budget_s:
             # The first step holds the compilation: its excess over a typical step.
             compile_s = max(0.0, step_s[0] - float(np.median(step_s[1:]))) if len(step_s) > 1 else 0.0
             point = {"seconds": clock, "seconds_no_compile": clock - compile_s, "step": done, "loss": float(m["loss"])}

@@ -15,6 +15,7 @@ Names and shapes:
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
@@ -72,32 +73,30 @@ def _all_finite(tree: Any) -> jnp.ndarray:
     return jnp.all(jnp.stack(leaves))
 
 
-def make_train_step(cfg: ModelConfig, space: SceneSpace, reference_group: int):
-    """A jitted ``step(state, data, base_key) -> (state, metrics)``.
+def sample_training_rays(
+    data: TrainData, space: SceneSpace, key: jax.Array, n: int
+) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray, jnp.ndarray]:
+    """``n`` random training pixels: frame index (n,), ray origins and directions (n, 3), targets (n, 3)."""
+    num, h, w = data.images.shape[:3]
+    idx = jax.random.randint(key, (n,), 0, num * h * w)
+    frame = idx // (h * w)
+    pix = idx % (h * w)
+    v, u = pix // w, pix % w
+    target = data.images[frame, v, u].astype(jnp.float32)
+    origins, directions = pixel_rays(space.intrinsics, data.world_from_cam[frame], u.astype(jnp.float32), v.astype(jnp.float32))
+    return frame, origins, directions, target
 
-    A step whose loss or gradients are not finite is skipped (the state is kept,
-    the step counter advances) and reported in ``metrics["skipped"]``.
+
+LossFn = Callable[[dict[str, Any], TrainData, jax.Array], tuple[jnp.ndarray, dict[str, jnp.ndarray]]]
+
+
+def make_guarded_step(loss_fn: LossFn, optimizer: optax.GradientTransformation):
+    """Jits ``step(state, data, base_key) -> (state, metrics)`` around a loss.
+
+    Step k uses ``fold_in(base_key, k)``; a step whose loss or gradients are not
+    finite is skipped (the state is kept, the counter advances) and reported in
+    ``metrics["skipped"]``. ``loss_fn`` returns (loss, {"mse": ...}).
     """
-    optimizer = make_optimizer(cfg.optim)
-
-    def loss_fn(params: dict[str, Any], data: TrainData, key: jax.Array) -> tuple[jnp.ndarray, dict[str, jnp.ndarray]]:
-        k_rays, k_samples, k_tv = jax.random.split(key, 3)
-        n, h, w = data.images.shape[:3]
-        idx = jax.random.randint(k_rays, (cfg.rays_per_step,), 0, n * h * w)
-        frame = idx // (h * w)
-        pix = idx % (h * w)
-        v, u = pix // w, pix % w
-        target = data.images[frame, v, u].astype(jnp.float32)
-        origins, directions = pixel_rays(space.intrinsics, data.world_from_cam[frame], u.astype(jnp.float32), v.astype(jnp.float32))
-        out = render_rays(params["field"], cfg.field, space, cfg.render, origins, directions, k_samples)
-        pred = expose(out["rgb"], data.relative_exposure[frame], params["calibration"], data.group[frame], reference_group)
-        data_loss = raw_loss(pred, target)
-        loss = data_loss
-        if cfg.distortion_weight:
-            loss = loss + cfg.distortion_weight * distortion_loss(out["weights"], out["edges"])
-        if cfg.tv_weight:
-            loss = loss + cfg.tv_weight * total_variation(params["field"], cfg.field, k_tv)
-        return loss, {"mse": jnp.mean(jnp.square(pred - target)), "data_loss": data_loss}
 
     @jax.jit
     def step(state: TrainState, data: TrainData, base_key: jax.Array) -> tuple[TrainState, dict[str, jnp.ndarray]]:
@@ -119,6 +118,25 @@ def make_train_step(cfg: ModelConfig, space: SceneSpace, reference_group: int):
         return new_state, metrics
 
     return step
+
+
+def make_train_step(cfg: ModelConfig, space: SceneSpace, reference_group: int):
+    """A jitted ``step(state, data, base_key) -> (state, metrics)`` (see :func:`make_guarded_step`)."""
+
+    def loss_fn(params: dict[str, Any], data: TrainData, key: jax.Array) -> tuple[jnp.ndarray, dict[str, jnp.ndarray]]:
+        k_rays, k_samples, k_tv = jax.random.split(key, 3)
+        frame, origins, directions, target = sample_training_rays(data, space, k_rays, cfg.rays_per_step)
+        out = render_rays(params["field"], cfg.field, space, cfg.render, origins, directions, k_samples)
+        pred = expose(out["rgb"], data.relative_exposure[frame], params["calibration"], data.group[frame], reference_group)
+        data_loss = raw_loss(pred, target)
+        loss = data_loss
+        if cfg.distortion_weight:
+            loss = loss + cfg.distortion_weight * distortion_loss(out["weights"], out["edges"])
+        if cfg.tv_weight:
+            loss = loss + cfg.tv_weight * total_variation(params["field"], cfg.field, k_tv)
+        return loss, {"mse": jnp.mean(jnp.square(pred - target)), "data_loss": data_loss}
+
+    return make_guarded_step(loss_fn, make_optimizer(cfg.optim))
 
 
 def make_image_renderer(cfg: ModelConfig, space: SceneSpace, chunk: int = 8192):

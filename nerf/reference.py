@@ -21,8 +21,8 @@ The model, per ray:
   a linear ``width`` bottleneck concatenated with the direction encoding, one ReLU
   layer of ``colour_width`` (128) and a linear RGB head with RawNeRF's
   ``exp(x - 5)`` activation (unbounded linear radiance).
-- **Sampling**: ``coarse_samples`` stratified intervals in the space's ray
-  parameter, then ``fine_samples`` intervals drawn by inverse-CDF importance
+- **Sampling**: ``coarse_samples`` stratified intervals over the span of the
+  space's ray parameter that the fast renderer samples too, then ``fine_samples`` intervals drawn by inverse-CDF importance
   resampling of the coarse weights (mip-NeRF's resampling of interval *edges*,
   with its 2-tap max blur and ``resample_padding`` added to every weight). Two
   separate MLPs, one per pass, as in NeRF: with a plain (scale-unaware) encoding
@@ -43,9 +43,10 @@ Names and shapes: R rays, Sc / Sf coarse / fine samples per ray.
   (``"trunk"``: a list of ``{"w", "b"}``, and ``"density"``, ``"bottleneck"``,
   ``"colour_hidden"``, ``"colour"``); in a :class:`~rawnerf.nerf.model.TrainState`
   it sits under ``params["field"]`` beside ``params["calibration"]`` (G, 3).
-- ``edges``: (R, S + 1) float32 interval edges in the ray parameter u in [0, 1]
-  that :func:`rawnerf.nerf.render.composite` integrates over (NDC depth,
-  disparity-warped distance, or the near-far fraction; see :mod:`.render`).
+- ``edges``: (R, S + 1) float32 interval edges in the ray parameter u that
+  :func:`rawnerf.nerf.render.composite` integrates over (NDC depth, between the
+  scene's start and far; disparity-warped distance; or the near-far fraction; see
+  :mod:`.render`), spanning :func:`parameter_range`.
 - ``weights``: (R, S) float32 compositing weights, ``rgb`` (R, 3) float32 linear
   camera RGB, ``depth`` and ``acc`` (R,) float32 (camera depth, world units; opacity).
 
@@ -198,6 +199,23 @@ def stratified_edges(num_rays: int, samples: int, key: jax.Array | None) -> jnp.
     return jnp.clip(u + jitter.at[:, 0].set(0.0).at[:, -1].set(0.0), 0.0, 1.0)
 
 
+def parameter_range(space: SceneSpace) -> tuple[float, float]:
+    """The span of the ray parameter that samples cover, as :mod:`rawnerf.nerf.render` samples it.
+
+    For "ndc" from the scene's ``start`` depth (at least the near plane) to ``far``
+    (NDC parameter of camera depth z: 1 - near / z); else all of [0, 1].
+    """
+    if space.parameterisation == "ndc":
+        return 1.0 - space.near / max(space.start, space.near), 1.0 - space.near / space.far
+    return 0.0, 1.0
+
+
+def sample_edges(space: SceneSpace, num_rays: int, samples: int, key: jax.Array | None) -> jnp.ndarray:
+    """(R, S + 1) float32 coarse edges: :func:`stratified_edges` stretched over :func:`parameter_range`."""
+    lo, hi = parameter_range(space)
+    return lo + stratified_edges(num_rays, samples, key) * (hi - lo)
+
+
 def resample_edges(key: jax.Array | None, edges: jnp.ndarray, weights: jnp.ndarray, count: int, padding: float = 0.01) -> jnp.ndarray:
     """Inverse-CDF importance sampling of ``count`` sorted edges per ray.
 
@@ -235,7 +253,7 @@ def resample_edges(key: jax.Array | None, edges: jnp.ndarray, weights: jnp.ndarr
 
 
 def ray_points(space: SceneSpace, origins: jnp.ndarray, directions: jnp.ndarray, mid: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """Field-cube points (R, S, 3) and camera depths (R, S) at ray parameters ``mid`` (R, S) in [0, 1].
+    """Field-cube points (R, S, 3) and camera depths (R, S) at ray parameters ``mid`` (R, S).
 
     The same mapping from the ray parameter to points as :mod:`rawnerf.nerf.render`
     uses for its own samples (a test checks they agree), for arbitrary parameters.
@@ -279,7 +297,7 @@ def render_reference_rays(
     """
     k_coarse, k_fine = (None, None) if key is None else jax.random.split(key)
     view_dirs = directions / jnp.linalg.norm(directions, axis=-1, keepdims=True)
-    coarse_edges = stratified_edges(origins.shape[0], cfg.coarse_samples, k_coarse)
+    coarse_edges = sample_edges(space, origins.shape[0], cfg.coarse_samples, k_coarse)
     coarse = _render_pass(params["coarse"], cfg, space, origins, directions, view_dirs, coarse_edges)
     fine_edges = resample_edges(k_fine, coarse_edges, coarse["weights"], cfg.fine_samples + 1, cfg.resample_padding)
     fine = _render_pass(params["fine"], cfg, space, origins, directions, view_dirs, fine_edges)

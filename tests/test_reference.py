@@ -19,10 +19,12 @@ from rawnerf.nerf.reference import (
     make_reference_renderer,
     make_reference_step,
     positional_encoding,
+    parameter_range,
     ray_points,
     reference_config,
     render_reference_rays,
     resample_edges,
+    sample_edges,
     stratified_edges,
 )
 from rawnerf.nerf.render import SceneSpace, _ray_samples
@@ -33,7 +35,7 @@ TINY = ReferenceConfig(
     coarse_samples=8, fine_samples=8, rays_per_step=32,
 )  # fmt: skip
 INTR = Intrinsics(fx=6.0, fy=6.0, cx=3.0, cy=2.0, width=6, height=4)
-SPACE = SceneSpace(parameterisation="ndc", near=1.0, far=1e6, intrinsics=INTR)
+SPACE = SceneSpace(parameterisation="ndc", near=1.0, far=1e6, intrinsics=INTR, start=1.5)
 
 
 def test_positional_encoding_shape_and_values() -> None:
@@ -72,12 +74,22 @@ def test_resampling_is_sorted_within_the_interval_and_follows_the_weights() -> N
 
 
 @pytest.mark.parametrize("parameterisation", ["ndc", "contract", "box"])
-def test_ray_points_agree_with_the_fast_renderer(parameterisation: str) -> None:
-    space = SceneSpace(parameterisation=parameterisation, near=0.5 if parameterisation != "ndc" else 1.0, far=8.0, intrinsics=INTR)
+def test_samples_and_points_agree_with_the_fast_renderer(parameterisation: str) -> None:
+    near = 1.0 if parameterisation == "ndc" else 0.5
+    space = SceneSpace(parameterisation=parameterisation, near=near, far=8.0, intrinsics=INTR, start=2.0)
     poses = jnp.broadcast_to(jnp.eye(4, dtype=jnp.float32).at[:3, 3].set(jnp.asarray([0.1, -0.2, 0.3], jnp.float32)), (3, 4, 4))
     o, d = pixel_rays(INTR, poses, jnp.asarray([0.0, 2.5, 5.0], jnp.float32), jnp.asarray([0.0, 1.0, 3.0], jnp.float32))
     u, pts, depth = _ray_samples(space, o, d, 16, None)
-    mine, my_depth = ray_points(space, o, d, 0.5 * (u[:, 1:] + u[:, :-1]))
+    edges = sample_edges(space, 3, 16, None)
+    np.testing.assert_allclose(np.asarray(edges), np.asarray(u), atol=1e-6)
+    lo, hi = parameter_range(space)
+    if parameterisation == "ndc":  # from depth 2 (start) to 8 (far): NDC 1 - 1/z
+        assert (lo, hi) == (0.5, 0.875)
+    else:
+        assert (lo, hi) == (0.0, 1.0)
+    jittered = np.asarray(sample_edges(space, 3, 16, jax.random.PRNGKey(0)))
+    assert np.all(np.diff(jittered, axis=-1) >= 0) and np.allclose(jittered[:, [0, -1]], [lo, hi])
+    mine, my_depth = ray_points(space, o, d, 0.5 * (edges[:, 1:] + edges[:, :-1]))
     np.testing.assert_allclose(np.asarray(mine), np.asarray(pts), rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(np.asarray(my_depth), np.asarray(depth), rtol=1e-6)
 
