@@ -62,10 +62,9 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from .field import RADIANCE_SHIFT
-from .model import TrainData, TrainState
+from .model import TrainData, TrainState, make_guarded_step, sample_training_rays
 from .optim import OptimConfig, make_optimizer
 from .rawloss import expose, raw_loss
 from .rays import contract, pixel_rays, rays_to_ndc
@@ -307,28 +306,16 @@ def render_reference_rays(
 # --- training and rendering --------------------------------------------------------------------
 
 
-def _all_finite(tree: Any) -> jnp.ndarray:
-    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree) if jnp.issubdtype(x.dtype, jnp.floating)]
-    return jnp.all(jnp.stack(leaves))
-
-
 def make_reference_step(cfg: ReferenceConfig, space: SceneSpace, reference_group: int):
     """A jitted ``step(state, data, base_key) -> (state, metrics)``, the contract of
-    :func:`rawnerf.nerf.model.make_train_step`: step k draws its rays with
-    ``fold_in(base_key, k)``; a non-finite step is skipped and reported in
-    ``metrics["skipped"]``; ``metrics["mse"]`` is the fine pass's against the noisy target.
+    :func:`rawnerf.nerf.model.make_train_step` (built by the same
+    :func:`~rawnerf.nerf.model.make_guarded_step`); ``metrics["mse"]`` is the fine
+    pass's against the noisy target.
     """
-    optimizer = make_optimizer(cfg.optim)
 
     def loss_fn(params: Params, data: TrainData, key: jax.Array) -> tuple[jnp.ndarray, dict[str, jnp.ndarray]]:
         k_rays, k_samples = jax.random.split(key)
-        n, h, w = data.images.shape[:3]
-        idx = jax.random.randint(k_rays, (cfg.rays_per_step,), 0, n * h * w)
-        frame = idx // (h * w)
-        pix = idx % (h * w)
-        v, u = pix // w, pix % w
-        target = data.images[frame, v, u].astype(jnp.float32)
-        origins, directions = pixel_rays(space.intrinsics, data.world_from_cam[frame], u.astype(jnp.float32), v.astype(jnp.float32))
+        frame, origins, directions, target = sample_training_rays(data, space, k_rays, cfg.rays_per_step)
         out = render_reference_rays(params["field"], cfg, space, origins, directions, k_samples)
         exposure, group = data.relative_exposure[frame], data.group[frame]
         pred_coarse = expose(out["coarse"]["rgb"], exposure, params["calibration"], group, reference_group)
@@ -336,24 +323,7 @@ def make_reference_step(cfg: ReferenceConfig, space: SceneSpace, reference_group
         loss = cfg.coarse_loss_weight * raw_loss(pred_coarse, target) + raw_loss(pred_fine, target)
         return loss, {"mse": jnp.mean(jnp.square(pred_fine - target))}
 
-    @jax.jit
-    def step(state: TrainState, data: TrainData, base_key: jax.Array) -> tuple[TrainState, dict[str, jnp.ndarray]]:
-        key = jax.random.fold_in(base_key, state.step)
-        (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, data, key)
-        ok = jnp.logical_and(jnp.isfinite(loss), _all_finite(grads))
-        # optax's Adam bias correction mixes a float and an int32 count (strict promotion refuses).
-        with jax.numpy_dtype_promotion("standard"):
-            updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
-        params = optax.apply_updates(state.params, updates)
-        keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
-        new_state = TrainState(
-            params=jax.tree_util.tree_map(keep, params, state.params),
-            opt_state=jax.tree_util.tree_map(keep, opt_state, state.opt_state),
-            step=state.step + 1,
-        )
-        return new_state, {"loss": loss, "mse": aux["mse"], "skipped": jnp.logical_not(ok)}
-
-    return step
+    return make_guarded_step(loss_fn, make_optimizer(cfg.optim))
 
 
 def make_reference_renderer(cfg: ReferenceConfig, space: SceneSpace, chunk: int = 2048):
