@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import resource
 import shutil
@@ -30,16 +29,13 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 import rawpy
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import print_table, write_json  # noqa: E402
 
 from rawnerf.dataset.ingest import IngestConfig, ingest  # noqa: E402
-from rawnerf.poses.cameras import CameraPoses, Intrinsics  # noqa: E402
-from rawnerf.poses.formats import write_transforms_json  # noqa: E402
-from rawnerf.synth.capture import make_capture  # noqa: E402
+from rawnerf.synth.capture import make_capture, write_true_poses  # noqa: E402
 from rawnerf.synth.presets import preset_by_name  # noqa: E402
 
 
@@ -47,15 +43,6 @@ def _capture(root: Path, views: int, jpeg: bool) -> Path:
     preset = dataclasses.replace(preset_by_name("dark-room"), views=views, test_views=1, jpeg=jpeg)
     make_capture(root, preset, seed=0)
     return root
-
-
-def _write_true_poses(capture: Path) -> None:
-    cams = json.loads((capture / "ground_truth" / "cameras.json").read_text())
-    b = cams["binned"]
-    k = Intrinsics(fx=b["fx"], fy=b["fy"], cx=b["cx"], cy=b["cy"], width=b["width"], height=b["height"])
-    frames = cams["frames"]
-    poses = CameraPoses(tuple(f"raw/{f['name']}.dng" for f in frames), np.stack([np.asarray(f["camera_to_world"]) for f in frames]), (k,) * len(frames))
-    write_transforms_json(capture / "transforms.json", poses)
 
 
 def _decode_floor(files: list[Path]) -> float:
@@ -81,7 +68,7 @@ def main() -> None:
         t0 = time.perf_counter()
         cap = _capture(work / "capture", args.views, jpeg=False)
         synth_s = time.perf_counter() - t0
-        _write_true_poses(cap)
+        write_true_poses(cap)
         files = sorted((cap / "raw").iterdir())
         raw_bytes = sum(p.stat().st_size for p in files)
         floor = min(_decode_floor(files) for _ in range(2))

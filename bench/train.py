@@ -48,7 +48,6 @@ and the curves as ``train.png`` (``train_quick.png``).
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import shutil
 import statistics
@@ -72,7 +71,6 @@ from rawnerf.nerf.checkpoint import list_checkpoints, load_latest_checkpoint
 from rawnerf.nerf.evaluate import evaluate_run, synthetic_clean_loader
 from rawnerf.nerf.metrics import affine_fit, psnr, raw_psnr, srgb_protocol
 from rawnerf.nerf.model import init_state, mean_radiance
-from rawnerf.nerf.presets import preset
 from rawnerf.nerf.rays import pixel_rays
 from rawnerf.nerf.reference import (
     ReferenceConfig,
@@ -84,10 +82,9 @@ from rawnerf.nerf.reference import (
 from rawnerf.nerf.render import render_rays
 from rawnerf.nerf.report import held_out, rec709_from_raw
 from rawnerf.nerf.train import RunConfig, space_from_manifest, train, train_data
-from rawnerf.poses.cameras import CameraPoses, Intrinsics
-from rawnerf.poses.formats import write_transforms_json
-from rawnerf.rawio import atomic_output, read_exr
-from rawnerf.synth.capture import make_capture
+from rawnerf.poses.cameras import Intrinsics
+from rawnerf.rawio import atomic_output
+from rawnerf.synth.capture import make_capture, write_true_poses
 from rawnerf.synth.presets import preset_by_name
 
 TARGET_RAYS_PER_S = 20_000.0
@@ -172,20 +169,7 @@ def make_dataset(root: Path, views: int, width: int, seed: int, poses: str) -> t
     if not capture.is_dir():
         p = dataclasses.replace(preset_by_name("dark-room"), views=views, test_views=0, width=width, height=width * 3 // 4, jpeg=False)
         make_capture(capture, p, seed=seed)
-        cams = json.loads((capture / "ground_truth" / "cameras.json").read_text())
-        b = cams["binned"]
-        k = Intrinsics(fx=b["fx"], fy=b["fy"], cx=b["cx"], cy=b["cy"], width=b["width"], height=b["height"])
-        frames = cams["frames"]
-        # True near/far too (robust extremes of the true depth), as SfM's points would give.
-        truth = capture / "ground_truth" / "train"
-        bounds = np.array([np.percentile(read_exr(truth / f"{f['name']}_depth_z.exr")[0], [0.1, 99.9]) for f in frames])
-        true = CameraPoses(
-            tuple(f"raw/{f['name']}.dng" for f in frames),
-            np.stack([np.asarray(f["camera_to_world"]) for f in frames]),
-            (k,) * len(frames),
-            bounds=bounds,
-        )
-        write_transforms_json(capture / "transforms.json", true)
+        write_true_poses(capture)
     out = root / f"dataset_{poses}"
     ingest(capture, out, IngestConfig(workers=2, holdout_every=8, poses=poses))  # type: ignore[arg-type]
     return out, time.perf_counter() - t0

@@ -430,3 +430,32 @@ def make_capture(
         _dump_json(root / "capture.json", _manifest(plan, train, tests))
         files = sum(len(fs) for _, _, fs in os.walk(root))
     return CaptureSummary(out, len(plan.frames), len(plan.test_frames), files, out / "capture.json")
+
+
+def write_true_poses(capture_dir: str | os.PathLike[str]) -> Path:
+    """Writes the capture's true poses, binned intrinsics and depth bounds as ``transforms.json``.
+
+    For benchmarks and tests that must not be confounded by SfM error: ingest then
+    imports these poses (``poses="auto"`` finds the file). Near/far per frame are the
+    0.1 and 99.9 percentiles of the true z depth, as sparse points would give.
+    """
+    from ..poses.cameras import CameraPoses, Intrinsics
+    from ..poses.formats import write_transforms_json
+    from ..rawio import read_exr
+
+    root = Path(capture_dir)
+    cams = json.loads((root / "ground_truth" / "cameras.json").read_text())
+    b = cams["binned"]
+    k = Intrinsics(fx=b["fx"], fy=b["fy"], cx=b["cx"], cy=b["cy"], width=b["width"], height=b["height"])
+    frames = cams["frames"]
+    truth = root / "ground_truth" / "train"
+    bounds = np.array([np.percentile(read_exr(truth / f"{f['name']}_depth_z.exr")[0], [0.1, 99.9]) for f in frames])
+    poses = CameraPoses(
+        tuple(f"raw/{f['name']}.dng" for f in frames),
+        np.stack([np.asarray(f["camera_to_world"], dtype=np.float64) for f in frames]),
+        (k,) * len(frames),
+        bounds=bounds,
+    )
+    path = root / "transforms.json"
+    write_transforms_json(path, poses)
+    return path

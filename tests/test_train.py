@@ -14,10 +14,8 @@ from rawnerf.cli.develop import main as develop_main
 from rawnerf.cli.train import main as train_main
 from rawnerf.dataset.ingest import IngestConfig, ingest
 from rawnerf.nerf.train import RunConfig, train
-from rawnerf.poses.cameras import CameraPoses, Intrinsics
-from rawnerf.poses.formats import write_transforms_json
 from rawnerf.rawio import RawnerfError, read_exr
-from rawnerf.synth.capture import make_capture
+from rawnerf.synth.capture import make_capture, write_true_poses
 from rawnerf.synth.presets import preset_by_name
 
 
@@ -27,19 +25,7 @@ def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("tiny")
     preset = dataclasses.replace(preset_by_name("dark-room"), views=12, test_views=1, width=192, height=144, jpeg=False)
     make_capture(root / "capture", preset, seed=5)
-    cams = json.loads((root / "capture" / "ground_truth" / "cameras.json").read_text())
-    b = cams["binned"]
-    k = Intrinsics(fx=b["fx"], fy=b["fy"], cx=b["cx"], cy=b["cy"], width=b["width"], height=b["height"])
-    frames = cams["frames"]
-    truth = root / "capture" / "ground_truth" / "train"
-    bounds = np.array([np.percentile(read_exr(truth / f"{f['name']}_depth_z.exr")[0], [0.1, 99.9]) for f in frames])
-    poses = CameraPoses(
-        tuple(f"raw/{f['name']}.dng" for f in frames),
-        np.stack([np.asarray(f["camera_to_world"]) for f in frames]),
-        (k,) * len(frames),
-        bounds=bounds,
-    )
-    write_transforms_json(root / "capture" / "transforms.json", poses)
+    write_true_poses(root / "capture")
     ingest(root / "capture", root / "dataset", IngestConfig(workers=1, holdout_every=6))
     return root / "dataset"
 
