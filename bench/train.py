@@ -552,7 +552,11 @@ def main(cfg: BenchConfig) -> None:
         load["end"] = os.getloadavg()
         sheet = fast.pop("contact_sheet")
         if sheet is not None:
-            shutil.copyfile(sheet, RESULTS / f"{name}_fast_contact_sheet.png")
+            # As a JPEG: the PNG of 12 noisy tiles is megabytes, too big to keep in the repository.
+            from PIL import Image
+
+            with Image.open(sheet) as img, atomic_output(RESULTS / f"{name}_fast_contact_sheet.jpg") as tmp:
+                img.convert("RGB").save(tmp, quality=85)
         plot = write_curves(
             RESULTS / f"{name}.png", fast, ref, base,
             f"dark-room, {views} views {width}x{width * 3 // 4}: fast vs RawNeRF reference ({pixels} sampled held-out pixels)",

@@ -139,6 +139,32 @@ def make_train_step(cfg: ModelConfig, space: SceneSpace, reference_group: int):
     return make_guarded_step(loss_fn, make_optimizer(cfg.optim))
 
 
+ChunkRenderer = Callable[[Any, jnp.ndarray, jnp.ndarray, jnp.ndarray], dict[str, jnp.ndarray]]
+
+
+def render_in_chunks(
+    render_chunk: ChunkRenderer, field_params: Any, world_from_cam: np.ndarray, intr: Any, chunk: int
+) -> dict[str, np.ndarray]:
+    """Every pixel of an ``intr``-sized image through a jitted ``render_chunk(params, pose, u, v)``.
+
+    Fixed-size chunks (the last padded) keep one compilation; outputs are numpy
+    (H, W, ...) arrays of each key ``render_chunk`` returns.
+    """
+    h, w = intr.height, intr.width
+    vv, uu = np.meshgrid(np.arange(h, dtype=np.float32), np.arange(w, dtype=np.float32), indexing="ij")
+    n = h * w
+    pad = (-n) % chunk
+    u = np.concatenate([uu.ravel(), np.zeros(pad, np.float32)])
+    v = np.concatenate([vv.ravel(), np.zeros(pad, np.float32)])
+    pose = jnp.asarray(world_from_cam, jnp.float32)
+    parts: dict[str, list[np.ndarray]] = {}
+    for s in range(0, u.size, chunk):
+        out = render_chunk(field_params, pose, jnp.asarray(u[s : s + chunk]), jnp.asarray(v[s : s + chunk]))
+        for k, val in out.items():
+            parts.setdefault(k, []).append(np.asarray(val))
+    return {k: np.concatenate(c)[:n].reshape(h, w, *c[0].shape[1:]) for k, c in parts.items()}
+
+
 def make_image_renderer(cfg: ModelConfig, space: SceneSpace, chunk: int = 8192):
     """``render(field_params, world_from_cam (4, 4)) -> dict of (H, W, ...) numpy arrays``.
 
@@ -155,23 +181,6 @@ def make_image_renderer(cfg: ModelConfig, space: SceneSpace, chunk: int = 8192):
         return {k: out[k] for k in ("rgb", "acc", "depth", "median_depth", "first_depth")}
 
     def render(field_params: dict[str, Any], world_from_cam: np.ndarray) -> dict[str, np.ndarray]:
-        h, w = intr.height, intr.width
-        vv, uu = np.meshgrid(np.arange(h, dtype=np.float32), np.arange(w, dtype=np.float32), indexing="ij")
-        u, v = uu.ravel(), vv.ravel()
-        n = u.size
-        pad = (-n) % chunk
-        u = np.concatenate([u, np.zeros(pad, np.float32)])
-        v = np.concatenate([v, np.zeros(pad, np.float32)])
-        pose = jnp.asarray(world_from_cam, jnp.float32)
-        parts: dict[str, list[np.ndarray]] = {}
-        for s in range(0, u.size, chunk):
-            out = render_chunk(field_params, pose, jnp.asarray(u[s : s + chunk]), jnp.asarray(v[s : s + chunk]))
-            for k, val in out.items():
-                parts.setdefault(k, []).append(np.asarray(val))
-        result = {}
-        for k, chunks in parts.items():
-            arr = np.concatenate(chunks)[:n]
-            result[k] = arr.reshape(h, w, *arr.shape[1:])
-        return result
+        return render_in_chunks(render_chunk, field_params, world_from_cam, intr, chunk)
 
     return render

@@ -64,7 +64,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .field import RADIANCE_SHIFT
-from .model import TrainData, TrainState, make_guarded_step, sample_training_rays
+from .model import TrainData, TrainState, make_guarded_step, render_in_chunks, sample_training_rays
 from .optim import OptimConfig, make_optimizer
 from .rawloss import expose, raw_loss
 from .rays import contract, pixel_rays, rays_to_ndc
@@ -342,18 +342,6 @@ def make_reference_renderer(cfg: ReferenceConfig, space: SceneSpace, chunk: int 
         return {k: fine[k] for k in ("rgb", "depth", "acc")}
 
     def render(field_params: Params, world_from_cam: np.ndarray) -> dict[str, np.ndarray]:
-        h, w = intr.height, intr.width
-        vv, uu = np.meshgrid(np.arange(h, dtype=np.float32), np.arange(w, dtype=np.float32), indexing="ij")
-        n = h * w
-        pad = (-n) % chunk
-        u = np.concatenate([uu.ravel(), np.zeros(pad, np.float32)])
-        v = np.concatenate([vv.ravel(), np.zeros(pad, np.float32)])
-        pose = jnp.asarray(world_from_cam, jnp.float32)
-        parts: dict[str, list[np.ndarray]] = {}
-        for s in range(0, u.size, chunk):
-            out = render_chunk(field_params, pose, jnp.asarray(u[s : s + chunk]), jnp.asarray(v[s : s + chunk]))
-            for k, val in out.items():
-                parts.setdefault(k, []).append(np.asarray(val))
-        return {k: np.concatenate(c)[:n].reshape(h, w, *c[0].shape[1:]) for k, c in parts.items()}
+        return render_in_chunks(render_chunk, field_params, world_from_cam, intr, chunk)
 
     return render
