@@ -67,8 +67,8 @@ from .field import RADIANCE_SHIFT
 from .model import TrainData, TrainState, make_guarded_step, render_in_chunks, sample_training_rays
 from .optim import OptimConfig, make_optimizer
 from .rawloss import expose, raw_loss
-from .rays import contract, pixel_rays, rays_to_ndc
-from .render import CONTRACT_RADIUS, SceneSpace, composite
+from .rays import pixel_rays
+from .render import SceneSpace, composite, parameter_range, ray_points
 
 Params = dict[str, Any]
 
@@ -198,17 +198,6 @@ def stratified_edges(num_rays: int, samples: int, key: jax.Array | None) -> jnp.
     return jnp.clip(u + jitter.at[:, 0].set(0.0).at[:, -1].set(0.0), 0.0, 1.0)
 
 
-def parameter_range(space: SceneSpace) -> tuple[float, float]:
-    """The span of the ray parameter that samples cover, as :mod:`rawnerf.nerf.render` samples it.
-
-    For "ndc" from the scene's ``start`` depth (at least the near plane) to ``far``
-    (NDC parameter of camera depth z: 1 - near / z); else all of [0, 1].
-    """
-    if space.parameterisation == "ndc":
-        return 1.0 - space.near / max(space.start, space.near), 1.0 - space.near / space.far
-    return 0.0, 1.0
-
-
 def sample_edges(space: SceneSpace, num_rays: int, samples: int, key: jax.Array | None) -> jnp.ndarray:
     """(R, S + 1) float32 coarse edges: :func:`stratified_edges` stretched over :func:`parameter_range`."""
     lo, hi = parameter_range(space)
@@ -249,27 +238,6 @@ def resample_edges(key: jax.Array | None, edges: jnp.ndarray, weights: jnp.ndarr
     hi_e = jnp.take_along_axis(edges, idx + 1, axis=-1)
     frac = jnp.clip((s - lo_c) / jnp.maximum(hi_c - lo_c, 1e-12), 0.0, 1.0)
     return jax.lax.stop_gradient(lo_e + frac * (hi_e - lo_e))
-
-
-def ray_points(space: SceneSpace, origins: jnp.ndarray, directions: jnp.ndarray, mid: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """Field-cube points (R, S, 3) and camera depths (R, S) at ray parameters ``mid`` (R, S).
-
-    The same mapping from the ray parameter to points as :mod:`rawnerf.nerf.render`
-    uses for its own samples (a test checks they agree), for arbitrary parameters.
-    """
-    if space.parameterisation == "ndc":
-        o, d = rays_to_ndc(origins, directions, space.intrinsics, space.near)
-        pts = o[:, None, :] + mid[..., None] * d[:, None, :]
-        return pts, 2.0 * space.near / jnp.maximum(1.0 - pts[..., 2], 1e-6)
-    if space.parameterisation == "contract":
-        inner = jnp.minimum(mid * 2.0, 1.0)
-        outer = jnp.maximum(mid * 2.0 - 1.0, 0.0)
-        t_inner = space.near + inner * (CONTRACT_RADIUS - space.near)
-        t_outer = 1.0 / (1.0 / CONTRACT_RADIUS + outer * (1.0 / space.far - 1.0 / CONTRACT_RADIUS))
-        t = jnp.where(mid < 0.5, t_inner, t_outer)
-        return contract(origins[:, None, :] + t[..., None] * directions[:, None, :]), t
-    t = space.near + mid * (space.far - space.near)
-    return origins[:, None, :] + t[..., None] * directions[:, None, :], t
 
 
 def _render_pass(

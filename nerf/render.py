@@ -68,18 +68,31 @@ def _ray_samples(
         u = jnp.clip(u + jitter.at[:, 0].set(0.0).at[:, -1].set(0.0), 0.0, 1.0)
     else:
         u = jnp.broadcast_to(u, (r, s + 1))
+    lo, hi = parameter_range(space)
+    u = lo + u * (hi - lo)
     mid = 0.5 * (u[:, 1:] + u[:, :-1])
+    pts, depth = ray_points(space, origins, directions, mid)
+    return u, pts, depth
+
+
+def parameter_range(space: SceneSpace) -> tuple[float, float]:
+    """The span of the ray parameter that samples cover.
+
+    For "ndc" from the scene's ``start`` depth (at least the near plane) to ``far``
+    (the NDC parameter of camera depth z is 1 - near / z); else all of [0, 1].
+    """
+    if space.parameterisation == "ndc":
+        return 1.0 - space.near / max(space.start, space.near), 1.0 - space.near / space.far
+    return 0.0, 1.0
+
+
+def ray_points(space: SceneSpace, origins: jnp.ndarray, directions: jnp.ndarray, mid: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """Field-cube points (R, S, 3) and camera depths (R, S) at ray parameters ``mid`` (R, S)."""
     if space.parameterisation == "ndc":
         o, d = rays_to_ndc(origins, directions, space.intrinsics, space.near)
-        # NDC ray parameter of camera depth z is 1 - near / z: sample between start and far.
-        lo = 1.0 - space.near / max(space.start, space.near)
-        hi = 1.0 - space.near / space.far
-        u = lo + u * (hi - lo)
-        mid = lo + mid * (hi - lo)
         pts = o[:, None, :] + mid[..., None] * d[:, None, :]
         # NDC z back to camera depth: z_ndc = 1 + 2 near / z  =>  depth = -z = 2 near / (1 - z_ndc).
-        depth = 2.0 * space.near / jnp.maximum(1.0 - pts[..., 2], 1e-6)
-        return u, pts, depth
+        return pts, 2.0 * space.near / jnp.maximum(1.0 - pts[..., 2], 1e-6)
     if space.parameterisation == "contract":
         # Half the samples linear in distance out to the contraction radius (where a
         # 360 capture's object is), half uniform in disparity beyond, out to far.
@@ -88,11 +101,9 @@ def _ray_samples(
         t_inner = space.near + inner * (CONTRACT_RADIUS - space.near)
         t_outer = 1.0 / (1.0 / CONTRACT_RADIUS + outer * (1.0 / space.far - 1.0 / CONTRACT_RADIUS))
         t = jnp.where(mid < 0.5, t_inner, t_outer)
-        x = origins[:, None, :] + t[..., None] * directions[:, None, :]
-        return u, contract(x), t
+        return contract(origins[:, None, :] + t[..., None] * directions[:, None, :]), t
     t = space.near + mid * (space.far - space.near)
-    x = origins[:, None, :] + t[..., None] * directions[:, None, :]
-    return u, x, t
+    return origins[:, None, :] + t[..., None] * directions[:, None, :], t
 
 
 def composite(density: jnp.ndarray, radiance: jnp.ndarray, u: jnp.ndarray, depth: jnp.ndarray) -> dict[str, jnp.ndarray]:
