@@ -59,12 +59,49 @@ print((_status('VmHWM:') - before) / 1024)
     return float(out.stdout.strip().splitlines()[-1])
 
 
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _ram_gib() -> float | None:
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemTotal:"):
+                return int(line.split()[1]) / 2**20
+    except OSError:
+        pass
+    return None
+
+
+def _version(package: str) -> str | None:
+    from importlib import metadata
+
+    try:
+        return metadata.version(package)
+    except metadata.PackageNotFoundError:
+        return None
+
+
 def machine() -> dict[str, Any]:
+    """What the numbers were measured on (no heavy imports: package versions from their metadata)."""
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     return {
         "python": platform.python_version(),
         "machine": platform.machine(),
         "cpus": os.cpu_count(),
+        "cpus_usable": usable,
         "processor": platform.processor() or platform.machine(),
+        "cpu_model": _cpu_model(),
+        "ram_gib": _ram_gib(),
+        "system": f"{platform.system()} {platform.release()}",
+        "versions": {p: _version(p) for p in ("jax", "jaxlib", "numpy", "optax", "rawpy")},
+        "load_average": os.getloadavg(),
     }
 
 

@@ -58,20 +58,27 @@ from pathlib import Path
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import RESULTS, print_table, write_json
-from rawnerf.dataset.format import Dataset, load_dataset
-from rawnerf.dataset.ingest import IngestConfig, ingest
-from rawnerf.isp.stages import linear_to_srgb
+from scoring import (
+    DARK,
+    HeldOutSet,
+    baselines,
+    held_out_set,
+    make_dataset,
+    make_sample_renderer,
+    sample_scores,
+    time_to_reach,
+)
+from scoring import exposed_sample as _exposed
+from scoring import log as _log
+from rawnerf.dataset.format import load_dataset
 from rawnerf.nerf.checkpoint import list_checkpoints, load_latest_checkpoint
-from rawnerf.nerf.evaluate import evaluate_run, synthetic_clean_loader
-from rawnerf.nerf.metrics import affine_fit, psnr, raw_psnr, srgb_protocol
+from rawnerf.nerf.evaluate import evaluate_run
 from rawnerf.nerf.model import init_state, mean_radiance
-from rawnerf.nerf.rays import pixel_rays
 from rawnerf.nerf.reference import (
     ReferenceConfig,
     init_reference,
@@ -80,19 +87,13 @@ from rawnerf.nerf.reference import (
     render_reference_rays,
 )
 from rawnerf.nerf.render import render_rays
-from rawnerf.nerf.report import held_out, rec709_from_raw
 from rawnerf.nerf.train import RunConfig, space_from_manifest, train, train_data
-from rawnerf.poses.cameras import Intrinsics
 from rawnerf.rawio import atomic_output
-from rawnerf.synth.capture import make_capture, write_true_poses
-from rawnerf.synth.presets import preset_by_name
 
 TARGET_RAYS_PER_S = 20_000.0
 TARGET_OVER_NOISY_DB = 10.0
 TARGET_OVER_NLM_DB = 2.0
 TARGET_SPEEDUP = 100.0
-CROP = 16  # the sRGB protocol's border crop, px
-DARK = 0.2  # "dark" sampled pixels: every channel of the clean truth below this (raw, white = 1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,190 +124,6 @@ class BenchConfig:
     seed: int = 0
     workdir: Path | None = None
     """Keep the capture, datasets and runs here (default: a temporary folder, removed)."""
-
-
-@dataclasses.dataclass(frozen=True)
-class HeldOutSet:
-    """The held-out views and the fixed pixel sample every method is scored on.
-
-    ``noisy``/``clean``: K views of (H, W, 3) float32 binned raw; ``rec709``:
-    (K, 3, 3) float32 develop matrices; ``gains``: (K,) the protocol's exposure
-    (1 / 97th percentile of the developed clean view); ``view``, ``v``, ``u``: (N,)
-    int view index, row and column of the sampled pixels.
-    """
-
-    indices: tuple[int, ...]
-    frames: tuple[dict[str, Any], ...]
-    poses: np.ndarray
-    noisy: np.ndarray
-    clean: np.ndarray
-    rec709: np.ndarray
-    gains: np.ndarray
-    view: np.ndarray
-    v: np.ndarray
-    u: np.ndarray
-
-    def sample(self, images: np.ndarray) -> np.ndarray:
-        """(K, H, W, 3) -> (N, 3) at the sampled pixels."""
-        return images[self.view, self.v, self.u]
-
-
-def _log(msg: str) -> None:
-    print(f"[{time.strftime('%H:%M:%S')} load {os.getloadavg()[0]:.1f}] {msg}", flush=True)
-
-
-# --- capture ------------------------------------------------------------------------------------
-
-
-def make_dataset(root: Path, views: int, width: int, seed: int, poses: str) -> tuple[Path, float]:
-    """A dark-room capture under ``root/capture`` (made once) ingested into ``root/dataset_<poses>``.
-
-    The capture's ``transforms.json`` holds the true poses and near/far bounds;
-    ``poses="sfm"`` ignores it and solves the poses from the raws instead.
-    """
-    capture = root / "capture"
-    t0 = time.perf_counter()
-    if not capture.is_dir():
-        p = dataclasses.replace(preset_by_name("dark-room"), views=views, test_views=0, width=width, height=width * 3 // 4, jpeg=False)
-        make_capture(capture, p, seed=seed)
-        write_true_poses(capture)
-    out = root / f"dataset_{poses}"
-    ingest(capture, out, IngestConfig(workers=2, holdout_every=8, poses=poses))  # type: ignore[arg-type]
-    return out, time.perf_counter() - t0
-
-
-def held_out_set(dataset: Dataset, pixels: int, seed: int) -> HeldOutSet:
-    held = held_out(dataset, synthetic_clean_loader(dataset))
-    if not held.indices or any(c is None for c in held.clean):
-        raise SystemExit(f"{dataset.root}: no held-out views with synthetic ground truth")
-    clean = np.stack(held.clean)  # type: ignore[arg-type]
-    frames = tuple(dataset.frames[i] for i in held.indices)
-    rec709 = np.stack([rec709_from_raw(f) for f in frames])
-    gains = np.array([1.0 / np.percentile(c @ m.T, 97.0) for c, m in zip(clean, rec709)], np.float32)
-    k, h, w = clean.shape[:3]
-    crop = CROP if min(h, w) > 4 * CROP else 0
-    rng = np.random.default_rng(seed)
-    return HeldOutSet(
-        indices=held.indices,
-        frames=frames,
-        poses=dataset.world_from_cam()[list(held.indices)],
-        noisy=np.stack(held.noisy),
-        clean=clean,
-        rec709=rec709,
-        gains=gains,
-        view=rng.integers(0, k, pixels),
-        v=rng.integers(crop, h - crop, pixels),
-        u=rng.integers(crop, w - crop, pixels),
-    )
-
-
-# --- scoring ------------------------------------------------------------------------------------
-
-
-def _develop(lin: np.ndarray, m: np.ndarray, gain: np.ndarray) -> np.ndarray:
-    """(N, 3) camera RGB -> 8-bit-quantised sRGB in [0, 1], per-pixel matrix (N, 3, 3) and gain (N,)."""
-    out = np.clip(np.einsum("nij,nj->ni", m, lin) * gain[:, None], 0.0, 1.0).astype(np.float32)
-    return np.round(np.asarray(linear_to_srgb(out)) * 255.0) / 255.0
-
-
-def sample_scores(estimate: np.ndarray, held: HeldOutSet) -> dict[str, float]:
-    """Raw and sRGB PSNR of (N, 3) estimates at the sampled pixels against the clean truth.
-
-    ``raw_psnr_dark`` is the raw PSNR over the dark pixels only (see ``DARK``): the
-    few bright lamps and window otherwise dominate a linear-space error.
-    """
-    clean = held.sample(held.clean)
-    fitted = affine_fit(estimate, clean)
-    m, g = held.rec709[held.view], held.gains[held.view]
-    dark = np.max(clean, axis=-1) < DARK
-    return {
-        "raw_psnr": psnr(fitted, clean),
-        "raw_psnr_dark": psnr(fitted[dark], clean[dark]),
-        "srgb_psnr": psnr(_develop(fitted, m, g), _develop(clean, m, g)),
-    }
-
-
-def _exposed(rgb: np.ndarray, held: HeldOutSet, calibration: np.ndarray, reference_group: int) -> np.ndarray:
-    """(N, 3) radiance -> each sampled pixel's frame's expected raw, clipped at white."""
-    exposure = np.array([f["relative_exposure"] for f in held.frames], np.float32)[held.view]
-    group = np.array([int(f["exposure_group"]) for f in held.frames])[held.view]
-    delta = np.where((group == reference_group)[:, None], 0.0, np.asarray(calibration)[group]).astype(np.float32)
-    return np.minimum(rgb * (exposure[:, None] * (1.0 + delta)), 1.0).astype(np.float32)
-
-
-def make_sample_renderer(render_fn, held: HeldOutSet, intrinsics: Intrinsics, chunk: int):  # noqa: ANN001
-    """``render(field_params) -> (N, 3)`` radiance at the sampled pixels; ``render_fn(params, o, d)``."""
-    o, d = pixel_rays(
-        intrinsics, jnp.asarray(held.poses[held.view]), jnp.asarray(held.u, jnp.float32), jnp.asarray(held.v, jnp.float32)
-    )
-    n = o.shape[0]
-    pad = (-n) % chunk
-    o = jnp.concatenate([o, jnp.broadcast_to(o[:1], (pad, 3))])
-    d = jnp.concatenate([d, jnp.broadcast_to(d[:1], (pad, 3))])
-    fn = jax.jit(render_fn)
-
-    def render(params: Any) -> np.ndarray:
-        parts = [np.asarray(fn(params, o[s : s + chunk], d[s : s + chunk])) for s in range(0, o.shape[0], chunk)]
-        return np.concatenate(parts)[:n]
-
-    return render
-
-
-# --- baselines ----------------------------------------------------------------------------------
-
-
-def _nlm(image: np.ndarray, h: float, sigma: float) -> np.ndarray:
-    from skimage.restoration import denoise_nl_means
-
-    out = denoise_nl_means(image, h=h, sigma=sigma, patch_size=5, patch_distance=6, fast_mode=True, channel_axis=-1, preserve_range=True)
-    return out.astype(np.float32)
-
-
-def _developed_view(img: np.ndarray, m: np.ndarray, gain: float) -> np.ndarray:
-    lin = np.clip((img @ m.T) * np.float32(gain), 0.0, 1.0).astype(np.float32)
-    return np.asarray(linear_to_srgb(lin))
-
-
-def _cropped_8bit_psnr(a: np.ndarray, b: np.ndarray) -> float:
-    a, b = np.round(a * 255.0) / 255.0, np.round(b * 255.0) / 255.0
-    if min(a.shape[:2]) > 4 * CROP:
-        a, b = a[CROP:-CROP, CROP:-CROP], b[CROP:-CROP, CROP:-CROP]
-    return psnr(a, b)
-
-
-def baselines(held: HeldOutSet, h_grid: tuple[float, ...]) -> dict[str, Any]:
-    """Noisy input and oracle-tuned NLM (raw and sRGB), full images and at the sampled pixels."""
-    noisy_full = {"raw_psnr": [], "srgb_psnr": []}
-    nlm_raw = {"raw_psnr": [], "srgb_psnr": [], "h_over_sigma": [], "sigma": []}
-    nlm_srgb = {"srgb_psnr": [], "h_over_sigma": [], "sigma": []}
-    raw_denoised = []
-    for k in range(len(held.indices)):
-        noisy, clean, m, gain = held.noisy[k], held.clean[k], held.rec709[k], float(held.gains[k])
-        noisy_full["raw_psnr"].append(raw_psnr(noisy, clean))
-        noisy_full["srgb_psnr"].append(srgb_protocol(noisy, clean, m)["psnr"])
-        # The oracle's noise level (RMS of noisy - clean), the scale of the h grid.
-        sigma = float(np.std(noisy - clean))
-        tries = [(raw_psnr(d, clean), f, d) for f in h_grid for d in [_nlm(noisy, f * sigma, sigma)]]
-        best = max(tries, key=lambda t: t[0])
-        raw_denoised.append(best[2])
-        nlm_raw["raw_psnr"].append(best[0])
-        nlm_raw["srgb_psnr"].append(srgb_protocol(best[2], clean, m)["psnr"])
-        nlm_raw["h_over_sigma"].append(best[1])
-        nlm_raw["sigma"].append(sigma)
-        dev_noisy, dev_clean = _developed_view(noisy, m, gain), _developed_view(clean, m, gain)
-        s_sigma = float(np.std(dev_noisy - dev_clean))
-        tries_s = [(_cropped_8bit_psnr(np.clip(_nlm(dev_noisy, f * s_sigma, s_sigma), 0.0, 1.0), dev_clean), f) for f in h_grid]
-        best_s = max(tries_s, key=lambda t: t[0])
-        nlm_srgb["srgb_psnr"].append(best_s[0])
-        nlm_srgb["h_over_sigma"].append(best_s[1])
-        nlm_srgb["sigma"].append(s_sigma)
-    mean = lambda d: {k: float(np.mean(v)) for k, v in d.items()}  # noqa: E731
-    return {
-        "noisy": {"full": mean(noisy_full), "sample": sample_scores(held.sample(held.noisy), held)},
-        "nlm_raw": {"full": mean(nlm_raw), "per_view": nlm_raw, "sample": sample_scores(held.sample(np.stack(raw_denoised)), held)},
-        "nlm_srgb": {"full": mean(nlm_srgb), "per_view": nlm_srgb},
-        "h_grid_over_sigma": list(h_grid),
-    }
 
 
 # --- the two models -----------------------------------------------------------------------------
@@ -433,18 +250,6 @@ def run_reference(
         "curve": curve,
         "final_sample": curve[-1],
     }
-
-
-def time_to_reach(curve: list[dict[str, Any]], level: float, clock: str) -> dict[str, float | None]:
-    """First time on ``clock`` a curve's raw PSNR reaches ``level``: at an evaluation, and interpolated before it."""
-    for k, point in enumerate(curve):
-        if point["raw_psnr"] >= level:
-            if k == 0:
-                return {"at_eval_s": 0.0, "interpolated_s": 0.0}
-            prev = curve[k - 1]
-            f = (level - prev["raw_psnr"]) / max(point["raw_psnr"] - prev["raw_psnr"], 1e-12)
-            return {"at_eval_s": point[clock], "interpolated_s": prev[clock] + f * (point[clock] - prev[clock])}
-    return {"at_eval_s": None, "interpolated_s": None}
 
 
 def speedups(fast_curve: list[dict[str, Any]], ref_best: dict[str, Any]) -> dict[str, Any]:

@@ -14,6 +14,7 @@ reported on one line and skipped; the exit status is 1 if any input failed.
 from __future__ import annotations
 
 import dataclasses
+import os
 import sys
 import time
 import warnings
@@ -25,7 +26,7 @@ import tyro
 
 from ..isp import DevelopParams, LoadedInput, OutputOptions, expand_inputs, load_input, plan_develop, write_developed
 from ..isp.output import SUFFIX_FORMATS
-from ..rawio import RawnerfError
+from ..rawio import Limits, RawnerfError
 
 PROG = "rawnerf-develop"
 FormatName = Literal["png", "jpg", "tif", "exr"]
@@ -97,6 +98,16 @@ class DevelopConfig:
     (a spiral for forward-facing captures, an orbit for 360 ones)."""
     path_frames: int = 60
     """For a trained run with --views path: frames of the path."""
+    max_megapixels: float = Limits().max_pixels / 1e6
+    """Refuse inputs declaring more pixels than this (a damaged header can declare billions), before decoding."""
+    max_side: int = Limits().max_side
+    """Refuse inputs declaring a width or height above this, before decoding."""
+    max_file_mb: float = Limits().max_file_bytes / (1 << 20)
+    """Refuse input files larger than this many MiB, before reading them."""
+
+    def limits(self) -> Limits:
+        """The input limits these options ask for."""
+        return Limits.from_options(self.max_megapixels, self.max_side, self.max_file_mb)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -117,6 +128,11 @@ class JobResult:
     error: str = ""
 
 
+def _resolved(path: Path) -> Path:
+    """The real path, links followed; unlike ``Path.resolve`` it returns (not raises) on a link loop."""
+    return Path(os.path.realpath(path))
+
+
 def plan_jobs(config: DevelopConfig) -> list[Job]:
     """Expands the inputs and names every output (see ``DevelopConfig``).
 
@@ -128,8 +144,8 @@ def plan_jobs(config: DevelopConfig) -> list[Job]:
         raise RawnerfError(None, "no inputs given")
     files = expand_inputs(list(config.inputs))
     out = config.output
-    inputs = {p.resolve() for p, _ in files}
-    if out.resolve() in inputs:
+    inputs = {_resolved(p) for p, _ in files}
+    if _resolved(out) in inputs:
         raise RawnerfError(out, "output would overwrite an input")
     suffix = out.suffix.lower()
     single_file = (
@@ -149,7 +165,7 @@ def plan_jobs(config: DevelopConfig) -> list[Job]:
     seen: dict[Path, Path] = {}
     for job in jobs:
         for target in job.outputs:
-            key = target.resolve()
+            key = _resolved(target)
             if key in inputs:
                 raise RawnerfError(target, "output would overwrite an input")
             if key in seen:
@@ -226,13 +242,15 @@ def run(config: DevelopConfig) -> int:
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from ..nerf.views import is_run_dir
+    if len(config.inputs) == 1 and config.inputs[0].is_dir():
+        from ..nerf.views import is_run_dir  # imports JAX: only for folders
 
-    if len(config.inputs) == 1 and is_run_dir(config.inputs[0]):
-        return render_run(config)
+        if is_run_dir(config.inputs[0]):
+            return render_run(config)
     err = Console(stderr=True, highlight=False)
     try:
         params, options = params_from_config(config)
+        limits = config.limits()
         jobs = plan_jobs(config)
     except RawnerfError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
@@ -242,14 +260,14 @@ def run(config: DevelopConfig) -> int:
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*columns, console=err, transient=True) as progress, ThreadPoolExecutor(1) as reader:
         task = progress.add_task("developing", total=len(jobs))
-        pending: Future | None = reader.submit(load_input, jobs[0].source, jobs[0].kind)
+        pending: Future | None = reader.submit(load_input, jobs[0].source, jobs[0].kind, limits=limits)
         for i, job in enumerate(jobs):
             progress.update(task, description=f"developing {job.source.name}")
             start = time.perf_counter()
             current, pending = pending, None
             if i + 1 < len(jobs):
                 # Decode the next input while this one develops.
-                pending = reader.submit(load_input, jobs[i + 1].source, jobs[i + 1].kind)
+                pending = reader.submit(load_input, jobs[i + 1].source, jobs[i + 1].kind, limits=limits)
             try:
                 with warnings.catch_warnings(record=True) as caught:
                     warnings.simplefilter("always")
@@ -259,8 +277,10 @@ def run(config: DevelopConfig) -> int:
                     progress.console.print(f"{PROG}: warning: {w.message}", markup=False, soft_wrap=True)
                 results.append(JobResult(job, time.perf_counter() - start, loaded.megapixels, note))
             except RawnerfError as exc:
-                progress.console.print(f"{PROG}: error: {exc} (skipped)", markup=False, soft_wrap=True)
-                results.append(JobResult(job, time.perf_counter() - start, error=str(exc)))
+                # A develop stage's error may not know the file: the line must name it.
+                named = exc if exc.path is not None else RawnerfError(job.source, exc.reason)
+                progress.console.print(f"{PROG}: error: {named} (skipped)", markup=False, soft_wrap=True)
+                results.append(JobResult(job, time.perf_counter() - start, error=str(named)))
             progress.advance(task)
     print_summary(results)
     return 1 if any(r.error for r in results) else 0

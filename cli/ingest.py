@@ -10,6 +10,8 @@ from typing import Annotated, Literal
 
 import tyro
 
+from ..rawio.limits import Limits
+
 
 @dataclasses.dataclass(frozen=True)
 class IngestArgs:
@@ -44,6 +46,12 @@ class IngestArgs:
     """Fail on the first unreadable file instead of skipping it with a warning."""
     overwrite: bool = False
     """Replace an existing output directory (only once the new one is complete)."""
+    max_megapixels: float = Limits().max_pixels / 1e6
+    """Refuse images declaring more pixels than this (a damaged header can declare billions), before decoding."""
+    max_side: int = Limits().max_side
+    """Refuse images declaring a width or height above this, before decoding."""
+    max_file_mb: float = Limits().max_file_bytes / (1 << 20)
+    """Refuse input files larger than this many MiB, before reading them."""
 
 
 def _fmt_bytes(n: int) -> str:
@@ -63,6 +71,11 @@ def run(args: IngestArgs) -> int:
     from ..rawio import RawnerfError
 
     console = Console(stderr=True)
+    try:
+        limits = Limits.from_options(args.max_megapixels, args.max_side, args.max_file_mb)
+    except RawnerfError as exc:
+        print(f"rawnerf-ingest: error: {exc}", file=sys.stderr)
+        return 1
     config = IngestConfig(
         holdout_every=args.holdout_every,
         poses=args.poses,
@@ -72,6 +85,7 @@ def run(args: IngestArgs) -> int:
         proxy_max_side=args.proxy_size,
         min_registered=args.min_registered,
         overwrite=args.overwrite,
+        limits=limits,
     )
     t0 = time.perf_counter()
     try:

@@ -20,16 +20,22 @@ class TrainArgs:
     per-channel shutter calibration per exposure group. Progress prints the step, the
     loss, the PSNR of the training batch, rays/s and the time left. At the end the
     held-out views are rendered and scored (metrics.json), with plots and a contact
-    sheet in RUN_DIR/plots. Checkpoints are written atomically; --resume continues an
-    interrupted run exactly where it stopped.
+    sheet in RUN_DIR/plots. Checkpoints are written atomically with checksums; --resume
+    continues an interrupted (even killed) run exactly where it stopped, falling back
+    to the previous checkpoint if the newest is damaged. A step whose loss or
+    gradients are not finite is skipped and reported; a long run of them restores
+    the last good state with a lower learning rate.
     """
 
     dataset_dir: Annotated[Path, tyro.conf.Positional]
     """Dataset directory written by rawnerf-ingest."""
     output: Annotated[Path, tyro.conf.arg(aliases=["-o"])]
     """Run directory (created; must be new unless --resume)."""
-    preset: Literal["fast", "balanced", "quality"] = "fast"
-    """Model size and sampling: fast (minutes), balanced, quality (longest)."""
+    preset: Literal["fast", "balanced", "quality", "auto"] = "fast"
+    """Model size and sampling: fast (minutes), balanced, quality (longest), or auto: the
+    preset that the measurements of bench/tradeoff.py (shipped as nerf/preset_table.json)
+    say reaches the best held-out PSNR within --minutes (needs --minutes; the choice and
+    its reason are printed)."""
     steps: int | None = None
     """Training steps (default: the preset's, or what fits in --minutes)."""
     minutes: float | None = None
@@ -42,6 +48,14 @@ class TrainArgs:
     """Print a progress line every N steps."""
     checkpoint_every: int = 500
     """Write a checkpoint every N steps (the last 3 are kept)."""
+    rays_per_step: int | None = None
+    """Rays per training step (default: the preset's)."""
+    devices: int = 0
+    """Devices to split each step's rays over, parameters replicated (0: all local
+    devices; 1: no sharding). The rays per step must be a multiple of it."""
+    distributed: bool = False
+    """Join a multi-host run through jax.distributed before training (see
+    rawnerf.nerf.devices): every host runs the same command on the same dataset."""
 
 
 def _fmt_time(s: float) -> str:
@@ -55,6 +69,10 @@ def run(args: TrainArgs) -> int:
     from ..nerf.train import LogLine, RunConfig, train
     from ..rawio import RawnerfError
 
+    if args.distributed:
+        from ..nerf.devices import initialize_distributed
+
+        initialize_distributed()
     run_cfg = RunConfig(
         preset=args.preset,
         steps=args.steps,
@@ -62,6 +80,8 @@ def run(args: TrainArgs) -> int:
         seed=args.seed,
         log_every=args.log_every,
         checkpoint_every=args.checkpoint_every,
+        rays_per_step=args.rays_per_step,
+        devices=args.devices,
     )
 
     def show(line: LogLine) -> None:
@@ -72,10 +92,13 @@ def run(args: TrainArgs) -> int:
             flush=True,
         )
 
+    def warn(message: str) -> None:
+        print(f"rawnerf-train: warning: {message}", file=sys.stderr, flush=True)
+
     t0 = time.perf_counter()
     try:
         result = train(args.dataset_dir, args.output, run_cfg, resume=args.resume, on_log=show,
-                       on_note=lambda note: print(f"model: {note}", flush=True))  # fmt: skip
+                       on_note=lambda note: print(f"model: {note}", flush=True), on_warning=warn)  # fmt: skip
         metrics = evaluate_run(result, args.dataset_dir)
     except RawnerfError as exc:
         print(f"rawnerf-train: error: {exc}", file=sys.stderr)

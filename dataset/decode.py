@@ -14,12 +14,14 @@ from typing import Any
 
 import numpy as np
 
-from ..rawio import RawnerfError, bin_bayer, read_exr, read_raw, sha256_of
+from ..rawio import Limits, RawnerfError, bin_bayer, read_exr, read_raw, sha256_of
 
 #: A frame whose mean binned signal is below this fraction of white is "very dark".
 DARK_MEAN = 0.01
 #: A frame with more than this fraction of saturated pixels is flagged.
 SATURATED_FRACTION = 0.02
+#: The largest finite float16, the dataset's pixel type.
+FLOAT16_MAX = float(np.finfo(np.float16).max)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,6 +35,7 @@ class DecodeJob:
     proxy_path: str | None  # where to write the 8-bit SfM proxy, None for none
     proxy_max_side: int
     exposure_time_s: float | None  # override for files without ExposureTime
+    limits: Limits = Limits()  # file size and declared dimensions refused before decoding
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,15 +57,24 @@ class DecodedFrame:
 def load_linear(job: DecodeJob) -> tuple[np.ndarray, np.ndarray, dict[str, Any], str, list[list[float]], float]:
     """The frame as (H, W, 3) float32 linear RGB, (H, W) saturation, and its layout."""
     if job.kind == "exr":
-        rgb, attrs = read_exr(job.source)
-        exposure = job.exposure_time_s or attrs.get("ExposureTime")
-        meta = {"exposure_time_s": float(exposure) if exposure else None, "iso": attrs.get("rawnerf:iso"),
-                "f_number": attrs.get("FNumber"), "matrix_source": "none"}  # fmt: skip
+        rgb, attrs = read_exr(job.source, limits=job.limits)
+        exposure = job.exposure_time_s or _positive(attrs.get("ExposureTime"))
+        meta = {"exposure_time_s": exposure, "iso": _positive(attrs.get("rawnerf:iso")),
+                "f_number": _positive(attrs.get("FNumber")), "matrix_source": "none"}  # fmt: skip
         return rgb, np.zeros(rgb.shape[:2], bool), meta, "", [], 0.0
-    raw = read_raw(job.source, exposure_time_s=job.exposure_time_s)
+    raw = read_raw(job.source, exposure_time_s=job.exposure_time_s, limits=job.limits)
     raw.metadata.require_exposure_time(job.source)
     rgb, sat = bin_bayer(raw)
     return rgb, sat, raw.metadata.to_json(), raw.cfa_pattern, raw.black_level.tolist(), raw.white_level
+
+
+def _positive(value: Any) -> float | None:
+    """A header attribute as a positive finite float; None when absent or garbage (a damaged header)."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return None
+    return v if np.isfinite(v) and v > 0 else None
 
 
 def decode_frame(job: DecodeJob) -> DecodedFrame:
@@ -78,6 +90,12 @@ def decode_frame(job: DecodeJob) -> DecodedFrame:
             raise RawnerfError(
                 job.source, f"binned size {rgb.shape[1]}x{rgb.shape[0]} differs from the capture's {job.shape[1]}x{job.shape[0]}"
             )
+        problems = []
+        overflow = int(np.count_nonzero(np.abs(rgb) > FLOAT16_MAX))
+        if overflow:
+            # An HDR EXR can hold values float16 cannot: clip them to its largest, and say so.
+            problems.append(f"{overflow} values beyond the float16 range clipped to +-{FLOAT16_MAX:g}")
+            rgb = np.clip(rgb, -FLOAT16_MAX, FLOAT16_MAX)
         images = np.load(job.images_path, mmap_mode="r+", allow_pickle=False)
         saturated = np.load(job.saturated_path, mmap_mode="r+", allow_pickle=False)
         images[job.index] = rgb.astype(np.float16)
@@ -93,7 +111,6 @@ def decode_frame(job: DecodeJob) -> DecodedFrame:
             write_proxy(job.proxy_path, proxy_from_linear(rgb, gains, max_size=job.proxy_max_side))
         mean = float(np.mean(rgb, dtype=np.float32))
         sat_frac = float(np.mean(sat, dtype=np.float32))
-        problems = []
         if mean < DARK_MEAN:
             problems.append(f"very dark (mean {100 * mean:.2g}% of white)")
         if sat_frac > SATURATED_FRACTION:
@@ -117,10 +134,10 @@ def decode_frame(job: DecodeJob) -> DecodedFrame:
         return DecodedFrame(index=job.index, source=job.source, error="out of memory while decoding")
 
 
-def probe_shape(path: Path, kind: str, exposure_time_s: float | None) -> tuple[int, int]:
+def probe_shape(path: Path, kind: str, exposure_time_s: float | None, limits: Limits = Limits()) -> tuple[int, int]:
     """The binned (H, W) of one frame, for sizing the dataset arrays."""
     if kind == "exr":
-        rgb, _ = read_exr(path)
+        rgb, _ = read_exr(path, limits=limits)
         return int(rgb.shape[0]), int(rgb.shape[1])
-    raw = read_raw(path, exposure_time_s=exposure_time_s)
+    raw = read_raw(path, exposure_time_s=exposure_time_s, limits=limits)
     return raw.shape[0] // 2, raw.shape[1] // 2

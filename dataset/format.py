@@ -79,11 +79,18 @@ class Dataset:
 
 
 def safe_child(root: Path, relative: str) -> Path:
-    """``root / relative``, refusing absolute paths and anything that escapes ``root``."""
-    if os.path.isabs(relative):
+    """``root / relative``, refusing absolute paths and anything that escapes ``root``.
+
+    Links are followed before the check (a link inside the dataset pointing out of it
+    escapes too); ``os.path.realpath`` is used because ``Path.resolve`` raises on a
+    link loop instead of returning a path.
+    """
+    if not isinstance(relative, str) or not relative:
+        raise RawnerfError(root / MANIFEST, f"path {relative!r} in the manifest is not a file name")
+    if os.path.isabs(relative) or relative.startswith("~"):
         raise RawnerfError(root / MANIFEST, f"path {relative!r} in the manifest is absolute")
-    candidate = (root / relative).resolve()
-    if not candidate.is_relative_to(root.resolve()):
+    candidate = Path(os.path.realpath(root / relative))
+    if not candidate.is_relative_to(os.path.realpath(root)):
         raise RawnerfError(root / MANIFEST, f"path {relative!r} in the manifest escapes the dataset directory")
     return candidate
 

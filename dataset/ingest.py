@@ -12,23 +12,36 @@ Stages, each timed and reported:
 5. **write** the manifest, the split and ``transforms.json``.
 
 Everything is written into a temporary directory beside the output, renamed into
-place at the very end: an interrupted or failed ingest leaves nothing behind, and
-an existing dataset is replaced only with ``overwrite``.
+place at the very end: an interrupted or failed ingest leaves no partial dataset,
+and an existing dataset is replaced only with ``overwrite``.
+
+Crash safety (``kill -9`` at any instant): an ingest holds an exclusive lock
+(``flock`` on ``.NAME.lock`` beside the output) while it writes, so the next
+ingest into the same output knows that the temporary directories of the same
+name it finds (``.NAME.XXXXXXXX.tmp``, ``.NAME.old-PID``, named by
+:func:`rawnerf.rawio.atomic_directory`) are an interrupted run's and removes
+them; a dataset moved aside by an ``overwrite`` that was killed before its
+replacement landed is moved back first. Decode workers exit when the ingest
+process dies. Rerunning an interrupted ingest gives the same bytes as an
+uninterrupted one (the manifest's ``timings`` aside).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
+import re
+import shutil
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
 from .. import __version__
-from ..rawio import Metadata, RawnerfError, atomic_directory
+from ..rawio import Limits, Metadata, RawnerfError, atomic_directory
 from .decode import DecodedFrame, DecodeJob, decode_frame, probe_shape
 from .discover import Capture, find_capture
 from .exposure import ExposureSettings, plan_exposures
@@ -51,6 +64,7 @@ class IngestConfig:
     min_registered: float = 0.5  # fraction of frames SfM must pose
     sfm_threads: int = -1  # COLMAP threads (-1: all cores; 1: slower but reproducible)
     overwrite: bool = False
+    limits: Limits = Limits()  # file size and declared dimensions refused before decoding
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,6 +79,7 @@ class IngestReport:
     timings: dict[str, float]
     size_bytes: int
     pose_report: str
+    recovered: tuple[str, ...] = ()  # leftovers of interrupted ingests cleared first
 
 
 Progress = Callable[[str, int, int], None]  # (stage, done, total)
@@ -86,12 +101,83 @@ def _decode_all(jobs: Sequence[DecodeJob], workers: int, progress: Progress) -> 
 
     # spawn, not fork: the parent may hold threads (numpy, JAX) that fork would copy mid-state.
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_exit_with_parent, initargs=(os.getpid(),))
+    with pool:
         futures = [pool.submit(decode_frame, job) for job in jobs]
         for k, fut in enumerate(as_completed(futures)):
             results.append(fut.result())
             progress("decode", k + 1, len(jobs))
     return sorted(results, key=lambda r: r.index)
+
+
+def _exit_with_parent(parent_pid: int) -> None:
+    """Decode-worker initializer: the worker exits as soon as the ingest process is gone.
+
+    A pool worker whose parent was killed (SIGKILL runs no cleanup) would otherwise
+    wait on its task queue forever.
+    """
+    import threading
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(0.2)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
+@contextlib.contextmanager
+def _exclusive(out: Path) -> Iterator[None]:
+    """Holds an exclusive lock on writing ``out`` (``.NAME.lock`` beside it); removes the lock file after.
+
+    The kernel drops an ``flock`` when its holder dies, however it dies, so a lock
+    file left by a killed ingest does not block the next one.
+    """
+    import fcntl
+
+    lock = out.with_name(f".{out.name}.lock")
+    for _ in range(10):
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise RawnerfError(out, f"another ingest is writing it (it holds {lock.name}); wait for it to finish") from None
+        try:
+            same = os.stat(lock).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)  # the previous holder removed the file we locked: lock the new one
+    else:
+        raise RawnerfError(out, f"could not lock {lock.name}")
+    try:
+        yield
+    finally:
+        lock.unlink(missing_ok=True)
+        os.close(fd)
+
+
+def _clear_interrupted(out: Path) -> list[str]:
+    """Removes what killed ingests into ``out`` left beside it (call with the lock held); returns what was done.
+
+    A dataset moved aside by an ``overwrite`` killed between its two renames is
+    complete (only the rename back is missing): it is moved back when ``out`` is
+    missing.
+    """
+    name = re.escape(out.name)
+    temporary = re.compile(rf"^\.{name}\.[a-z0-9_]{{8}}\.tmp$")  # mkdtemp's names
+    moved_aside = re.compile(rf"^\.{name}\.old-\d+$")
+    done: list[str] = []
+    olds = sorted((p for p in out.parent.iterdir() if moved_aside.match(p.name) and p.is_dir()), key=lambda p: p.stat().st_mtime)
+    if olds and not out.exists():
+        os.replace(olds.pop(), out)
+        done.append(f"restored {out.name} from an interrupted overwrite")
+    for p in olds + [p for p in out.parent.iterdir() if temporary.match(p.name) and p.is_dir()]:
+        shutil.rmtree(p, ignore_errors=True)
+        done.append(f"removed {p.name} left by an interrupted ingest")
+    return done
 
 
 def _exposure_settings(frame: DecodedFrame) -> ExposureSettings:
@@ -139,16 +225,21 @@ def ingest(
     t0 = time.perf_counter()
     capture = find_capture(capture_dir)
     timings["discover_s"] = time.perf_counter() - t0
-    with atomic_directory(out, overwrite=config.overwrite) as tmp:
-        report = _ingest_into(capture, tmp, config, progress, timings)
-    return dataclasses.replace(report, dataset=out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with _exclusive(out):
+        recovered = _clear_interrupted(out)
+        if out.exists() and not config.overwrite:  # moved back just now
+            raise RawnerfError(out, "already exists (recovered from an interrupted ingest); pass --overwrite to replace it")
+        with atomic_directory(out, overwrite=config.overwrite) as tmp:
+            report = _ingest_into(capture, tmp, config, progress, timings)
+    return dataclasses.replace(report, dataset=out, recovered=tuple(recovered))
 
 
 def _first_shape(capture: Capture, config: IngestConfig) -> tuple[int, int]:
     errors = []
     for p in capture.images:
         try:
-            return probe_shape(p, capture.kind, config.exposure_time_s)
+            return probe_shape(p, capture.kind, config.exposure_time_s, config.limits)
         except RawnerfError as exc:
             if config.on_bad_file == "fail":
                 raise
@@ -184,6 +275,7 @@ def _ingest_into(
             proxy_path=str(proxy_dir / f"{p.stem}.png") if run_sfm and not use_jpegs else None,
             proxy_max_side=config.proxy_max_side,
             exposure_time_s=config.exposure_time_s,
+            limits=config.limits,
         )
         for i, p in enumerate(capture.images)
     ]
@@ -197,7 +289,8 @@ def _ingest_into(
     good = [f for f in frames if f.error is None]
     if not good:
         raise RawnerfError(capture.root, "no usable image: " + "; ".join(f"{Path(f.source).name}: {f.error}" for f in bad[:5]))
-    dropped = [(Path(f.source).name, f.error or "") for f in bad]
+    dropped = [(p.name, reason) for p, reason in capture.ignored]  # e.g. EXRs beside raws
+    dropped += [(Path(f.source).name, f.error or "") for f in bad]
 
     t1 = time.perf_counter()
     plan = plan_exposures([_exposure_settings(f) for f in good])

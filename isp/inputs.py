@@ -26,7 +26,7 @@ from typing import Literal
 
 import numpy as np
 
-from ..rawio import RAW_SUFFIXES, REC709_CHROMATICITIES, Metadata, RawnerfError, bin_bayer, read_exr, read_raw
+from ..rawio import RAW_SUFFIXES, REC709_CHROMATICITIES, Limits, Metadata, RawnerfError, bin_bayer, read_exr, read_raw
 from .colour_dng import ColourTransform, rec709_from_rgb_space
 
 InputKind = Literal["raw", "exr", "directory"]
@@ -71,8 +71,9 @@ def classify_input(path: str | os.PathLike[str]) -> InputKind:
     p = Path(path)
     if p.is_dir():
         return "directory"
-    if not p.exists():
+    if not os.path.lexists(p):
         raise RawnerfError(p, "no such file or directory")
+    # A broken link, a FIFO, ... is classified by its name: its reader says what is wrong.
     suffix = p.suffix.lower()
     if suffix in EXR_SUFFIXES:
         return "exr"
@@ -86,9 +87,13 @@ def classify_input(path: str | os.PathLike[str]) -> InputKind:
 def expand_inputs(paths: list[str | os.PathLike[str]]) -> list[tuple[Path, InputKind]]:
     """The developable files of ``paths``: files as given, folders expanded (not recursively, sorted).
 
+    In a folder every non-hidden entry named like a raw or EXR counts, even a broken
+    link or a FIFO: it then fails on its own line ("skipped") instead of vanishing
+    silently. Sub-folders are not entered.
+
     Raises:
         RawnerfError: a missing path, an unsupported file given by name, or a
-            folder with no raw or EXR file in it.
+            folder with no raw or EXR file in it (or one that cannot be listed).
     """
     out: list[tuple[Path, InputKind]] = []
     for path in paths:
@@ -96,14 +101,19 @@ def expand_inputs(paths: list[str | os.PathLike[str]]) -> list[tuple[Path, Input
         if kind != "directory":
             out.append((Path(path), kind))
             continue
+        try:
+            children = sorted(Path(path).iterdir())
+        except OSError as exc:
+            raise RawnerfError(path, f"cannot list the folder ({exc.strerror or exc})") from None
         found = []
-        for child in sorted(Path(path).iterdir()):
+        for child in children:
             suffix = child.suffix.lower()
-            if child.is_file() and not child.name.startswith("."):
-                if suffix in RAW_SUFFIXES:
-                    found.append((child, "raw"))
-                elif suffix in EXR_SUFFIXES:
-                    found.append((child, "exr"))
+            if child.name.startswith(".") or child.is_dir():
+                continue
+            if suffix in RAW_SUFFIXES:
+                found.append((child, "raw"))
+            elif suffix in EXR_SUFFIXES:
+                found.append((child, "exr"))
         if not found:
             raise RawnerfError(path, "folder holds no camera raw or EXR files")
         out.extend(found)
@@ -127,19 +137,29 @@ def colour_transform_of_exr(attributes: dict, path: str | os.PathLike[str] = "<e
                            white_balance="EXR white -> D65")  # fmt: skip
 
 
-def load_input(path: str | os.PathLike[str], kind: InputKind | None = None) -> LoadedInput:
+def load_input(path: str | os.PathLike[str], kind: InputKind | None = None, *, limits: Limits = Limits()) -> LoadedInput:
     """Opens one raw or EXR file for developing (see the module docstring).
 
+    Args:
+        path: the file.
+        kind: what it is (default: :func:`classify_input`).
+        limits: file size and declared dimensions refused before decoding.
+
     Raises:
-        RawnerfError: unreadable or unsupported file (from the readers).
+        RawnerfError: unreadable, damaged, too large or unsupported file (from the readers).
     """
     p = Path(path)
     kind = kind or classify_input(p)
     if kind == "raw":
-        raw = read_raw(p)
+        raw = read_raw(p, limits=limits)
         rgb, saturated = bin_bayer(raw)
-        return LoadedInput(p, "raw", rgb, saturated, raw.metadata, None, raw.metadata.orientation)
+        return LoadedInput(p, "raw", rgb, saturated, raw.metadata, None, _orientation(raw.metadata.orientation))
     if kind == "exr":
-        rgb, attributes = read_exr(p)
+        rgb, attributes = read_exr(p, limits=limits)
         return LoadedInput(p, "exr", rgb, None, None, colour_transform_of_exr(attributes, p), 1)
     raise RawnerfError(p, "is a folder; expand it with expand_inputs first")
+
+
+def _orientation(tag: int) -> int:
+    """The EXIF orientation to apply; a value outside 1..8 (a damaged tag) means none, as in EXIF readers."""
+    return tag if tag in range(1, 9) else 1

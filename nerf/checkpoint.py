@@ -4,9 +4,17 @@ A checkpoint ``ckpt_00001234.npz`` holds the flattened pytree leaves as
 ``leaf_00000``, ``leaf_00001``, ... (in ``jax.tree_util`` order) plus ``base_key``;
 the tree structure comes from a freshly initialised state of the same config,
 which the run directory's ``config.json`` pins. Beside it ``ckpt_00001234.json``
-records the step, the leaf count and the sha256 of the ``.npz``; loading verifies
-it, and a corrupt or unreadable latest checkpoint falls back to the one before
-(with a warning). No pickles: arrays are loaded with ``allow_pickle=False``.
+records the step, the leaf count, the sha256 of the ``.npz`` and ``run``, the
+loop's host-side state at that step (learning-rate scale, restores, skipped
+steps, log length: whatever the trainer passes); loading verifies the checksum,
+and a corrupt or unreadable latest checkpoint falls back to the one before (with a
+warning). No pickles: arrays are loaded with ``allow_pickle=False``.
+
+Crash safety (a ``kill -9`` at any instant): both files are written under
+temporary names, fsynced and renamed, the sidecar first. A checkpoint is listed
+by its ``.npz``, so one is visible only once its sidecar is already in place;
+a kill leaves at most stray temporary files or a sidecar without its ``.npz``,
+which the next save removes.
 """
 
 from __future__ import annotations
@@ -15,8 +23,10 @@ import json
 import os
 import re
 import warnings
+import zipfile
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import numpy as np
@@ -24,10 +34,40 @@ import numpy as np
 from ..rawio import sha256_of
 
 _NAME = re.compile(r"^ckpt_(\d{8})\.npz$")
+_SIDECAR = re.compile(r"^ckpt_(\d{8})\.json$")
+_TEMPORARY = re.compile(r"^\.ckpt_\d{8}\.tmp\.(npz|json)$")
 
 
-def save_checkpoint(directory: Path, state: Any, base_key: jax.Array, step: int, keep: int = 3) -> Path:
-    """Writes the state at ``step``; keeps the newest ``keep`` checkpoints."""
+class Checkpoint(NamedTuple):
+    """A loaded checkpoint: the state, the base key's data, its step and its sidecar's ``run`` record."""
+
+    state: Any
+    key_data: np.ndarray
+    step: int
+    run: dict[str, Any]
+    path: Path
+
+
+def _fsync_file(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _fsync_dir(directory: Path) -> None:
+    # The renames themselves must survive a power cut too, not only a killed process.
+    try:
+        _fsync_file(directory)
+    except OSError:
+        pass  # not every platform can open a directory
+
+
+def save_checkpoint(
+    directory: Path, state: Any, base_key: jax.Array, step: int, keep: int = 3, run: Mapping[str, Any] | None = None
+) -> Path:
+    """Writes the state at ``step`` (with ``run`` in its sidecar); keeps the newest ``keep`` checkpoints."""
     directory.mkdir(parents=True, exist_ok=True)
     leaves = jax.tree_util.tree_leaves(state)
     arrays = {f"leaf_{i:05d}": np.asarray(x) for i, x in enumerate(leaves)}
@@ -38,15 +78,25 @@ def save_checkpoint(directory: Path, state: Any, base_key: jax.Array, step: int,
         np.savez(f, **arrays)
         f.flush()
         os.fsync(f.fileno())
-    meta = {"step": step, "leaves": len(leaves), "sha256": sha256_of(tmp)}
+    meta = {"step": step, "leaves": len(leaves), "sha256": sha256_of(tmp), "run": dict(run or {})}
     meta_tmp = directory / f".ckpt_{step:08d}.tmp.json"
     meta_tmp.write_text(json.dumps(meta) + "\n")
-    os.replace(tmp, path)
+    _fsync_file(meta_tmp)
     os.replace(meta_tmp, path.with_suffix(".json"))
+    os.replace(tmp, path)
+    _fsync_dir(directory)
     for old in list_checkpoints(directory)[:-keep]:
         old.unlink(missing_ok=True)
         old.with_suffix(".json").unlink(missing_ok=True)
+    _remove_strays(directory)
     return path
+
+
+def _remove_strays(directory: Path) -> None:
+    """Deletes what an interrupted save or rotation left: temporary files, sidecars without an ``.npz``."""
+    for p in directory.iterdir():
+        if _TEMPORARY.match(p.name) or (_SIDECAR.match(p.name) and not p.with_suffix(".npz").exists()):
+            p.unlink(missing_ok=True)
 
 
 def _is_typed_key(key: Any) -> bool:
@@ -60,8 +110,13 @@ def list_checkpoints(directory: Path) -> list[Path]:
     return sorted((p for p in directory.iterdir() if _NAME.match(p.name)), key=lambda p: p.name)
 
 
-def _load_one(path: Path, template: Any) -> tuple[Any, np.ndarray, int]:
-    meta = json.loads(path.with_suffix(".json").read_text())
+def _load_one(path: Path, template: Any) -> Checkpoint:
+    try:
+        meta = json.loads(path.with_suffix(".json").read_text())
+    except FileNotFoundError:
+        raise ValueError(f"its sidecar {path.with_suffix('.json').name} is missing") from None
+    if not isinstance(meta, dict):
+        raise ValueError("its sidecar is not a JSON object")
     if sha256_of(path) != meta["sha256"]:
         raise ValueError("checksum mismatch")
     leaves, treedef = jax.tree_util.tree_flatten(template)
@@ -75,18 +130,29 @@ def _load_one(path: Path, template: Any) -> tuple[Any, np.ndarray, int]:
                 raise ValueError(f"leaf {i} is {arr.shape} {arr.dtype}, expected {np.shape(ref)}")
             loaded.append(jax.numpy.asarray(arr))
         key = np.array(data["base_key"])
-    return jax.tree_util.tree_unflatten(treedef, loaded), key, int(meta["step"])
+    return Checkpoint(jax.tree_util.tree_unflatten(treedef, loaded), key, int(meta["step"]), dict(meta.get("run", {})), path)
 
 
-def load_latest_checkpoint(directory: Path, template: Any) -> tuple[Any, np.ndarray, int] | None:
-    """(state, base key data, step) of the newest valid checkpoint, or None if there is none.
+def _warn(message: str) -> None:
+    warnings.warn(message, stacklevel=3)
 
-    A checkpoint that fails its checksum or does not fit ``template`` is skipped
-    with a warning, falling back to the previous one.
+
+def latest_checkpoint(directory: Path, template: Any, on_skip: Callable[[str], None] = _warn) -> Checkpoint | None:
+    """The newest valid checkpoint, or None if there is none.
+
+    A checkpoint that fails its checksum, lacks its sidecar or does not fit
+    ``template`` is reported through ``on_skip`` (a warning by default) and the
+    previous one is tried.
     """
     for path in reversed(list_checkpoints(directory)):
         try:
             return _load_one(path, template)
-        except (OSError, ValueError, KeyError) as exc:
-            warnings.warn(f"{path}: unusable checkpoint ({exc}); falling back to the previous one", stacklevel=2)
+        except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile) as exc:
+            on_skip(f"{path}: unusable checkpoint ({exc}); falling back to the previous one")
     return None
+
+
+def load_latest_checkpoint(directory: Path, template: Any) -> tuple[Any, np.ndarray, int] | None:
+    """(state, base key data, step) of the newest valid checkpoint, or None (see :func:`latest_checkpoint`)."""
+    found = latest_checkpoint(directory, template)
+    return None if found is None else (found.state, found.key_data, found.step)

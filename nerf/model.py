@@ -74,11 +74,17 @@ def _all_finite(tree: Any) -> jnp.ndarray:
 
 
 def sample_training_rays(
-    data: TrainData, space: SceneSpace, key: jax.Array, n: int
+    data: TrainData, space: SceneSpace, key: jax.Array, n: int, sharding: jax.sharding.Sharding | None = None
 ) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray, jnp.ndarray]:
-    """``n`` random training pixels: frame index (n,), ray origins and directions (n, 3), targets (n, 3)."""
+    """``n`` random training pixels: frame index (n,), ray origins and directions (n, 3), targets (n, 3).
+
+    ``sharding``: how to lay the rays out over devices (see :mod:`.devices`); what is
+    computed from them follows.
+    """
     num, h, w = data.images.shape[:3]
     idx = jax.random.randint(key, (n,), 0, num * h * w)
+    if sharding is not None:
+        idx = jax.lax.with_sharding_constraint(idx, sharding)
     frame = idx // (h * w)
     pix = idx % (h * w)
     v, u = pix // w, pix % w
@@ -120,12 +126,18 @@ def make_guarded_step(loss_fn: LossFn, optimizer: optax.GradientTransformation):
     return step
 
 
-def make_train_step(cfg: ModelConfig, space: SceneSpace, reference_group: int):
-    """A jitted ``step(state, data, base_key) -> (state, metrics)`` (see :func:`make_guarded_step`)."""
+def make_train_step(
+    cfg: ModelConfig, space: SceneSpace, reference_group: int, ray_sharding: jax.sharding.Sharding | None = None
+):
+    """A jitted ``step(state, data, base_key) -> (state, metrics)`` (see :func:`make_guarded_step`).
+
+    ``ray_sharding``: split each step's rays over devices (:func:`.devices.ray_sharding`);
+    the state and data should then be replicated over the same mesh.
+    """
 
     def loss_fn(params: dict[str, Any], data: TrainData, key: jax.Array) -> tuple[jnp.ndarray, dict[str, jnp.ndarray]]:
         k_rays, k_samples, k_tv = jax.random.split(key, 3)
-        frame, origins, directions, target = sample_training_rays(data, space, k_rays, cfg.rays_per_step)
+        frame, origins, directions, target = sample_training_rays(data, space, k_rays, cfg.rays_per_step, ray_sharding)
         out = render_rays(params["field"], cfg.field, space, cfg.render, origins, directions, k_samples)
         pred = expose(out["rgb"], data.relative_exposure[frame], params["calibration"], data.group[frame], reference_group)
         data_loss = raw_loss(pred, target)

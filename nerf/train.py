@@ -4,21 +4,39 @@ A run directory holds::
 
     config.json        the resolved run and model config (what ``--resume`` reuses)
     checkpoints/       ckpt_XXXXXXXX.npz + .json (see :mod:`.checkpoint`), the last few
-    log.jsonl          one line per logged step: step, loss, psnr, rays/s, seconds
+    log.jsonl          one line per logged step: step, loss, psnr, rays/s, seconds;
+                       and one per event ({"event": "skipped" | "restore", "step": ...})
     metrics.json       at the end: held-out metrics, time, throughput, calibration
     plots/             loss.png, psnr.png and contact_sheet.png
 
 The loop itself only calls the jitted step; everything on the host (logging,
-evaluation, checkpoints) happens every N steps, so the device (CPU or GPU) is
-kept busy.
+evaluation, checkpoints, health checks) happens every N steps, so the device
+(CPU or GPU) is kept busy.
+
+Crash safety: every file is replaced atomically, and each checkpoint's sidecar
+records the loop's host-side state at that step (:class:`Health`, the length of
+``log.jsonl``), so ``resume`` after a ``kill -9`` anywhere continues with the
+exact state, rays (step ``k`` draws with ``fold_in(base, k)``) and learning rate
+an uninterrupted run has at that step, and the log is cut back to that step.
+
+Numerical health: the train step skips a step whose loss or gradients are not
+finite. The loop reads those flags at each health check (every
+``min(log_every, max_consecutive_skips)`` steps), logs the skipped steps, and
+after ``max_consecutive_skips`` in a row (or non-finite parameters, which the
+step should never produce) goes back to the last good state, rebuilds the step
+with both learning rates cut by ``lr_cut`` and goes on; after ``max_restores``
+such restores it stops with an error. No checkpoint, and no finished run, has
+non-finite parameters.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import time
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -26,10 +44,12 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh
 
 from ..dataset.format import Dataset, load_dataset
 from ..rawio import RawnerfError
-from .checkpoint import load_latest_checkpoint, save_checkpoint
+from .checkpoint import latest_checkpoint, list_checkpoints, save_checkpoint
+from .devices import data_parallel_mesh, ray_sharding, replicate
 from .field import FieldConfig
 from .model import ModelConfig, TrainData, TrainState, init_state, make_image_renderer, make_train_step, mean_radiance
 from .optim import OptimConfig
@@ -51,6 +71,11 @@ class RunConfig:
     checkpoint_every: int = 500
     keep_checkpoints: int = 3
     eval_downscale: int = 2  # periodic evaluation renders at 1/N resolution
+    rays_per_step: int | None = None  # None: the preset's
+    devices: int = 0  # devices each step's rays are split over (0: all local ones)
+    max_consecutive_skips: int = 20  # non-finite steps in a row before the last good state is restored
+    lr_cut: float = 0.5  # learning-rate multiplier applied at each restore
+    max_restores: int = 3  # restores allowed before training gives up with an error
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,7 +87,35 @@ class LogLine:
     rays_per_s: float
     elapsed_s: float
     eta_s: float
-    skipped: int
+    skipped: int  # steps skipped so far (non-finite loss or gradients)
+
+    @staticmethod
+    def from_json(record: dict[str, Any]) -> LogLine:
+        return LogLine(**{f.name: record[f.name] for f in dataclasses.fields(LogLine)})
+
+
+@dataclasses.dataclass(frozen=True)
+class Health:
+    """The loop's numerical-health state at a step (saved in each checkpoint's sidecar).
+
+    ``lr_scale`` multiplies both learning rates of the model's schedule (1 until a
+    restore); ``consecutive`` counts the steps skipped in a row up to this one.
+    """
+
+    lr_scale: float = 1.0
+    restores: int = 0
+    skipped: int = 0
+    consecutive: int = 0
+
+    @staticmethod
+    def from_json(record: dict[str, Any]) -> Health:
+        return Health(**{f.name: record[f.name] for f in dataclasses.fields(Health) if f.name in record})
+
+
+StepFn = Callable[[TrainState, TrainData, jax.Array], tuple[TrainState, dict[str, jnp.ndarray]]]
+#: Builds the jitted step of a model config (``make_train_step``'s signature); a parameter of
+#: :func:`train` so tests can wrap the real step (e.g. to feed it NaNs).
+MakeStep = Callable[[ModelConfig, SceneSpace, int], StepFn]
 
 
 def space_from_manifest(manifest: dict[str, Any], downscale: int = 1) -> SceneSpace:
@@ -99,13 +152,15 @@ def model_to_json(cfg: ModelConfig) -> dict[str, Any]:
 def model_from_json(d: dict[str, Any]) -> ModelConfig:
     field = dict(d["field"])
     field["resolution"] = tuple(field["resolution"])
+    # Every other (scalar) field the saved config has, so a resumed run keeps settings added later;
+    # ones an older config lacks keep their defaults.
+    nested = {"field", "render", "optim"}
+    scalars = {f.name: d[f.name] for f in dataclasses.fields(ModelConfig) if f.name not in nested and f.name in d}
     return ModelConfig(
         field=FieldConfig(**field),
         render=RenderConfig(**d["render"]),
         optim=OptimConfig(**d["optim"]),
-        rays_per_step=int(d["rays_per_step"]),
-        distortion_weight=float(d.get("distortion_weight", 0.0)),
-        tv_weight=float(d.get("tv_weight", 0.0)),
+        **scalars,
     )
 
 
@@ -127,6 +182,110 @@ def _steps_for_minutes(step_fn: Callable, state: TrainState, data: TrainData, ke
     return max(10, int(minutes * 60.0 / per_step))
 
 
+def model_for_run(model: ModelConfig, run: RunConfig) -> ModelConfig:
+    """The preset's model with the run's overrides (rays per step)."""
+    if run.rays_per_step is None:
+        return model
+    return dataclasses.replace(model, rays_per_step=int(run.rays_per_step))
+
+
+def with_lr_scale(model: ModelConfig, scale: float) -> ModelConfig:
+    """``model`` with both ends of its learning-rate schedule multiplied by ``scale``.
+
+    The optimiser's state has the same structure at any scale, so a state trained
+    at one scale goes on at another (a restore rebuilds the step this way).
+    """
+    if scale == 1.0:
+        return model
+    optim = dataclasses.replace(model.optim, lr_init=model.optim.lr_init * scale, lr_final=model.optim.lr_final * scale)
+    return dataclasses.replace(model, optim=optim)
+
+
+@jax.jit
+def _finite(tree: Any) -> jnp.ndarray:
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)]))
+
+
+def params_finite(params: Any) -> bool:
+    """True when every parameter is finite (no NaN, no Inf)."""
+    return bool(_finite(params))
+
+
+def skip_runs(flags: np.ndarray, consecutive: int) -> tuple[int, int]:
+    """(skipped steps ending the sequence, longest run of skipped steps) after ``flags``.
+
+    ``flags`` (n,) bool, one per step in order; ``consecutive``: the run already
+    going on before the first of them.
+    """
+    longest = run = consecutive
+    for skipped in flags:
+        run = run + 1 if skipped else 0
+        longest = max(longest, run)
+    return run, longest
+
+
+def _step_ranges(steps: list[int]) -> str:
+    """[3, 4, 5, 9] -> "3-5, 9"."""
+    runs: list[list[int]] = []
+    for s in steps:
+        if runs and s == runs[-1][1] + 1:
+            runs[-1][1] = s
+        else:
+            runs.append([s, s])
+    return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in runs)
+
+
+def _resumed_log(path: Path, log_bytes: int | None, start: int) -> list[LogLine]:
+    """Cuts ``log.jsonl`` back to the checkpoint resumed from; returns its progress lines.
+
+    ``log_bytes``: the log's length when that checkpoint was written (None for
+    checkpoints that did not record it: lines after ``start`` are dropped).
+    """
+    if not path.is_file():
+        return []
+    data = path.read_bytes()
+    if log_bytes is not None:
+        data = data[:log_bytes]
+    kept, history = 0, []
+    for raw in data.splitlines(keepends=True):
+        try:
+            record = json.loads(raw)
+        except ValueError:
+            break  # a line cut short by the interruption
+        if not raw.endswith(b"\n") or (log_bytes is None and int(record.get("step", 0)) > start):
+            break
+        kept += len(raw)
+        if "event" not in record:
+            history.append(LogLine.from_json(record))
+    os.truncate(path, kept)
+    return history
+
+
+def starting_radiance(dataset: Dataset, indices: list[int], data: TrainData, on_warning: Callable[[str], None]) -> np.ndarray:
+    """(3,) the field's starting radiance: :func:`mean_radiance`, over finite pixels only if some are not.
+
+    Frames with NaN/Inf pixels are reported: every step that samples one is skipped.
+    """
+    radiance = mean_radiance(data)
+    if np.all(np.isfinite(radiance)):
+        return radiance
+    bad = {}
+    sums = np.zeros(3)
+    for k, i in enumerate(indices):
+        img = np.asarray(dataset.images[i], np.float32)
+        ok = np.all(np.isfinite(img), axis=-1)
+        if not ok.all():
+            bad[dataset.frames[i]["name"]] = int((~ok).sum())
+        sums += img[ok].mean(axis=0) / float(dataset.frames[i]["relative_exposure"]) if ok.any() else 0.0
+    listed = ", ".join(f"{n} ({c} px)" for n, c in list(bad.items())[:5]) + (", ..." if len(bad) > 5 else "")
+    on_warning(f"{dataset.root}: training frames with NaN/Inf pixels: {listed}; steps that sample them are skipped")
+    return (sums / len(indices)).astype(np.float32)
+
+
+def _warn(message: str) -> None:
+    warnings.warn(message, stacklevel=2)
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainResult:
     run_dir: Path
@@ -137,6 +296,38 @@ class TrainResult:
     train_seconds: float
     rays_per_s: float
     history: tuple[LogLine, ...]
+    health: Health = Health()
+
+
+def _auto_preset(run: RunConfig, run_dir: Path, on_note: Callable[[str], None]) -> str:
+    """``--preset auto``: the preset the shipped measurements say is best in ``run.minutes``."""
+    from .auto import choose_preset, load_preset_table
+    from .presets import PRESETS
+
+    if run.minutes is None or run.steps is not None:
+        raise RawnerfError(run_dir, "--preset auto chooses by time: give --minutes (and no --steps)")
+    name, why = choose_preset(run.minutes, load_preset_table(), names=tuple(PRESETS))
+    on_note(f"preset auto: {why}")
+    return name
+
+
+def _device_mesh(run: RunConfig, model: ModelConfig, run_dir: Path, on_note: Callable[[str], None]) -> Mesh | None:
+    """The data-parallel mesh of ``run.devices`` local devices, or None for one device."""
+    local = jax.local_devices()
+    n = len(local) if run.devices == 0 else run.devices
+    if not 1 <= n <= len(local):
+        raise RawnerfError(run_dir, f"--devices {run.devices}: this host has {len(local)} device(s)")
+    if n == 1:
+        return None
+    if model.rays_per_step % n:
+        raise RawnerfError(run_dir, f"{model.rays_per_step} rays a step do not split over {n} devices; "
+                                    f"give --rays-per-step a multiple of {n} or --devices 1")  # fmt: skip
+    on_note(f"{n} devices ({local[0].platform}): each step's {model.rays_per_step} rays split over them, parameters replicated")
+    return data_parallel_mesh(local[:n])
+
+
+def _placed(state: TrainState, mesh: Mesh | None) -> TrainState:
+    return state if mesh is None else replicate(state, mesh)
 
 
 def train(
@@ -147,7 +338,9 @@ def train(
     resume: bool = False,
     on_log: Callable[[LogLine], None] = lambda line: None,
     on_note: Callable[[str], None] = lambda note: None,
+    on_warning: Callable[[str], None] = _warn,
     stop_after: int | None = None,
+    make_step: MakeStep = make_train_step,
 ) -> TrainResult:
     """Trains the dataset into ``run_dir`` (see the module docstring).
 
@@ -155,11 +348,22 @@ def train(
         resume: continue from the newest valid checkpoint, with the saved config.
         on_log: called with each progress line.
         on_note: called with each model decision and its reason (for people).
+        on_warning: called with each problem the run recovers from: an unusable
+            checkpoint, skipped steps, a restore (a ``UserWarning`` by default).
         stop_after: stop (after checkpointing) at this step without finishing; for
             tests of interruption and resumption.
+        make_step: builds the jitted train step of a model config; the default is
+            the real one (tests wrap it).
+
+    Raises:
+        RawnerfError: an unusable dataset, a run directory in the way (or nothing
+            to resume), or a run that keeps producing non-finite steps after
+            ``run.max_restores`` restores.
     """
     dataset = load_dataset(dataset_dir)
     run_dir = Path(run_dir)
+    if run.rays_per_step is not None and run.rays_per_step < 1:
+        raise RawnerfError(run_dir, f"rays per step must be positive, not {run.rays_per_step}")
     train_idx = dataset.indices("train")
     if not train_idx:
         raise RawnerfError(dataset_dir, "the dataset has no posed training frame")
@@ -168,6 +372,8 @@ def train(
     num_groups = len(dataset.manifest["exposure"]["groups"])
     reference_group = int(dataset.manifest["exposure"]["reference_group"])
     config_path = run_dir / "config.json"
+    ckpt_dir = run_dir / "checkpoints"
+    log_path = run_dir / "log.jsonl"
     if resume:
         if not config_path.is_file():
             raise RawnerfError(run_dir, "nothing to resume (no config.json); start without --resume")
@@ -176,21 +382,29 @@ def train(
         run = RunConfig(**saved["run"])
         total = int(saved["total_steps"])
     else:
-        if (run_dir / "checkpoints").is_dir() and any((run_dir / "checkpoints").iterdir()):
+        if ckpt_dir.is_dir() and any(ckpt_dir.iterdir()):
             raise RawnerfError(run_dir, "already holds a run; pass --resume to continue it or choose another directory")
+        if run.preset == "auto":
+            run = dataclasses.replace(run, preset=_auto_preset(run, run_dir, on_note))
         model, why = fit_to_images(preset(run.preset, run.steps), space.intrinsics.width)
+        model = model_for_run(model, run)
         on_note(why)
         total = run.steps or model.optim.total_steps
+    mesh = _device_mesh(run, model, run_dir, on_note)
+    if mesh is not None:
+        make_step = functools.partial(make_step, ray_sharding=ray_sharding(mesh))
+        data = replicate(data, mesh)
     base_key = jax.random.PRNGKey(run.seed)
     init_key, step_key = jax.random.split(base_key)
-    step_fn = make_train_step(model, space, reference_group)
-    radiance = mean_radiance(data)
-    state = init_state(init_key, model, num_groups, radiance)
+    step_fn = make_step(model, space, reference_group)
+    radiance = starting_radiance(dataset, train_idx, data, on_warning)
+    state = _placed(init_state(init_key, model, num_groups, radiance), mesh)
     if not resume and run.minutes is not None and run.steps is None:
         total = _steps_for_minutes(step_fn, state, data, step_key, run.minutes)
         model, _ = fit_to_images(preset(run.preset, total), space.intrinsics.width)
-        step_fn = make_train_step(model, space, reference_group)
-        state = init_state(init_key, model, num_groups, radiance)
+        model = model_for_run(model, run)
+        step_fn = make_step(model, space, reference_group)
+        state = _placed(init_state(init_key, model, num_groups, radiance), mesh)
     run_dir.mkdir(parents=True, exist_ok=True)
     if not resume:
         _write_json(
@@ -204,49 +418,95 @@ def train(
                 "devices": [str(d) for d in jax.devices()],
             },
         )
-        (run_dir / "log.jsonl").write_text("")
-    start = 0
+        log_path.write_text("")
+    start, health, history = 0, Health(), []
     if resume:
-        loaded = load_latest_checkpoint(run_dir / "checkpoints", state)
-        if loaded is not None:
-            state, _, start = loaded
-    history: list[LogLine] = []
-    t_start = time.perf_counter()
-    t_last, step_last = t_start, start
-    skipped = 0
+        found = latest_checkpoint(ckpt_dir, state, on_skip=on_warning)
+        if found is not None:
+            state, start, health = _placed(found.state, mesh), found.step, Health.from_json(found.run)
+            if health.lr_scale != 1.0:
+                step_fn = make_step(with_lr_scale(model, health.lr_scale), space, reference_group)
+        elif list_checkpoints(ckpt_dir):
+            on_warning(f"{ckpt_dir}: no usable checkpoint; training starts again from step 0")
+        history = _resumed_log(log_path, found.run.get("log_bytes") if found else 0, start)
+    if not params_finite(state.params):
+        raise RawnerfError(ckpt_dir, f"the checkpoint of step {start} holds non-finite parameters")
     end = total if stop_after is None else min(total, stop_after)
-    log_file = open(run_dir / "log.jsonl", "a")
-    try:
-        for step in range(start, end):
+    check_every = max(1, min(run.log_every, run.max_consecutive_skips))
+    t_start = time.perf_counter()
+    elapsed0 = history[-1].elapsed_s if history else 0.0
+    t_last, step_last = t_start, start
+    good = (state, start)  # the newest state that passed a health check with its last step applied
+    pending: list[jax.Array] = []  # skip flags of the steps since the last health check
+    step, steps_run = start, 0
+    with open(log_path, "ab") as log_file:
+
+        def log_record(record: dict[str, Any]) -> None:
+            log_file.write((json.dumps(record) + "\n").encode())
+            log_file.flush()
+
+        while step < end:
             state, metrics = step_fn(state, data, step_key)
-            done = step + 1
-            if done % run.log_every == 0 or done == end:
-                m = jax.device_get(metrics)
-                skipped += int(m["skipped"])
+            pending.append(metrics["skipped"])
+            step += 1
+            steps_run += 1
+            if step % check_every and step % run.log_every and step % run.checkpoint_every and step != end:
+                continue
+            flags = np.asarray(jax.device_get(pending), dtype=bool)
+            pending = []
+            consecutive, longest = skip_runs(flags, health.consecutive)
+            health = dataclasses.replace(health, skipped=health.skipped + int(flags.sum()), consecutive=consecutive)
+            if flags.any():
+                steps = [step - len(flags) + 1 + int(i) for i in np.flatnonzero(flags)]
+                log_record({"event": "skipped", "step": step, "steps": steps, "skipped_total": health.skipped})
+                on_warning(f"step {_step_ranges(steps)}: non-finite loss or gradients, skipped ({health.skipped} so far)")
+            finite = params_finite(state.params)
+            if longest >= run.max_consecutive_skips or not finite:
+                reason = (f"{longest} consecutive steps had a non-finite loss or gradients" if finite
+                          else "the parameters became non-finite")  # fmt: skip
+                if health.restores >= run.max_restores:
+                    raise RawnerfError(
+                        run_dir,
+                        f"training failed at step {step}: {reason}, after {health.restores} "
+                        f"restore{'' if health.restores == 1 else 's'} with the learning "
+                        f"rate cut to {health.lr_scale:g}x; check the dataset for NaN/Inf pixels or lower the learning "
+                        f"rate (the checkpoints written so far are kept)",
+                    )
+                health = Health(lr_scale=health.lr_scale * run.lr_cut, restores=health.restores + 1, skipped=health.skipped)
+                failed, (state, step) = step, good
+                step_fn = make_step(with_lr_scale(model, health.lr_scale), space, reference_group)
+                log_record({"event": "restore", "step": failed, "to_step": step, "lr_scale": health.lr_scale,
+                            "restores": health.restores, "reason": reason})  # fmt: skip
+                on_warning(f"step {failed}: {reason}; restored the state of step {step} and cut the learning rate to "
+                           f"{health.lr_scale:g}x (restore {health.restores} of at most {run.max_restores})")  # fmt: skip
+                t_last, step_last = time.perf_counter(), step
+                continue
+            if consecutive == 0:
+                good = (state, step)
+            if step % run.log_every == 0 or step == end:
                 now = time.perf_counter()
-                rays_s = model.rays_per_step * (done - step_last) / max(now - t_last, 1e-9)
-                t_last, step_last = now, done
-                mse = max(float(m["mse"]), 1e-12)
+                rays_s = model.rays_per_step * (step - step_last) / max(now - t_last, 1e-9)
+                t_last, step_last = now, step
+                mse = max(float(metrics["mse"]), 1e-12)
                 line = LogLine(
-                    step=done,
+                    step=step,
                     total=total,
-                    loss=float(m["loss"]),
+                    loss=float(metrics["loss"]),
                     psnr=float(-10 * np.log10(mse)),
                     rays_per_s=rays_s,
-                    elapsed_s=now - t_start,
-                    eta_s=(total - done) * model.rays_per_step / max(rays_s, 1e-9),
-                    skipped=skipped,
+                    elapsed_s=elapsed0 + now - t_start,
+                    eta_s=(total - step) * model.rays_per_step / max(rays_s, 1e-9),
+                    skipped=health.skipped,
                 )
                 history.append(line)
-                log_file.write(json.dumps(dataclasses.asdict(line)) + "\n")
-                log_file.flush()
+                log_record(dataclasses.asdict(line))
                 on_log(line)
-            if done % run.checkpoint_every == 0 or done == end:
-                save_checkpoint(run_dir / "checkpoints", state, step_key, done, keep=run.keep_checkpoints)
-    finally:
-        log_file.close()
+            if step % run.checkpoint_every == 0 or step == end:
+                sidecar = {**dataclasses.asdict(health), "log_bytes": log_file.tell()}
+                save_checkpoint(ckpt_dir, state, step_key, step, keep=run.keep_checkpoints, run=sidecar)
+    if not params_finite(state.params):  # the loop restores before this could happen; never hand one out
+        raise RawnerfError(run_dir, "training ended with non-finite parameters")
     seconds = time.perf_counter() - t_start
-    steps_run = end - start
     return TrainResult(
         run_dir=run_dir,
         state=state,
@@ -256,6 +516,7 @@ def train(
         train_seconds=seconds,
         rays_per_s=model.rays_per_step * steps_run / max(seconds, 1e-9),
         history=tuple(history),
+        health=health,
     )
 
 

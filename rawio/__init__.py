@@ -6,6 +6,7 @@
   and a saturation mask.
 - :func:`write_dng`: :class:`RawImage` -> DNG with the full metadata.
 - :func:`read_exr`, :func:`write_exr`: linear float RGB with header attributes.
+- :class:`Limits`: the file size and declared dimensions refused before decoding.
 
 Every failure on bad input is a :class:`RawnerfError` naming the file.
 """
@@ -16,6 +17,7 @@ from .dng import DngTags, read_dng_tags
 from .dng_write import write_dng
 from .errors import RawnerfError
 from .exr import REC709_CHROMATICITIES, read_exr, write_exr
+from .limits import Limits, input_file_size
 from .raw import DEFAULT_MAX_PIXELS, RAW_SUFFIXES, Metadata, RawImage, read_raw
 
 __all__ = [
@@ -23,6 +25,7 @@ __all__ = [
     "RAW_SUFFIXES",
     "REC709_CHROMATICITIES",
     "DngTags",
+    "Limits",
     "Metadata",
     "RawImage",
     "RawnerfError",
@@ -30,6 +33,7 @@ __all__ = [
     "atomic_output",
     "bin_bayer",
     "cfa_to_binned_rgb",
+    "input_file_size",
     "read_dng_tags",
     "read_exr",
     "read_raw",

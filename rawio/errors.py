@@ -14,10 +14,12 @@ class RawnerfError(Exception):
 
     Attributes:
         path: the offending file, or None when the problem is not about a file.
-        reason: what is wrong, without the file name.
+        reason: what is wrong, without the file name, on one line (whitespace runs,
+            newlines included, are collapsed to single spaces).
     """
 
     def __init__(self, path: str | os.PathLike[str] | None, reason: str):
         self.path = None if path is None else os.fspath(path)
-        self.reason = reason
+        # One line, always: reasons quoting a library's message can hold newlines.
+        self.reason = " ".join(str(reason).split())
         super().__init__(reason if self.path is None else f"{self.path}: {reason}")

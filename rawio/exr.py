@@ -26,41 +26,66 @@ import numpy as np
 
 from .atomic import atomic_output
 from .errors import RawnerfError
+from .limits import Limits, input_file_size
 
 #: Rec.709 / sRGB primaries and D65 white: (xR, yR, xG, yG, xB, yB, xW, yW).
 REC709_CHROMATICITIES = (0.64, 0.33, 0.30, 0.60, 0.15, 0.06, 0.3127, 0.3290)
 HALF_MAX = 65504.0
+#: The first four bytes of every OpenEXR file.
+EXR_MAGIC = b"\x76\x2f\x31\x01"
 
 PixelType = Literal["half", "float"]
 
 
-def read_exr(path: str | os.PathLike[str]) -> tuple[np.ndarray, dict[str, Any]]:
+def _one_line(text: str, path: str) -> str:
+    """OpenImageIO's message on one line, without the path it often repeats (the error names it already)."""
+    return " ".join(text.replace(f" ({path})", "").replace(path, "the file").split())
+
+
+def read_exr(path: str | os.PathLike[str], *, limits: Limits = Limits()) -> tuple[np.ndarray, dict[str, Any]]:
     """Reads an EXR as (H, W, 3) float32 linear RGB plus its header attributes.
 
     A 1-channel (luminance) file is repeated to 3 channels; alpha and extra channels
-    beyond RGB are dropped.
+    beyond RGB are dropped. The file must really be an OpenEXR (OpenImageIO would
+    otherwise open a TIFF or JPEG misnamed .exr by its content), and its declared
+    data window must be within ``limits`` before any pixel is read.
 
     Raises:
-        RawnerfError: missing or damaged file, or NaN/Inf pixels.
+        RawnerfError: missing, unreadable, damaged, truncated or too large file,
+            not an OpenEXR, a deep image, or NaN/Inf pixels.
     """
     import OpenImageIO as oiio
 
     path = os.fspath(path)
-    if not os.path.isfile(path):
-        raise RawnerfError(path, "no such file")
+    input_file_size(path, limits, "an EXR file")
+    try:
+        with open(path, "rb") as f:
+            magic = f.read(4)
+    except PermissionError:
+        raise RawnerfError(path, "permission denied (cannot read the file)") from None
+    except OSError as exc:
+        raise RawnerfError(path, f"cannot read the file ({exc.strerror or exc})") from None
+    if magic != EXR_MAGIC:
+        raise RawnerfError(path, "not an OpenEXR file (its first bytes are not the EXR signature); is it misnamed?")
     inp = oiio.ImageInput.open(path)
     if inp is None:
-        raise RawnerfError(path, f"not a readable EXR ({oiio.geterror().strip() or 'unknown format'})")
+        raise RawnerfError(path, f"not a readable EXR ({_one_line(oiio.geterror(), path) or 'unknown format'})")
     try:
+        if inp.format_name() != "openexr":
+            raise RawnerfError(path, f"not an OpenEXR file (it reads as {inp.format_name()})")
         spec = inp.spec()
-        if spec.width * spec.height > 500_000_000 or spec.width <= 0 or spec.height <= 0:
-            raise RawnerfError(path, f"absurd image dimensions {spec.width}x{spec.height}")
+        limits.check_dimensions(path, spec.width, spec.height, "EXR")
+        if spec.deep:
+            raise RawnerfError(path, "deep EXR (several samples per pixel) is not supported")
+        if not 1 <= spec.nchannels <= 64:
+            raise RawnerfError(path, f"EXR declares {spec.nchannels} channels; the file is damaged")
         pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
         if pixels is None:
-            raise RawnerfError(path, f"damaged EXR pixels ({inp.geterror().strip()})")
+            raise RawnerfError(path, f"damaged or truncated EXR pixels ({_one_line(inp.geterror(), path) or 'read failed'})")
         attributes = {a.name: a.value for a in spec.extra_attribs}
     finally:
         inp.close()
+        oiio.geterror()  # clear anything pending, or OpenImageIO prints it at exit
     pixels = np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
     if spec.nchannels == 1:
         rgb = np.repeat(pixels, 3, axis=2)

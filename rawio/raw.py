@@ -14,6 +14,15 @@ Conventions for the whole module:
 - ``white_level``: DN at or above which a site is saturated (some cameras store
   values a little above it; they count as saturated too).
 
+Before LibRaw sees a file, it is checked from the outside in, so that damage gives
+a clear error instead of garbage pixels, a hang or a huge allocation: a regular,
+non-empty file within :class:`~rawnerf.rawio.limits.Limits` (no FIFO, device,
+folder or link loop is ever opened); for TIFF-based raws, pixel data that lies
+inside the file (LibRaw zero-fills a file cut short) and outside its header and
+IFD; for DNGs, the declared size against the limits, a CFA photometric with one
+8-16 bit sample, strips holding exactly the uncompressed mosaic (or starting like
+the declared JPEG/deflate stream) and the layout tags (:mod:`rawnerf.rawio.dng`).
+
 Pixels, pattern and levels come from LibRaw (rawpy). For DNGs the metadata comes
 from the file's own tags (:mod:`rawnerf.rawio.dng`); for other LibRaw formats
 (ARW, NEF, CR2, RAF, ...) exposure comes from ``raw.other`` and the colour matrix
@@ -28,16 +37,17 @@ from typing import Any, Literal
 
 import numpy as np
 
-from .dng import COMPRESSION_JPEG_XL, PHOTOMETRIC_LINEAR_RAW, DngTags, read_dng_tags
+from .dng import COMPRESSION_JPEG_XL, PHOTOMETRIC_CFA, PHOTOMETRIC_LINEAR_RAW, DngTags, RawData, read_dng_tags
 from .errors import RawnerfError
+from .limits import Limits, input_file_size
 
 #: File suffixes (lower case) of the camera raw formats LibRaw reads; DNG first.
 RAW_SUFFIXES = frozenset(
     ".dng .arw .srf .sr2 .nef .nrw .cr2 .cr3 .crw .raf .orf .rw2 .rwl .pef .ptx .srw .3fr .fff .iiq "
     ".erf .kdc .dcr .mrw .mos .mef .raw .x3f .gpr".split()
 )
-#: Refuse files that declare more pixels than this before decoding (0.5 Gpix).
-DEFAULT_MAX_PIXELS = 500_000_000
+#: Refuse files that declare more pixels than this before decoding (0.5 Gpix; see :class:`Limits`).
+DEFAULT_MAX_PIXELS = Limits().max_pixels
 #: DNG CalibrationIlluminant code of D65, which LibRaw's table is measured for.
 ILLUMINANT_D65 = 21
 
@@ -155,7 +165,29 @@ class RawImage:
         }
 
 
-def _check_dng_before_decode(path: str, tags: DngTags, max_pixels: int) -> None:
+def _check_raw_data(path: str, data: RawData | None) -> None:
+    """Refuses pixel data that lies beyond the end of the file or inside its header or IFD.
+
+    LibRaw reads what is there and zero-fills the rest, so a file cut short would
+    decode into an image with a black (or garbage) bottom instead of an error.
+    """
+    if data is None:
+        return
+    if data.end > data.file_size:
+        raise RawnerfError(
+            path,
+            f"truncated: the raw image data ends at byte {data.end}, but the file has only {data.file_size} bytes "
+            "(an incomplete copy or download?)",
+        )
+    ifd_start, ifd_end = data.ifd_span
+    if data.start < data.header_end or (data.start < ifd_end and data.end > ifd_start):
+        raise RawnerfError(
+            path, f"damaged: the raw image data (StripOffsets/TileOffsets at byte {data.start}) overlaps the TIFF header or IFD"
+        )
+
+
+def _check_dng_before_decode(path: str, tags: DngTags, limits: Limits) -> None:
+    """Refuses what LibRaw cannot decode, or would decode wrongly, from the tags alone."""
     if tags.raw_compression == COMPRESSION_JPEG_XL:
         raise RawnerfError(
             path,
@@ -167,14 +199,68 @@ def _check_dng_before_decode(path: str, tags: DngTags, max_pixels: int) -> None:
             path,
             "non-Bayer sensor data: LinearRaw DNG (already demosaiced RGB), rawnerf needs the Bayer mosaic",
         )
-    if tags.raw_width is not None and tags.raw_height is not None:
-        _check_dimensions(path, tags.raw_height, tags.raw_width, max_pixels)
+    if tags.raw_photometric != PHOTOMETRIC_CFA:
+        got = "no PhotometricInterpretation tag" if tags.raw_photometric is None else f"PhotometricInterpretation {tags.raw_photometric}"
+        raise RawnerfError(path, f"DNG raw image has {got}, not CFA (32803): rawnerf needs the Bayer mosaic")
+    if tags.raw_width is None or tags.raw_height is None:
+        raise RawnerfError(path, "DNG raw image has no ImageWidth or ImageLength tag; the file is damaged")
+    limits.check_dimensions(path, tags.raw_width, tags.raw_height, "raw image")
+    spp = 1 if tags.raw_samples_per_pixel is None else tags.raw_samples_per_pixel
+    if spp != 1:
+        raise RawnerfError(path, f"DNG CFA image with SamplesPerPixel {spp}; a Bayer mosaic has 1")
+    bits = tags.raw_bits_per_sample or (1,)  # TIFF's default is 1 bit
+    if len(bits) != spp or not 8 <= bits[0] <= 16:
+        raise RawnerfError(path, f"DNG BitsPerSample {list(bits)} is not supported (one value, 8 to 16 bits)")
+    if tags.raw_data is None:
+        raise RawnerfError(path, "DNG raw image has no StripOffsets/TileOffsets or byte counts: no pixel data")
+    _check_raw_data(path, tags.raw_data)
+    if tags.raw_compression in (None, 1):
+        _check_uncompressed_size(path, tags, bits[0])
+    else:
+        _check_compressed_start(path, tags.raw_compression, tags.raw_data)
+    if tags.active_area is not None:
+        top, left, bottom, right = tags.active_area
+        if bottom > tags.raw_height or right > tags.raw_width:
+            raise RawnerfError(
+                path, f"DNG tag ActiveArea {list(tags.active_area)} reaches beyond the {tags.raw_width}x{tags.raw_height} image"
+            )
 
 
-def _check_dimensions(path: str, height: int, width: int, max_pixels: int) -> None:
-    if height < 2 or width < 2 or height * width > max_pixels or max(height, width) > 1_000_000:
+def _check_uncompressed_size(path: str, tags: DngTags, bits: int) -> None:
+    """An uncompressed mosaic's strips or tiles must hold exactly its bytes (a pad byte each allowed)."""
+    data = tags.raw_data
+    assert data is not None and tags.raw_width is not None and tags.raw_height is not None
+    if data.tile_shape is not None:
+        rows, cols = data.tile_shape
+        needed = data.chunks * rows * ((cols * bits + 7) // 8)
+        what = "TileByteCounts"
+    else:
+        needed = tags.raw_height * ((tags.raw_width * bits + 7) // 8)
+        what = "StripByteCounts"
+    if not needed <= data.nbytes <= needed + data.chunks:
         raise RawnerfError(
-            path, f"absurd image dimensions {width}x{height} (limit {max_pixels} pixels); the file is damaged"
+            path,
+            f"damaged: {what} total {data.nbytes} bytes, but the declared {tags.raw_width}x{tags.raw_height} "
+            f"{bits}-bit mosaic needs {needed} bytes",
+        )
+
+
+_JPEG_COMPRESSIONS = {6: "JPEG", 7: "lossless JPEG", 34892: "lossy JPEG"}
+_DEFLATE_COMPRESSIONS = (8, 32946)
+
+
+def _check_compressed_start(path: str, compression: int, data: RawData) -> None:
+    """A JPEG strip must start with SOI (FF D8), a deflate one with a zlib header: else it is not what the tag says."""
+    head = data.head
+    if compression in _JPEG_COMPRESSIONS:
+        ok, name = head[:2] == b"\xff\xd8", _JPEG_COMPRESSIONS[compression]
+    elif compression in _DEFLATE_COMPRESSIONS:
+        ok, name = len(head) >= 2 and head[0] & 0x0F == 8 and (head[0] << 8 | head[1]) % 31 == 0, "deflate"
+    else:
+        return  # LibRaw judges the others
+    if not ok:
+        raise RawnerfError(
+            path, f"damaged: Compression {compression} ({name}), but the raw data does not start like a {name} stream"
         )
 
 
@@ -275,6 +361,14 @@ def _metadata_from_dng(tags: DngTags, fallback: Metadata) -> Metadata:
     )
 
 
+def _libraw_message(exc: Exception) -> str:
+    """rawpy's messages come as bytes reprs (b'Input/output error'): the text alone."""
+    text = str(exc)
+    if len(text) >= 3 and text[:2] in ("b'", 'b"') and text[-1] == text[1]:
+        text = text[2:-1]
+    return text
+
+
 def _is_tiff(path: str) -> bool:
     """True for files with a TIFF or BigTIFF header (DNG, ARW, NEF, ... are TIFFs)."""
     with open(path, "rb") as f:
@@ -286,41 +380,38 @@ def read_raw(
     path: str | os.PathLike[str],
     *,
     exposure_time_s: float | None = None,
-    max_pixels: int = DEFAULT_MAX_PIXELS,
+    limits: Limits = Limits(),
 ) -> RawImage:
     """Opens a camera raw file (DNG, ARW, NEF, CR2, RAF, ...) into a :class:`RawImage`.
 
     Args:
         path: the raw file; it is only read.
         exposure_time_s: overrides (or supplies a missing) shutter time, seconds.
-        max_pixels: refuse files declaring more pixels than this, before decoding.
+        limits: file size and declared dimensions refused before decoding.
 
     Raises:
-        RawnerfError: missing, unreadable, non-raw, damaged or unsupported file,
-            or a non-Bayer sensor; the message names the file and the reason.
+        RawnerfError: missing, unreadable, non-raw, damaged, truncated, too large or
+            unsupported file, or a non-Bayer sensor; the message names the file and
+            the reason.
     """
     path = os.fspath(path)
-    if not os.path.exists(path):
-        raise RawnerfError(path, "no such file")
-    if os.path.isdir(path):
-        raise RawnerfError(path, "is a directory, expected a raw file")
+    input_file_size(path, limits, "a raw file")
     try:
-        size = os.path.getsize(path)
-        if size == 0:
-            raise RawnerfError(path, "empty file (0 bytes)")
         dng_tags = read_dng_tags(path) if _is_tiff(path) else None
         if dng_tags is not None and dng_tags.is_dng:
-            _check_dng_before_decode(path, dng_tags, max_pixels)
-        return _read_with_libraw(path, dng_tags, exposure_time_s, max_pixels)
+            _check_dng_before_decode(path, dng_tags, limits)
+        elif dng_tags is not None:
+            _check_raw_data(path, dng_tags.raw_data)
+        return _read_with_libraw(path, dng_tags, exposure_time_s, limits)
     except PermissionError:
         raise RawnerfError(path, "permission denied (cannot read the file)") from None
+    except MemoryError:
+        raise RawnerfError(path, "out of memory while decoding (the file may declare a huge image)") from None
     except OSError as exc:
         raise RawnerfError(path, f"cannot read the file ({exc.strerror or exc})") from None
 
 
-def _read_with_libraw(
-    path: str, dng_tags: DngTags | None, exposure_time_s: float | None, max_pixels: int
-) -> RawImage:
+def _read_with_libraw(path: str, dng_tags: DngTags | None, exposure_time_s: float | None, limits: Limits) -> RawImage:
     import rawpy
 
     raw = rawpy.RawPy()
@@ -330,19 +421,26 @@ def _read_with_libraw(
         except rawpy.LibRawFileUnsupportedError:
             raise RawnerfError(path, "not a raw file LibRaw can read (unknown or unsupported format)") from None
         except rawpy.LibRawError as exc:
-            raise RawnerfError(path, f"damaged raw file ({type(exc).__name__}: {exc})") from None
+            raise RawnerfError(path, f"damaged raw file ({type(exc).__name__}: {_libraw_message(exc)})") from None
         s = raw.sizes
-        _check_dimensions(path, int(s.raw_height), int(s.raw_width), max_pixels)
+        limits.check_dimensions(path, int(s.raw_width), int(s.raw_height), "raw image")
+        dng = dng_tags is not None and dng_tags.is_dng
+        if dng and (int(s.raw_width), int(s.raw_height)) != (dng_tags.raw_width, dng_tags.raw_height):
+            raise RawnerfError(
+                path,
+                f"damaged: LibRaw decodes a {s.raw_width}x{s.raw_height} image, the DNG tags declare "
+                f"{dng_tags.raw_width}x{dng_tags.raw_height}",
+            )
         try:
             letters, pattern = _pattern_of(raw, path)
             # Accessing the mosaic unpacks (decodes) it; copy before LibRaw frees it.
-            if dng_tags is not None and dng_tags.is_dng and dng_tags.active_area is not None:
+            if dng and dng_tags.active_area is not None:
                 top, left, bottom, right = dng_tags.active_area
                 cfa = np.array(raw.raw_image[top:bottom, left:right], dtype=np.uint16, copy=True)
             else:
                 cfa = np.array(raw.raw_image_visible, dtype=np.uint16, copy=True)
         except rawpy.LibRawError as exc:
-            raise RawnerfError(path, f"damaged or truncated raw data ({type(exc).__name__}: {exc})") from None
+            raise RawnerfError(path, f"damaged or truncated raw data ({type(exc).__name__}: {_libraw_message(exc)})") from None
         if cfa.ndim != 2 or cfa.shape[0] < 2 or cfa.shape[1] < 2:
             raise RawnerfError(path, f"raw image has unusable shape {cfa.shape}")
         per_colour = np.asarray(raw.black_level_per_channel, dtype=np.float32)

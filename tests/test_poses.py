@@ -388,7 +388,7 @@ def test_poses_bounds_read_matches_hand_computation_and_round_trips(tmp_path):
     np.testing.assert_array_equal(poses.bounds, [[1.5, 20.0], [2.0, 30.0]])
     out = tmp_path / "out.npy"
     write_poses_bounds(out, poses)
-    np.testing.assert_array_equal(np.load(out), rows)
+    np.testing.assert_array_equal(np.load(out, allow_pickle=False), rows)
     with pytest.raises(RawnerfError, match=r"poses_bounds\.npy: 2 poses for 3 images"):
         read_poses_bounds(path, ["a", "b", "c"])
 

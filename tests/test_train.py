@@ -4,16 +4,22 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from rawnerf.cli.develop import main as develop_main
 from rawnerf.cli.train import main as train_main
+from rawnerf.dataset.format import load_dataset
 from rawnerf.dataset.ingest import IngestConfig, ingest
-from rawnerf.nerf.train import RunConfig, train
+from rawnerf.nerf.checkpoint import list_checkpoints
+from rawnerf.nerf.model import make_train_step
+from rawnerf.nerf.presets import preset
+from rawnerf.nerf.train import Health, RunConfig, train
 from rawnerf.rawio import RawnerfError, read_exr
 from rawnerf.synth.capture import make_capture, write_true_poses
 from rawnerf.synth.presets import preset_by_name
@@ -81,3 +87,154 @@ def test_train_cli_outputs_and_improves_on_noisy_input(tiny_dataset: Path, tmp_p
         develop_main([str(run_dir), "-o", str(path), "--views", "path", "--path-frames", "4"])
     assert info.value.code == 0
     assert sorted(p.name for p in path.glob("path_*.png") if "depth" not in p.name) == [f"path_{k:04d}.png" for k in range(4)]
+
+
+# --- numerical health: non-finite steps are skipped and logged; runs of them restore with a lower learning rate ---
+
+
+@pytest.fixture(scope="module")
+def nano_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """10 dark-room views of 32x24 binned pixels (2 held out) with their true poses: for quick runs."""
+    root = tmp_path_factory.mktemp("nano")
+    preset = dataclasses.replace(preset_by_name("dark-room"), views=10, test_views=1, width=64, height=48, jpeg=False)
+    make_capture(root / "capture", preset, seed=2)
+    write_true_poses(root / "capture")
+    ingest(root / "capture", root / "dataset", IngestConfig(workers=1, holdout_every=5))
+    return root / "dataset"
+
+
+#: The fast preset's initial learning rate: the poisoned steps below are the ones built with it.
+FULL_LR = preset("fast").optim.lr_init
+
+
+def _nan_images(real, state, data, key):  # noqa: ANN001, ANN202
+    """The real step on NaN images: the guarded step must skip it."""
+    return real(state, data._replace(images=jnp.full_like(data.images, jnp.nan)), key)
+
+
+def _nan_params(real, state, data, key):  # noqa: ANN001, ANN202
+    """A broken step that silently returns NaN parameters: only the loop's health check can catch it."""
+    new, metrics = real(state, data, key)
+    return new._replace(params=jax.tree_util.tree_map(lambda x: x * jnp.nan, new.params)), metrics
+
+
+def _poisoned(from_call: int, built: list[float], spoil=_nan_images, bad_rate=lambda lr: lr == FULL_LR):  # noqa: ANN001, ANN202
+    """A ``make_step`` whose steps, at the learning rates ``bad_rate`` picks, go bad from their ``from_call``-th call on.
+
+    ``spoil(real_step, state, data, key)`` is what a bad call does; ``built``
+    records the initial learning rate of every step built.
+    """
+
+    def make(model, space, reference_group):  # noqa: ANN001, ANN202
+        real = make_train_step(model, space, reference_group)
+        built.append(model.optim.lr_init)
+        bad, calls = bad_rate(model.optim.lr_init), [0]
+
+        def step(state, data, key):  # noqa: ANN001, ANN202
+            calls[0] += 1
+            return spoil(real, state, data, key) if bad and calls[0] > from_call else real(state, data, key)
+
+        return step
+
+    return make
+
+
+def _events(run_dir: Path) -> list[dict]:
+    return [r for r in map(json.loads, (run_dir / "log.jsonl").read_text().splitlines()) if "event" in r]
+
+
+def _all_finite(tree) -> bool:  # noqa: ANN001
+    return all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jax.tree_util.tree_leaves(tree))
+
+
+def test_consecutive_non_finite_steps_restore_the_last_good_state_at_half_the_rate(nano_dataset: Path, tmp_path: Path) -> None:
+    run = RunConfig(steps=80, log_every=10, checkpoint_every=20, rays_per_step=256, seed=1, max_consecutive_skips=10)
+    built: list[float] = []
+    warnings: list[str] = []
+    result = train(nano_dataset, tmp_path / "run", run, make_step=_poisoned(30, built), on_warning=warnings.append)
+    # Steps 31-40 got NaN losses and were skipped; at the check after step 40 the state of step 30
+    # came back with a step rebuilt at half the learning rate, which trained on to the end.
+    assert built == [FULL_LR, FULL_LR * 0.5]
+    assert result.health == Health(lr_scale=0.5, restores=1, skipped=10, consecutive=0)
+    events = _events(tmp_path / "run")
+    assert events[0] == {"event": "skipped", "step": 40, "steps": list(range(31, 41)), "skipped_total": 10}
+    assert {k: events[1][k] for k in ("event", "step", "to_step", "lr_scale", "restores")} == {
+        "event": "restore", "step": 40, "to_step": 30, "lr_scale": 0.5, "restores": 1}  # fmt: skip
+    assert len(events) == 2
+    assert "step 31-40: non-finite loss or gradients, skipped (10 so far)" in warnings[0]
+    assert "restored the state of step 30 and cut the learning rate to 0.5x (restore 1 of at most 3)" in warnings[1]
+    assert [h.step for h in result.history] == [10, 20, 30, 40, 50, 60, 70, 80]
+    assert result.history[-1].skipped == 10 and result.steps == 80
+    assert _all_finite(result.state.params)
+    sidecar = json.loads((tmp_path / "run" / "checkpoints" / "ckpt_00000080.json").read_text())
+    assert {k: sidecar["run"][k] for k in ("lr_scale", "restores", "skipped")} == {"lr_scale": 0.5, "restores": 1, "skipped": 10}
+
+    # Cut back to its checkpoint of step 60 (after the restore), the run resumes with its step rebuilt
+    # at the recorded rate: the same result.
+    (tmp_path / "run" / "checkpoints" / "ckpt_00000080.npz").unlink()
+    built.clear()
+    resumed = train(nano_dataset, tmp_path / "run", run, resume=True, make_step=_poisoned(30, built))
+    assert built == [FULL_LR, FULL_LR * 0.5] and resumed.health == result.health
+    for a, b in zip(jax.tree_util.tree_leaves(result.state), jax.tree_util.tree_leaves(resumed.state)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert [h.step for h in resumed.history] == [10, 20, 30, 40, 50, 60, 70, 80]
+
+
+def test_non_finite_parameters_are_never_checkpointed_and_a_hopeless_run_gives_up(nano_dataset: Path, tmp_path: Path) -> None:
+    run = RunConfig(steps=60, log_every=5, checkpoint_every=10, rays_per_step=256, seed=1, max_consecutive_skips=5, max_restores=1)
+    built: list[float] = []
+    # A step that silently returns NaN parameters from its 13th call on, at every rate: the check after
+    # step 15 catches it (nothing was checkpointed since step 10) and goes back to step 10 at half the
+    # rate; the rebuilt step fails the same way at step 23, and one restore is all this run allows.
+    with pytest.raises(RawnerfError, match=r"training failed at step 25: the parameters became non-finite, "
+                                           r"after 1 restore with the learning rate cut to 0.5x"):  # fmt: skip
+        train(nano_dataset, tmp_path / "run", run, make_step=_poisoned(12, built, _nan_params, lambda lr: True), on_warning=lambda m: None)
+    assert built == [FULL_LR, FULL_LR * 0.5]
+    events = _events(tmp_path / "run")
+    # (Steps that start from NaN parameters have NaN losses too: the guarded step skips them.)
+    assert [(e["event"], e["step"], e.get("steps"), e.get("to_step")) for e in events] == [
+        ("skipped", 15, [14, 15], None), ("restore", 15, None, 10), ("skipped", 25, [24, 25], None)]  # fmt: skip
+    assert events[1]["reason"] == "the parameters became non-finite"
+    paths = list_checkpoints(tmp_path / "run" / "checkpoints")
+    assert [p.name for p in paths] == ["ckpt_00000010.npz", "ckpt_00000020.npz"]
+    for path in paths:
+        with np.load(path, allow_pickle=False) as data:
+            assert all(np.all(np.isfinite(data[k])) for k in data.files if data[k].dtype.kind == "f"), path
+
+
+def test_nan_pixels_in_the_dataset_skip_only_the_steps_that_sample_them(nano_dataset: Path, tmp_path: Path) -> None:
+    copy = tmp_path / "dataset"
+    shutil.copytree(nano_dataset, copy)
+    images = np.load(copy / "images.npy", mmap_mode="r+", allow_pickle=False)
+    frame = load_dataset(copy).indices("train")[0]
+    images[frame, 4:8, 4:8] = np.nan  # 16 of the 6144 training pixels
+    images.flush()
+    del images
+    warnings: list[str] = []
+    run = RunConfig(steps=40, log_every=10, checkpoint_every=40, rays_per_step=256, seed=2)
+    result = train(copy, tmp_path / "run", run, on_warning=warnings.append)
+    name = load_dataset(copy).frames[frame]["name"]
+    assert f"training frames with NaN/Inf pixels: {name} (16 px)" in warnings[0]
+    skipped = [s for e in _events(tmp_path / "run") for s in e["steps"]]
+    # A step draws 256 of 6144 pixels: about half the steps sample the NaN patch; never 20 in a row here.
+    assert 8 < len(skipped) < 32 and result.health.skipped == len(skipped) and result.health.restores == 0
+    assert all(e["event"] == "skipped" for e in _events(tmp_path / "run"))
+    assert result.history[-1].skipped == len(skipped)
+    assert _all_finite(result.state.params)
+
+
+def test_auto_preset_needs_minutes_and_says_why(nano_dataset: Path, tmp_path: Path) -> None:
+    with pytest.raises(RawnerfError, match="give --minutes"):
+        train(nano_dataset, tmp_path / "a", RunConfig(preset="auto", steps=5))
+    notes: list[str] = []
+    result = train(nano_dataset, tmp_path / "b", RunConfig(preset="auto", minutes=0.05, log_every=5), on_note=notes.append)
+    chosen = json.loads((tmp_path / "b" / "config.json").read_text())["run"]["preset"]
+    assert chosen in ("fast", "balanced", "quality") and result.steps >= 10
+    # The reason cites the shipped measurements, and the resolved preset is what --resume reuses.
+    assert any(n.startswith("preset auto: ") and "dB" in n for n in notes), notes
+
+
+def test_more_devices_than_the_host_has_is_a_clear_error(nano_dataset: Path, tmp_path: Path) -> None:
+    n = len(jax.local_devices())
+    with pytest.raises(RawnerfError, match=f"this host has {n} device"):
+        train(nano_dataset, tmp_path / "r", RunConfig(steps=5, devices=n + 1))

@@ -1,0 +1,95 @@
+"""Benchmark: how far raw PSNR on ``dark-room`` can go, measured on the clean truth itself.
+
+Issue 6 asks held-out renders to beat the noisy input by 10 dB raw PSNR. This bench
+measures what any reconstruction is up against on that capture, with no model in
+the loop:
+
+- **noisy**: the held-out noisy binned raw against its clean truth;
+- **oracle blur**: the clean truth itself, blurred by a Gaussian of sigma px. A
+  radiance field renders through trilinear cells and a finite sample spacing, so it
+  is at best somewhat soft: the score of a sigma = 0.5 px blur is an upper bound
+  for a reconstruction about that sharp;
+- **averaged noise**: the clean truth plus the noise of one view divided by
+  sqrt(N) (the ideal of N-view averaging with perfect geometry).
+
+Each is scored as raw PSNR after the per-channel affine fit (white = 1), over all
+pixels and split into the dark pixels (every channel of the truth below 0.2,
+about 94 % of them) and the bright ones (lamps, window), with the bright pixels'
+share of the squared error.
+
+Run: ``.venv/bin/python bench/ceiling.py`` (about a minute). Writes
+``bench/results/ceiling.json``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from scipy.ndimage import gaussian_filter
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import print_table, write_json
+from rawnerf.dataset.format import load_dataset
+from rawnerf.dataset.ingest import IngestConfig, ingest
+from rawnerf.nerf.evaluate import synthetic_clean_loader
+from rawnerf.nerf.metrics import affine_fit, psnr
+from rawnerf.nerf.report import held_out
+from rawnerf.synth.capture import make_capture, write_true_poses
+from rawnerf.synth.presets import preset_by_name
+
+DARK = 0.2
+
+
+def scores(estimate: np.ndarray, clean: np.ndarray) -> dict[str, float]:
+    """Raw PSNR over all, dark and bright pixels of (H, W, 3) images, and the bright error share."""
+    fitted = affine_fit(estimate, clean)
+    dark = np.max(clean, axis=-1) < DARK
+    err = np.sum(np.square(fitted - clean), axis=-1)
+    return {
+        "all": psnr(fitted, clean),
+        "dark": psnr(fitted[dark], clean[dark]),
+        "bright": psnr(fitted[~dark], clean[~dark]),
+        "bright_share": float(err[~dark].sum() / max(err.sum(), 1e-30)),
+    }
+
+
+def blur(img: np.ndarray, sigma: float) -> np.ndarray:
+    return np.stack([gaussian_filter(img[..., c], sigma) for c in range(3)], axis=-1)
+
+
+def main() -> None:
+    with tempfile.TemporaryDirectory(prefix="bench-ceiling-") as tmp:
+        root = Path(tmp)
+        p = dataclasses.replace(preset_by_name("dark-room"), test_views=0, jpeg=False)
+        make_capture(root / "capture", p, seed=0)
+        write_true_poses(root / "capture")
+        ingest(root / "capture", root / "dataset", IngestConfig(workers=2, holdout_every=8, poses="file"))
+        dataset = load_dataset(root / "dataset")
+        held = held_out(dataset, synthetic_clean_loader(dataset))
+        n_train = len(dataset.indices("train"))
+        rows: dict[str, list[dict[str, float]]] = {}
+        for noisy, clean in zip(held.noisy, held.clean):
+            assert clean is not None
+            cases = {"noisy input": noisy}
+            for sigma in (0.5, 0.75, 1.0):
+                cases[f"oracle blur sigma {sigma} px"] = blur(clean, sigma)
+            cases[f"noise / sqrt({n_train}) (ideal averaging)"] = clean + (noisy - clean) / np.sqrt(n_train)
+            for name, est in cases.items():
+                rows.setdefault(name, []).append(scores(est, clean))
+    table = {name: {k: float(np.mean([r[k] for r in rs])) for k in rs[0]} for name, rs in rows.items()}
+    noisy = table["noisy input"]["all"]
+    print_table(
+        "dark-room held-out views: raw PSNR (dB) against the clean truth",
+        ["estimate", "raw PSNR", "dark px", "bright px", "bright share of error"],
+        [[n, f"{t['all']:.2f}", f"{t['dark']:.2f}", f"{t['bright']:.2f}", f"{t['bright_share']:.2f}"] for n, t in table.items()],
+    )
+    print(f"issue 6's target, noisy + 10 dB: {noisy + 10:.2f} dB raw PSNR")
+    write_json("ceiling", {"views": len(held.indices), "train_views": n_train, "scores": table, "target_raw_psnr": noisy + 10})
+
+
+if __name__ == "__main__":
+    main()
