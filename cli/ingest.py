@@ -129,6 +129,8 @@ def run(args: IngestArgs) -> int:
     out.print(report.pose_report, highlight=False)
     for name, reason in report.dropped:
         print(f"rawnerf-ingest: warning: left out {name}: {reason}", file=sys.stderr)
+    for leftover in report.recovered:
+        print(f"rawnerf-ingest: note: cleared {leftover}, left by an interrupted ingest", file=sys.stderr)
     t = report.timings
     out.print(
         f"{report.posed} of {len(report.frames)} images posed ({report.kept} decoded) -> {report.dataset} "

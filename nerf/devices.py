@@ -14,8 +14,11 @@ Multi-host: call :func:`initialize_distributed` (``rawnerf-train --distributed``
 on every host before anything else touches JAX; on a managed cluster (SLURM, TPU
 pods, GKE) ``jax.distributed.initialize()`` finds the coordinator itself, else set
 ``JAX_COORDINATOR_ADDRESS``, ``JAX_NUM_PROCESSES`` and ``JAX_PROCESS_ID``. The mesh
-then spans ``jax.devices()`` (all hosts' devices); every host must run the same
-command on the same dataset, and only process 0 writes checkpoints and outputs.
+then spans ``jax.devices()`` (all hosts' devices) and every host must run the same
+command on the same dataset. Each process runs the same loop and writes the same
+(atomically replaced) checkpoints, so give each host its own ``--output`` or accept
+that they overwrite one another with identical files. This path is documented, not
+tested: the project's machines have one host.
 
 On one CPU, ``XLA_FLAGS=--xla_force_host_platform_device_count=2`` splits the host
 into two devices: that is how the tests check that sharding changes nothing.

@@ -312,8 +312,9 @@ def _auto_preset(run: RunConfig, run_dir: Path, on_note: Callable[[str], None]) 
 
 
 def _device_mesh(run: RunConfig, model: ModelConfig, run_dir: Path, on_note: Callable[[str], None]) -> Mesh | None:
-    """The data-parallel mesh of ``run.devices`` local devices, or None for one device."""
-    local = jax.local_devices()
+    """The data-parallel mesh of ``run.devices`` devices (this host's; every host's in a
+    multi-host run), or None for one device."""
+    local = jax.devices() if jax.process_count() > 1 else jax.local_devices()
     n = len(local) if run.devices == 0 else run.devices
     if not 1 <= n <= len(local):
         raise RawnerfError(run_dir, f"--devices {run.devices}: this host has {len(local)} device(s)")

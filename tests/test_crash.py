@@ -6,10 +6,8 @@ steps); here each runs with a small count so the suite exercises them quickly.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
-import sys
 from pathlib import Path
 
 import jax
@@ -24,19 +22,10 @@ from rawnerf.nerf.field import FieldConfig
 from rawnerf.nerf.model import ModelConfig, init_state
 from rawnerf.nerf.train import RunConfig, train
 from rawnerf.rawio import RawnerfError
+from bench_module import load_bench
 
 
-def _load_bench():  # noqa: ANN202
-    path = Path(__file__).resolve().parents[1] / "bench" / "crash.py"
-    spec = importlib.util.spec_from_file_location("rawnerf_bench_crash", path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up by name
-    spec.loader.exec_module(module)
-    return module
-
-
-crash = _load_bench()
+crash = load_bench("crash")
 
 
 @pytest.fixture(scope="module")

@@ -8,26 +8,14 @@ step; the dark-room-scene cases share one compilation.
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from bench_module import load_bench
 
 
-def _load_bench():  # noqa: ANN202
-    path = Path(__file__).resolve().parents[1] / "bench" / "extremes.py"
-    spec = importlib.util.spec_from_file_location("rawnerf_bench_extremes", path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up by name
-    spec.loader.exec_module(module)
-    return module
-
-
-extremes = _load_bench()
+extremes = load_bench("extremes")
 NAMES = [e.name for e in extremes.EXTREMES]
 #: Steps the guarded step may skip (non-finite loss or gradients) in a case; none were seen.
 MAX_SKIPPED = 2
