@@ -291,8 +291,11 @@ def preset_table(result: dict[str, Any]) -> dict[str, Any]:
         if not runs:
             continue
         if len(runs) > 1:
-            points = [{"seconds": r["final"]["train_s"], "raw_psnr": r["final"]["raw_psnr"], "srgb_psnr": r["final"]["srgb_psnr"],
-                       "steps": r["steps"], "rays": r["steps"] * r["rays_per_step"], "schedule": "sized to this budget"}
+            # The budget, not the measured time: --minutes sizes its steps by the same probe, so
+            # "--minutes M" gets what the M-minute run got even when the probe misjudged the load.
+            points = [{"seconds": r["budget_s"], "train_s": r["final"]["train_s"], "raw_psnr": r["final"]["raw_psnr"],
+                       "srgb_psnr": r["final"]["srgb_psnr"], "steps": r["steps"], "rays": r["steps"] * r["rays_per_step"],
+                       "schedule": "sized to this budget"}
                       for r in runs]  # fmt: skip
         else:
             last = runs[0]["steps"]
@@ -307,7 +310,7 @@ def preset_table(result: dict[str, Any]) -> dict[str, Any]:
         "version": 1,
         "metric": "raw_psnr",
         "scene": f"dark-room, {c['train_views']} training views of {c['binned'][0]}x{c['binned'][1]} binned px",
-        "clock": "seconds of training steps, jit compilation excluded (what rawnerf-train --minutes budgets)",
+        "clock": "the run's --minutes budget in seconds (steps sized by the same probe), jit compilation excluded",
         "made_by": result["command"],
         "mode": result["mode"],
         "date": result["date"],
@@ -590,7 +593,8 @@ def write_documents(result: dict[str, Any]) -> dict[str, str]:
     fields = {
         "mode_note": ("> **Quick run.** These numbers come from `bench/tradeoff.py --quick`: tiny captures and budgets "
                       "of seconds. Regenerate with the full run before quoting them.") if quick else
-                     "Full run of `bench/tradeoff.py`.",
+                     ("Full run of `bench/tradeoff.py`." if result["command"].strip().endswith("tradeoff.py") else
+                      "Run of `bench/tradeoff.py` with the settings in the command below (the defaults take longer)."),
         "command": result["command"],
         "date": result["date"],
         "bench_minutes": f"{result['bench_seconds'] / 60:.1f}",
