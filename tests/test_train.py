@@ -25,15 +25,19 @@ from rawnerf.synth.capture import make_capture, write_true_poses
 from rawnerf.synth.presets import preset_by_name
 
 
+def _posed_dark_room(root: Path, *, views: int, width: int, height: int, seed: int, holdout_every: int) -> Path:
+    """A dark-room capture (mosaic ``width`` x ``height``) ingested with its true poses; the dataset path."""
+    preset = dataclasses.replace(preset_by_name("dark-room"), views=views, test_views=1, width=width, height=height, jpeg=False)
+    make_capture(root / "capture", preset, seed=seed)
+    write_true_poses(root / "capture")
+    ingest(root / "capture", root / "dataset", IngestConfig(workers=1, holdout_every=holdout_every))
+    return root / "dataset"
+
+
 @pytest.fixture(scope="module")
 def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A 12-view dark-room capture of 192x144 with its true poses and depth bounds as a transforms.json."""
-    root = tmp_path_factory.mktemp("tiny")
-    preset = dataclasses.replace(preset_by_name("dark-room"), views=12, test_views=1, width=192, height=144, jpeg=False)
-    make_capture(root / "capture", preset, seed=5)
-    write_true_poses(root / "capture")
-    ingest(root / "capture", root / "dataset", IngestConfig(workers=1, holdout_every=6))
-    return root / "dataset"
+    return _posed_dark_room(tmp_path_factory.mktemp("tiny"), views=12, width=192, height=144, seed=5, holdout_every=6)
 
 
 def _leaves(state) -> list[np.ndarray]:  # noqa: ANN001
@@ -95,12 +99,7 @@ def test_train_cli_outputs_and_improves_on_noisy_input(tiny_dataset: Path, tmp_p
 @pytest.fixture(scope="module")
 def nano_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """10 dark-room views of 32x24 binned pixels (2 held out) with their true poses: for quick runs."""
-    root = tmp_path_factory.mktemp("nano")
-    preset = dataclasses.replace(preset_by_name("dark-room"), views=10, test_views=1, width=64, height=48, jpeg=False)
-    make_capture(root / "capture", preset, seed=2)
-    write_true_poses(root / "capture")
-    ingest(root / "capture", root / "dataset", IngestConfig(workers=1, holdout_every=5))
-    return root / "dataset"
+    return _posed_dark_room(tmp_path_factory.mktemp("nano"), views=10, width=64, height=48, seed=2, holdout_every=5)
 
 
 #: The fast preset's initial learning rate: the poisoned steps below are the ones built with it.
