@@ -60,6 +60,7 @@ from trade_worker import Job, jpeg_input_scores  # noqa: E402
 from rawnerf.dataset.format import load_dataset  # noqa: E402
 from rawnerf.nerf.auto import TOLERANCE_DB, choose_preset, table_from_json  # noqa: E402
 from rawnerf.nerf.presets import PRESETS  # noqa: E402
+from rawnerf.nerf.report import pyplot, save_figure  # noqa: E402
 from rawnerf.rawio import atomic_output  # noqa: E402
 
 WORKER = BENCH / "trade_worker.py"
@@ -368,10 +369,7 @@ def _largest_runs(scene: dict[str, Any]) -> list[dict[str, Any]]:
 
 
 def plot_scene(path: Path, name: str, scene: dict[str, Any]) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     import matplotlib.ticker
 
@@ -399,17 +397,11 @@ def plot_scene(path: Path, name: str, scene: dict[str, Any]) -> Path:
     extra = "; stars: shorter-budget runs" if any(r["method"] == "preset" and r not in _largest_runs(scene) for r in scene["runs"]) else ""
     fig.suptitle(f"{name}: {c['train_views']} views of {c['binned'][0]}x{c['binned'][1]}, {len(c['held_out'])} held out{extra}", fontsize=10)
     fig.tight_layout()
-    with atomic_output(path) as tmp:
-        fig.savefig(tmp)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_scaling(path: Path, scaling: dict[str, Any]) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     from matplotlib import ticker
 
     sweeps = [sw for sw in scaling["sweeps"].values() if len(sw["x"]) >= 2]
@@ -436,17 +428,11 @@ def plot_scaling(path: Path, scaling: dict[str, Any]) -> Path:
     for ax in axes.ravel()[len(sweeps) :]:
         ax.axis("off")
     fig.tight_layout()
-    with atomic_output(path) as tmp:
-        fig.savefig(tmp)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_extremes(path: Path, ext: dict[str, Any]) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     names = list(ext["cases"])
     x = np.arange(len(names))
@@ -463,10 +449,7 @@ def plot_extremes(path: Path, ext: dict[str, Any]) -> Path:
         ax.grid(alpha=0.3, axis="y")
         ax.legend(fontsize=7)
     fig.tight_layout()
-    with atomic_output(path) as tmp:
-        fig.savefig(tmp)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def _machine_table(result: dict[str, Any]) -> str:

@@ -82,10 +82,7 @@ def describe_held_out(h: dict[str, float]) -> list[str]:
 
 def write_plots(run_dir: Path, history: Sequence[Any], evals: Sequence[tuple[int, float, float]]) -> list[Path]:
     """loss.png and psnr.png (training batch PSNR, and held-out raw PSNR at eval steps) over time."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     plots = run_dir / "plots"
     plots.mkdir(parents=True, exist_ok=True)
@@ -98,8 +95,7 @@ def write_plots(run_dir: Path, history: Sequence[Any], evals: Sequence[tuple[int
         ax.set_ylabel("raw loss (train batch)")
         ax.grid(alpha=0.3)
         fig.tight_layout()
-        paths.append(_save(fig, plots / "loss.png"))
-        plt.close(fig)
+        paths.append(save_figure(fig, plots / "loss.png"))
         fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
         ax.plot(t, [h.psnr for h in history], label="train batch (vs noisy)")
         if evals:
@@ -109,15 +105,26 @@ def write_plots(run_dir: Path, history: Sequence[Any], evals: Sequence[tuple[int
         ax.legend()
         ax.grid(alpha=0.3)
         fig.tight_layout()
-        paths.append(_save(fig, plots / "psnr.png"))
-        plt.close(fig)
+        paths.append(save_figure(fig, plots / "psnr.png"))
     return paths
 
 
-def _save(fig: Any, path: Path) -> Path:
-    tmp = path.with_name(f".{path.stem}.tmp.png")
+def pyplot() -> Any:
+    """matplotlib.pyplot on the file-only Agg backend (no display needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save_figure(fig: Any, path: Path) -> Path:
+    """Writes ``fig`` to ``path`` under a temporary name, renames it into place and closes it."""
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
     fig.savefig(tmp)
     os.replace(tmp, path)
+    pyplot().close(fig)
     return path
 
 
@@ -134,10 +141,7 @@ def depth_to_colour(depth: np.ndarray, lo: float | None = None, hi: float | None
 
 def write_contact_sheet(path: Path, rows: Sequence[Sequence[np.ndarray]], labels: Sequence[str]) -> Path:
     """A grid of (H, W, 3) uint8 tiles, one row per view, with column labels."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     n, m = len(rows), len(rows[0])
     h, w = rows[0][0].shape[:2]
@@ -152,7 +156,7 @@ def write_contact_sheet(path: Path, rows: Sequence[Sequence[np.ndarray]], labels
                 ax.set_title(labels[j], fontsize=9)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def write_metrics(run_dir: Path, payload: dict[str, Any]) -> Path:
