@@ -54,6 +54,7 @@ from trade_worker import status_mib  # noqa: E402
 
 from rawnerf.dataset.format import Dataset, load_dataset  # noqa: E402
 from rawnerf.dataset.ingest import IngestConfig, ingest  # noqa: E402
+from rawnerf.nerf.evaluate import read_clean_truth  # noqa: E402
 from rawnerf.nerf.model import ModelConfig, TrainData, init_state, make_image_renderer, make_train_step, mean_radiance  # noqa: E402
 from rawnerf.nerf.presets import fit_to_images, preset  # noqa: E402
 from rawnerf.nerf.field import level_resolutions  # noqa: E402
@@ -61,7 +62,6 @@ from rawnerf.nerf.render import SceneSpace, render_rays  # noqa: E402
 from rawnerf.nerf.report import rec709_from_raw  # noqa: E402
 from rawnerf.nerf.train import space_from_manifest, train_data  # noqa: E402
 from rawnerf.poses.cameras import Intrinsics, Similarity  # noqa: E402
-from rawnerf.rawio import read_exr  # noqa: E402
 from rawnerf.synth.capture import make_capture, write_true_poses  # noqa: E402
 from rawnerf.synth.presets import preset_by_name  # noqa: E402
 
@@ -343,7 +343,7 @@ def test_view_set(dataset: Dataset, pixels: int, seed: int) -> HeldOutSet:
     if not tests:
         raise SystemExit(f"{capture}: the capture has no test views")
     poses = sim.apply_to_poses(np.stack([np.asarray(f["camera_to_world"]) for f in tests])).astype(np.float32)
-    clean = np.stack([np.minimum(read_exr(capture / "ground_truth" / "test" / f"{f['name']}_camera_rgb.exr")[0], 1.0) for f in tests])
+    clean = np.stack([read_clean_truth(capture / "ground_truth" / "test", f["name"]) for f in tests])
     # Test views are rendered at the reference exposure, with frame 0's develop.
     ref = int(dataset.manifest["exposure"]["reference_group"])
     frames = tuple({"name": f["name"], "relative_exposure": 1.0, "exposure_group": ref, "develop": dataset.frames[0].get("develop")} for f in tests)

@@ -176,11 +176,23 @@ def exposed_sample(rgb: np.ndarray, held: HeldOutSet, calibration: np.ndarray, r
     return np.minimum(rgb * (exposure[:, None] * (1.0 + delta)), 1.0).astype(np.float32)
 
 
-def make_sample_renderer(render_fn: Callable[[Any, jnp.ndarray, jnp.ndarray], jnp.ndarray], held: HeldOutSet, intrinsics: Intrinsics, chunk: int):
-    """``render(field_params) -> (N, 3)`` radiance at the sampled pixels; ``render_fn(params, o, d)``."""
-    o, d = pixel_rays(
-        intrinsics, jnp.asarray(held.poses[held.view]), jnp.asarray(held.u, jnp.float32), jnp.asarray(held.v, jnp.float32)
-    )
+def make_sample_renderer(
+    render_fn: Callable[[Any, jnp.ndarray, jnp.ndarray], jnp.ndarray],
+    held: HeldOutSet,
+    intrinsics: Intrinsics,
+    chunk: int,
+    sites: Any = None,
+):
+    """``render(field_params) -> (N, 3)`` radiance at the sampled pixels; ``render_fn(params, o, d)``.
+
+    ``sites``: the model's :class:`rawnerf.nerf.model.SiteLayout`; each pixel is then
+    rendered as one ray per site and binned, as the model was trained.
+    """
+    offsets = np.zeros((1, 2), np.float32) if sites is None else np.asarray(sites.offsets, np.float32)
+    k = offsets.shape[0]
+    u = (np.asarray(held.u, np.float32)[:, None] + offsets[None, :, 0]).reshape(-1)
+    v = (np.asarray(held.v, np.float32)[:, None] + offsets[None, :, 1]).reshape(-1)
+    o, d = pixel_rays(intrinsics, jnp.asarray(np.repeat(held.poses[held.view], k, axis=0)), jnp.asarray(u), jnp.asarray(v))
     n = o.shape[0]
     pad = (-n) % chunk
     o = jnp.concatenate([o, jnp.broadcast_to(o[:1], (pad, 3))])
@@ -189,7 +201,8 @@ def make_sample_renderer(render_fn: Callable[[Any, jnp.ndarray, jnp.ndarray], jn
 
     def render(params: Any) -> np.ndarray:
         parts = [np.asarray(fn(params, o[s : s + chunk], d[s : s + chunk])) for s in range(0, o.shape[0], chunk)]
-        return np.concatenate(parts)[:n]
+        rgb = np.concatenate(parts)[:n]
+        return rgb if sites is None else np.asarray(sites.bin(jnp.asarray(rgb.reshape(-1, k, 3))))
 
     return render
 

@@ -142,9 +142,10 @@ def run_fast(dataset_dir: Path, run_dir: Path, steps: int, every: int, seed: int
     init_key = jax.random.split(jax.random.PRNGKey(seed))[0]  # as train() does
     data = train_data(dataset, dataset.indices("train"))
     render = make_sample_renderer(
-        lambda p, o, d: render_rays(p, model.field, result.space, model.render, o, d, None)["rgb"], held, result.space.intrinsics, 4096
+        lambda p, o, d: render_rays(p, model.field, result.space, model.render, o, d, None)["rgb"], held, result.space.intrinsics, 4096,
+        sites=model.sites,
     )
-    start = init_state(init_key, model, num_groups, mean_radiance(data))
+    start = init_state(init_key, model, num_groups, mean_radiance(data), data.num_frames)
     s0 = sample_scores(_exposed(render(start.params["field"]), held, np.asarray(start.params["calibration"]), ref_group), held)
     curve = [{"seconds": 0.0, "seconds_no_compile": 0.0, "step": 0, **s0}]
     elapsed = {h.step: h.elapsed_s for h in result.history}

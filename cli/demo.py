@@ -87,7 +87,8 @@ def run(args: DemoArgs) -> int:
             if line.step % 500 == 0 or line.step == line.total:
                 print(f"  step {line.step}/{line.total}  psnr {line.psnr:.2f} dB  {line.rays_per_s / 1000:.1f}k rays/s", flush=True)
 
-        result = train(out / "dataset", out / "run", RunConfig(preset="fast", steps=args.steps, log_every=100), on_log=show)
+        result = train(out / "dataset", out / "run", RunConfig(preset="fast", steps=args.steps, log_every=100), on_log=show,
+                       on_note=lambda note: print(f"  model: {note}", flush=True))  # fmt: skip
         _stage(f"train: {result.steps} steps at {result.rays_per_s / 1000:.1f}k rays/s -> {out / 'run'}", t0)
         metrics = evaluate_run(result, out / "dataset")
         _stage("evaluate: held-out views scored", t0)

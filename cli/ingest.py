@@ -22,8 +22,9 @@ class IngestArgs:
     matrix. Poses come from a COLMAP model, poses_bounds.npy or transforms.json found
     in the folder, or else from structure-from-motion (pycolmap) on the camera JPEGs or
     on proxies developed from the raws, so dark captures still pose. Frames that cannot
-    be read or posed are reported and left out. The output is written to a temporary
-    directory and renamed at the end.
+    be read or posed are reported and left out. With --masks, a per-image object mask
+    is stored beside each posed frame for training a mask head. The output is written
+    to a temporary directory and renamed at the end.
     """
 
     capture_dir: Annotated[Path, tyro.conf.Positional]
@@ -52,6 +53,11 @@ class IngestArgs:
     """Refuse images declaring a width or height above this, before decoding."""
     max_file_mb: float = Limits().max_file_bytes / (1 << 20)
     """Refuse input files larger than this many MiB, before reading them."""
+    masks: Annotated[Path | None, tyro.conf.arg(metavar="DIR")] = None
+    """Folder of object masks, one per image named by its stem (IMG_0001.ARW -> IMG_0001.png, .tif or .jpg): nonzero
+    pixels are the object (alpha 0 never is; JPEG: at least half of white). At the binned size (half the raw's) or at
+    the raw's active area (2x2 mean kept as a fraction); stored pixels as they are, EXIF orientation not applied.
+    Every posed image needs one; all-empty or all-full masks are refused."""
 
 
 def _fmt_bytes(n: int) -> str:
@@ -86,6 +92,7 @@ def run(args: IngestArgs) -> int:
         min_registered=args.min_registered,
         overwrite=args.overwrite,
         limits=limits,
+        masks=args.masks,
     )
     t0 = time.perf_counter()
     try:
@@ -127,6 +134,8 @@ def run(args: IngestArgs) -> int:
     out = Console()
     out.print(table)
     out.print(report.pose_report, highlight=False)
+    if report.masks:
+        out.print(f"object masks: {report.masks} stored from {args.masks}", highlight=False)
     for name, reason in report.dropped:
         print(f"rawnerf-ingest: warning: left out {name}: {reason}", file=sys.stderr)
     for leftover in report.recovered:

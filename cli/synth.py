@@ -1,9 +1,12 @@
 """``rawnerf-synth``: write a synthetic raw capture with exact ground truth.
 
     rawnerf-synth OUT_DIR --scene dark-room [--views 40 --width 512 --height 384 --seed 1 ...]
+    rawnerf-synth OUT_DIR --mask-objects ball crate     # also OUT_DIR/masks/, for rawnerf-ingest --masks
 
 A thin wrapper over :func:`rawnerf.synth.make_capture`: the named preset gives
-every default, each option given replaces one field. Bad input (an unknown
+every default, each option given replaces one field. ``--mask-objects`` then
+writes :func:`rawnerf.synth.capture.write_object_masks`; its names are checked
+against the scene before anything is rendered. Bad input (an unknown
 preset, an impossible option, an OUT_DIR in the way) is printed on one line and
 exits with status 1.
 """
@@ -19,6 +22,7 @@ from typing import Annotated, Literal
 import tyro
 
 from ..rawio import RawnerfError
+from ..synth.capture import CapturePlan, check_object_names
 from ..synth.presets import Preset, PresetName, preset_by_name
 
 #: Options left out keep the preset's value; say so in --help instead of "None".
@@ -69,6 +73,9 @@ class SynthConfig:
     """Replace a non-empty OUT_DIR (only once the new capture is complete)."""
     threads: Annotated[int, tyro.conf.arg(help_behavior_hint="(default: CPU count, at most 4)")] = 0
     """Views simulated in parallel; 0 picks automatically."""
+    mask_objects: Annotated[tuple[str, ...] | None, tyro.conf.arg(metavar="NAME [NAME ...]")] = None
+    """Also write OUT_DIR/masks/IMG_*.png (255 where these objects are seen, e.g. ball crate) for
+    rawnerf-ingest --masks."""
 
 
 def preset_from_config(config: SynthConfig) -> Preset:
@@ -100,14 +107,23 @@ def preset_from_config(config: SynthConfig) -> Preset:
 
 def run(config: SynthConfig) -> int:
     """Writes the capture and prints a summary; returns the exit status."""
-    from ..synth import make_capture
+    from ..synth import make_capture, plan_capture
+    from ..synth.capture import write_object_masks
 
     try:
         preset = preset_from_config(config)
         start = time.perf_counter()
+        scene = None
+        if config.mask_objects is not None:
+            plan = plan_capture(preset, config.seed)
+            scene = plan.scene
+            _check_object_names(plan, config.mask_objects)
         summary = make_capture(
-            config.out_dir, preset, config.seed, overwrite=config.overwrite, threads=config.threads or None
+            config.out_dir, preset, config.seed, overwrite=config.overwrite, threads=config.threads or None, scene=scene
         )
+        masks = None
+        if config.mask_objects is not None:
+            masks = write_object_masks(summary.out_dir, config.mask_objects)
     except RawnerfError as exc:
         print(f"rawnerf-synth: error: {exc}", file=sys.stderr)
         return 1
@@ -117,7 +133,15 @@ def run(config: SynthConfig) -> int:
         f"{preset.width}x{preset.height}, {summary.test_frames} test views, {summary.files} files in {elapsed:.1f} s"
     )
     print(f"manifest: {summary.manifest}")
+    if masks is not None:
+        print(f"masks of {', '.join(config.mask_objects or ())}: {masks}")
     return 0
+
+
+def _check_object_names(plan: CapturePlan, names: tuple[str, ...]) -> None:
+    """Refuses mask object names the capture will not have (as write_object_masks would, but before rendering)."""
+    known = [o.name for o in plan.scene.objects] + [f.transient.name for f in plan.frames if f.transient is not None]
+    check_object_names(names, known, None, "--mask-objects")
 
 
 def main(argv: list[str] | None = None) -> None:

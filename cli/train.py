@@ -25,6 +25,13 @@ class TrainArgs:
     to the previous checkpoint if the newest is damaged. A step whose loss or
     gradients are not finite is skipped and reported; a long run of them restores
     the last good state with a lower learning rate.
+
+    The model has only the parts the data calls for: exposure calibration with
+    several exposure groups, clipping at white where pixels saturated, a NeRF-W
+    transient head when a short static probe finds objects that come and go, and
+    per-image colour gains when brightness varies beyond the exposure. Each decision
+    is printed with its reason (lines starting "model:") and saved in config.json;
+    --transients and --appearance force a part on or off.
     """
 
     dataset_dir: Annotated[Path, tyro.conf.Positional]
@@ -53,6 +60,16 @@ class TrainArgs:
     devices: int = 0
     """Devices to split each step's rays over, parameters replicated (0: all local
     devices; 1: no sharding). The rays per step must be a multiple of it."""
+    transients: Literal["auto", "on", "off"] = "auto"
+    """NeRF-W transient head (objects in some images only): auto = on when the probe
+    finds localised outliers in some frames; renders then show the static scene, and
+    rawnerf-develop --views train writes each image's transient mask."""
+    appearance: Literal["auto", "on", "off"] = "auto"
+    """Per-image colour gains: auto = on when frame brightness varies beyond the exposure."""
+    lambda_u: float = 0.01
+    """Transient density regulariser (NeRF-W's lambda_u), with the transient head on."""
+    probe_steps: int = 200
+    """Steps of the static probe behind the auto decisions (at most a fifth of the run)."""
     distributed: bool = False
     """Join a multi-host run through jax.distributed before training (see
     rawnerf.nerf.devices): every host runs the same command on the same dataset."""
@@ -82,6 +99,10 @@ def run(args: TrainArgs) -> int:
         checkpoint_every=args.checkpoint_every,
         rays_per_step=args.rays_per_step,
         devices=args.devices,
+        transients=args.transients,
+        appearance=args.appearance,
+        lambda_u=args.lambda_u,
+        probe_steps=args.probe_steps,
     )
 
     def show(line: LogLine) -> None:

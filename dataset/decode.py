@@ -3,7 +3,7 @@
 This runs in worker processes, so everything it needs travels in a small
 :class:`DecodeJob` and everything it returns is a plain :class:`DecodedFrame`;
 pixels go straight into the dataset's memory-mapped arrays, never through the
-process pipe.
+process pipe. :func:`read_mask` reads one frame's object mask (for ``--masks``).
 """
 
 from __future__ import annotations
@@ -141,3 +141,85 @@ def probe_shape(path: Path, kind: str, exposure_time_s: float | None, limits: Li
         return int(rgb.shape[0]), int(rgb.shape[1])
     raw = read_raw(path, exposure_time_s=exposure_time_s, limits=limits)
     return raw.shape[0] // 2, raw.shape[1] // 2
+
+
+#: Mask files accepted by :func:`read_mask` (any case), by the format their content reads as.
+MASK_SUFFIXES = frozenset({".png", ".tif", ".tiff", ".jpg", ".jpeg"})
+_MASK_FORMATS = {"png": "PNG", "tiff": "TIFF", "jpeg": "JPEG"}
+
+
+def read_mask(path: str | Path, shape: tuple[int, int], full_resolution: bool, limits: Limits = Limits()) -> np.ndarray:
+    """One object mask as (H, W) float32, the fraction of each binned pixel that is the object, in [0, 1].
+
+    The rule: a pixel is the object where any colour channel is nonzero (grey, or
+    R, G or B), unless an alpha channel says it is fully transparent (alpha 0).
+    Any bit depth reads (8 and 16-bit integers, float TIFFs); for JPEG, which is
+    lossy and leaves faint non-zero ringing in a black background, a colour value
+    of at least half of full scale counts instead. Pixels are used as stored: an
+    EXIF orientation tag is ignored, exactly as ingest stores the raws' pixels in
+    the sensor's orientation.
+
+    Args:
+        shape: the dataset's binned (H, W). A mask of that size gives 0 or 1 per
+            pixel; with ``full_resolution`` (raw captures) a mask of the raw active
+            area, (2H or 2H + 1, 2W or 2W + 1), is reduced by the 2x2 mean, as
+            :func:`rawnerf.rawio.bin_bayer` reduces the mosaic (an odd last row or
+            column dropped).
+
+    Raises:
+        RawnerfError: a missing, empty, oversized, damaged or truncated file, not a
+            PNG/TIFF/JPEG, NaN in a float mask, or a size that fits neither resolution.
+    """
+    import OpenImageIO as oiio
+
+    from ..rawio import input_file_size
+
+    path = str(path)
+    input_file_size(path, limits, "a mask image")
+    inp = oiio.ImageInput.open(path)
+    if inp is None:
+        message = " ".join(oiio.geterror().replace(path, "the file").split())
+        raise RawnerfError(path, f"unreadable mask image ({message or 'unknown format'}); expected a PNG, TIFF or JPEG")
+    try:
+        kind = _MASK_FORMATS.get(inp.format_name())
+        if kind is None:
+            raise RawnerfError(path, f"mask reads as {inp.format_name()}; expected a PNG, TIFF or JPEG")
+        spec = inp.spec()
+        limits.check_dimensions(path, spec.width, spec.height, "mask")
+        pixels = inp.read_image(0, 0, 0, spec.nchannels, oiio.UNKNOWN)  # native type: 16-bit stays 16-bit
+        if pixels is None:
+            message = " ".join(inp.geterror().replace(path, "the file").split())
+            raise RawnerfError(path, f"damaged or truncated {kind} mask ({message or 'read failed'})")
+        alpha = spec.alpha_channel
+    finally:
+        inp.close()
+        oiio.geterror()  # clear anything pending, or OpenImageIO prints it at exit
+    pixels = np.asarray(pixels).reshape(spec.height, spec.width, spec.nchannels)
+    if pixels.dtype.kind == "f" and not np.all(np.isfinite(pixels)):
+        raise RawnerfError(path, "mask holds NaN or Inf values")
+    colour = [c for c in range(spec.nchannels) if c != alpha][:3]
+    if not colour:
+        raise RawnerfError(path, "mask has only an alpha channel; expected grey or RGB")
+    if kind == "JPEG":
+        inside = np.any(pixels[..., colour] >= 128, axis=-1)  # JPEGs are 8-bit
+    else:
+        inside = np.any(pixels[..., colour] != 0, axis=-1)
+    if alpha >= 0:
+        inside &= pixels[..., alpha] != 0
+    h, w = shape
+    if inside.shape == (h, w):
+        return inside.astype(np.float32)
+    rows, cols = inside.shape
+    if full_resolution and rows // 2 == h and cols // 2 == w:
+        tiles = inside[: 2 * h, : 2 * w].reshape(h, 2, w, 2)
+        return np.count_nonzero(tiles, axis=(1, 3)).astype(np.float32) * np.float32(0.25)
+    expected = f"{w}x{h} (the images)"
+    if full_resolution:
+        expected = f"{w}x{h} (the binned images) or {2 * w}x{2 * h} (the raw active area)"
+    hint = ""
+    if (cols, rows) in ((h, w), (2 * h, 2 * w)):
+        hint = (
+            "; it looks rotated by 90 degrees: masks must follow the raws' stored pixel orientation "
+            "(EXIF orientation is not applied)"
+        )
+    raise RawnerfError(path, f"mask is {cols}x{rows}, expected {expected}{hint}")

@@ -6,6 +6,8 @@ Layout of a dataset directory::
     images.npy         (N, H, W, 3) float16 binned linear camera RGB, 0 = black, 1 = white,
                        negatives kept (noise below black); memory-mapped on load
     saturated.npy      (N, H, W) bool, True where a site of the 2x2 tile reached white
+    masks.npy          (N, H, W) float16 in [0, 1], the fraction of each pixel that is the
+                       object; only when ingested with --masks (``masks_file`` in the manifest)
     transforms.json    the poses in nerfstudio's conventions, for other tools
     sfm/               SfM proxies, database and log (only when SfM was run)
 
@@ -20,6 +22,15 @@ and exposure group, CFA pattern and levels, the develop matrix (camera RGB ->
 linear sRGB, white balance folded in) and, if posed, ``world_from_cam`` (4x4,
 OpenGL axes) and near/far bounds. Scene-wide: intrinsics, rig type, scene bounds,
 the normalisation applied to the poses, the dropped images with reasons, timings.
+
+Object masks (optional, an addition readers without mask support ignore): with
+``masks_file``, the manifest also holds ``masks_source`` (the mask folder ingested)
+and ``mask_mean_fraction`` (the mean of the stored masks of the posed frames), and
+each frame a ``mask`` entry: ``{"file", "sha256", "fraction"}`` for a posed frame,
+null for an unposed one (whose slot in ``masks.npy`` is zeros and means nothing).
+Masks follow the images' pixels exactly (no rotation is ever applied to either);
+a mask given at the raw active-area resolution is stored as its 2x2 mean, so
+values are multiples of 1/4.
 
 Every path in a manifest is relative to the dataset directory and is checked on
 load never to escape it.
@@ -42,6 +53,7 @@ FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 IMAGES = "images.npy"
 SATURATED = "saturated.npy"
+MASKS = "masks.npy"
 TRANSFORMS = "transforms.json"
 
 
@@ -54,12 +66,15 @@ class Dataset:
         manifest: the parsed ``manifest.json``.
         images: (N, H, W, 3) float16 memmap, binned linear camera RGB.
         saturated: (N, H, W) bool memmap.
+        masks: (N, H, W) float16 memmap in [0, 1], the object fraction of each pixel
+            (meaningful for posed frames only); None when ingested without masks.
     """
 
     root: Path
     manifest: dict[str, Any]
     images: np.ndarray
     saturated: np.ndarray
+    masks: np.ndarray | None = None
 
     @property
     def frames(self) -> list[dict[str, Any]]:
@@ -123,17 +138,28 @@ def load_dataset(root: str | os.PathLike[str]) -> Dataset:
             mpath, f"dataset format version {manifest.get('version')} is not {FORMAT_VERSION}; re-run rawnerf-ingest"
         )
     arrays = {}
-    for key, default in (("images_file", IMAGES), ("saturated_file", SATURATED)):
-        p = safe_child(root, manifest.get(key, default))
+    files = [
+        ("images_file", manifest.get("images_file", IMAGES)),
+        ("saturated_file", manifest.get("saturated_file", SATURATED)),
+    ]
+    if manifest.get("masks_file") is not None:
+        files.append(("masks_file", manifest["masks_file"]))
+    for key, name in files:
+        p = safe_child(root, name)
         try:
             arrays[key] = np.load(p, mmap_mode="r", allow_pickle=False)
         except (OSError, ValueError) as exc:
             raise RawnerfError(p, f"unreadable array ({exc})") from None
-    images, saturated = arrays["images_file"], arrays["saturated_file"]
+    images, saturated, masks = arrays["images_file"], arrays["saturated_file"], arrays.get("masks_file")
     n = len(manifest["images"])
     h, w = manifest["image_shape"]
     if images.shape != (n, h, w, 3) or images.dtype != np.float16:
         raise RawnerfError(root / IMAGES, f"shape {images.shape} {images.dtype} disagrees with the manifest ({n}, {h}, {w}, 3) float16")
     if saturated.shape != (n, h, w) or saturated.dtype != np.bool_:
         raise RawnerfError(root / SATURATED, f"shape {saturated.shape} disagrees with the manifest ({n}, {h}, {w})")
-    return Dataset(root=root, manifest=manifest, images=images, saturated=saturated)
+    if masks is not None and (masks.shape != (n, h, w) or masks.dtype != np.float16):
+        raise RawnerfError(
+            root / manifest["masks_file"],
+            f"shape {masks.shape} {masks.dtype} disagrees with the manifest ({n}, {h}, {w}) float16",
+        )
+    return Dataset(root=root, manifest=manifest, images=images, saturated=saturated, masks=masks)

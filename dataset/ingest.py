@@ -9,7 +9,22 @@ Stages, each timed and reported:
 3. **expose**: relative exposures and exposure groups (:mod:`.exposure`);
 4. **pose**: import poses from a file or run SfM on the camera JPEGs or proxies,
    dropping (and reporting) frames that fail to register (:mod:`rawnerf.poses`);
-5. **write** the manifest, the split and ``transforms.json``.
+5. **masks** (only with ``IngestConfig.masks``): one object mask per posed frame,
+   read and reduced to the binned resolution (:func:`.decode.read_mask`);
+6. **write** the manifest, the split and ``transforms.json``.
+
+Masks: a folder holding one image per frame, named by the frame's stem
+(``IMG_0001.ARW`` -> ``IMG_0001.png``; ``.png``, ``.tif``/``.tiff`` or
+``.jpg``/``.jpeg``, any case). Nonzero is the object (see :func:`.decode.read_mask`
+for grey, RGB, alpha and JPEG). A mask is either at the binned resolution or, for
+raws, at the raw active area, reduced by the 2x2 mean to the fraction of each
+binned pixel that is the object. Ingest never rotates pixels (the raws are stored
+in the sensor's orientation, whatever their EXIF orientation says), so masks must
+be drawn on the stored pixels too. Every posed frame needs a mask; frames that are
+dropped (unreadable) or left unposed need none, and theirs are not read. A capture
+whose masks are all empty or all full is refused: a head trained on them learns a
+constant, and that is almost always a wrong folder or a wrong rule (an object
+out of view in some frames is fine).
 
 Everything is written into a temporary directory beside the output, renamed into
 place at the very end: an interrupted or failed ingest leaves no partial dataset,
@@ -41,11 +56,11 @@ from typing import Any, Literal
 import numpy as np
 
 from .. import __version__
-from ..rawio import Limits, Metadata, RawnerfError, atomic_directory
-from .decode import DecodedFrame, DecodeJob, decode_frame, probe_shape
+from ..rawio import Limits, Metadata, RawnerfError, atomic_directory, sha256_of
+from .decode import MASK_SUFFIXES, DecodedFrame, DecodeJob, decode_frame, probe_shape, read_mask
 from .discover import Capture, find_capture
 from .exposure import ExposureSettings, plan_exposures
-from .format import FORMAT_NAME, FORMAT_VERSION, IMAGES, MANIFEST, SATURATED, TRANSFORMS, write_manifest
+from .format import FORMAT_NAME, FORMAT_VERSION, IMAGES, MANIFEST, MASKS, SATURATED, TRANSFORMS, write_manifest
 
 PoseMode = Literal["auto", "sfm", "file"]
 OnBadFile = Literal["skip", "fail"]
@@ -65,6 +80,7 @@ class IngestConfig:
     sfm_threads: int = -1  # COLMAP threads (-1: all cores; 1: slower but reproducible)
     overwrite: bool = False
     limits: Limits = Limits()  # file size and declared dimensions refused before decoding
+    masks: Path | None = None  # folder of per-image object masks (see the module docstring); None: no masks
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,6 +96,7 @@ class IngestReport:
     size_bytes: int
     pose_report: str
     recovered: tuple[str, ...] = ()  # leftovers of interrupted ingests cleared first
+    masks: int = 0  # object masks stored (one per posed frame); 0 without IngestConfig.masks
 
 
 Progress = Callable[[str, int, int], None]  # (stage, done, total)
@@ -216,7 +233,9 @@ def ingest(
 
     Raises:
         RawnerfError: no usable image, too few posed frames, an existing output
-            without ``overwrite``, or (with ``on_bad_file="fail"``) any bad file.
+            without ``overwrite``, (with ``on_bad_file="fail"``) any bad file, or,
+            with ``masks``, a missing folder, a posed image without a mask, a mask
+            that is unreadable or of the wrong size, or masks all empty or all full.
     """
     out = Path(out_dir)
     if out.exists() and not config.overwrite:
@@ -224,6 +243,7 @@ def ingest(
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     capture = find_capture(capture_dir)
+    masks = None if config.masks is None else _find_masks(Path(config.masks))
     timings["discover_s"] = time.perf_counter() - t0
     out.parent.mkdir(parents=True, exist_ok=True)
     with _exclusive(out):
@@ -231,7 +251,7 @@ def ingest(
         if out.exists() and not config.overwrite:  # moved back just now
             raise RawnerfError(out, "already exists (recovered from an interrupted ingest); pass --overwrite to replace it")
         with atomic_directory(out, overwrite=config.overwrite) as tmp:
-            report = _ingest_into(capture, tmp, config, progress, timings)
+            report = _ingest_into(capture, masks, tmp, config, progress, timings)
     return dataclasses.replace(report, dataset=out, recovered=tuple(recovered))
 
 
@@ -247,8 +267,85 @@ def _first_shape(capture: Capture, config: IngestConfig) -> tuple[int, int]:
     raise RawnerfError(capture.root, "no usable image: " + "; ".join(errors[:5]))
 
 
+def _find_masks(folder: Path) -> dict[str, Path]:
+    """The mask files of a mask folder by stem (nothing is opened yet)."""
+    if not folder.exists():
+        raise RawnerfError(folder, "no such mask folder")
+    if not folder.is_dir():
+        raise RawnerfError(folder, "is not a folder; --masks takes a folder of one mask image per frame")
+    try:
+        entries = sorted(folder.iterdir())
+    except OSError as exc:
+        raise RawnerfError(folder, f"cannot list the mask folder ({exc.strerror or exc})") from None
+    found: dict[str, Path] = {}
+    for p in entries:
+        if p.suffix.lower() not in MASK_SUFFIXES:
+            continue
+        if p.stem in found:
+            raise RawnerfError(folder, f"two masks for {p.stem}: {found[p.stem].name} and {p.name}; keep one")
+        found[p.stem] = p
+    return found
+
+
+def _write_masks(
+    root: Path,
+    masks: dict[str, Path],
+    folder: Path,
+    names: Sequence[str],
+    posed: Sequence[bool],
+    shape: tuple[int, int],
+    config: IngestConfig,
+    kind: str,
+    progress: Progress,
+) -> list[dict[str, Any] | None]:
+    """Reads the mask of every posed frame into ``root/masks.npy`` (N, H, W) float16; per frame, its entry.
+
+    Unposed frames keep a slot of zeros and the entry None.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    wanted = [k for k, p in enumerate(posed) if p]
+    missing = [names[k] for k in wanted if names[k] not in masks]
+    if missing:
+        shown = ", ".join(missing[:10]) + (f" and {len(missing) - 10} more" if len(missing) > 10 else "")
+        raise RawnerfError(
+            folder,
+            f"no mask for {len(missing)} of the {len(wanted)} posed images: {shown} "
+            f"(a mask is named like its image: {missing[0]}.png, .tif or .jpg)",
+        )
+    out = np.lib.format.open_memmap(root / MASKS, mode="w+", dtype=np.float16, shape=(len(names), *shape))
+    entries: list[dict[str, Any] | None] = [None] * len(names)
+    workers = max(1, config.workers or os.cpu_count() or 1)
+
+    def load(k: int) -> np.ndarray:
+        return read_mask(masks[names[k]], shape, kind == "raw", config.limits)
+
+    # Threads overlap the reads of the files; chunks bound the masks held in memory at once.
+    with ThreadPoolExecutor(workers) as pool:
+        for start in range(0, len(wanted), 2 * workers):
+            chunk = wanted[start : start + 2 * workers]
+            for k, mask in zip(chunk, pool.map(load, chunk)):
+                out[k] = mask  # fractions of 4 sites are exact in float16
+                path = masks[names[k]]
+                entries[k] = {"file": path.name, "sha256": sha256_of(path), "fraction": float(np.mean(mask, dtype=np.float64))}
+            progress("masks", start + len(chunk), len(wanted))
+    out.flush()
+    del out
+    fractions = [e["fraction"] for e in entries if e is not None]
+    if fractions and max(fractions) == 0:
+        raise RawnerfError(folder, f"all {len(fractions)} masks are empty (no nonzero pixel): nothing marks the object")
+    if fractions and min(fractions) == 1:
+        raise RawnerfError(folder, f"all {len(fractions)} masks are full (no zero pixel): nothing marks the background")
+    return entries
+
+
 def _ingest_into(
-    capture: Capture, tmp: Path, config: IngestConfig, progress: Progress, timings: dict[str, float]
+    capture: Capture,
+    masks: dict[str, Path] | None,
+    tmp: Path,
+    config: IngestConfig,
+    progress: Progress,
+    timings: dict[str, float],
 ) -> IngestReport:
     t0 = time.perf_counter()
     shape = _first_shape(capture, config)
@@ -306,6 +403,13 @@ def _ingest_into(
     for name, reason in posed.dropped:
         dropped.append((name, reason))
 
+    mask_entries: list[dict[str, Any] | None] = [None] * len(good)
+    if masks is not None and config.masks is not None:
+        t_masks = time.perf_counter()
+        is_posed = [posed.world_from_cam.get(name) is not None for name in names]
+        mask_entries = _write_masks(tmp, masks, Path(config.masks), names, is_posed, shape, config, capture.kind, progress)
+        timings["masks_s"] = time.perf_counter() - t_masks
+
     t3 = time.perf_counter()
     kept_index = [f.index for f in good]
     _compact_arrays(tmp, kept_index, n)
@@ -344,6 +448,7 @@ def _ingest_into(
                 "metadata": f.metadata,
                 "world_from_cam": None if pose is None else np.asarray(pose, dtype=np.float64).tolist(),
                 "near_far": posed.near_far.get(name),
+                **({"mask": mask_entries[k]} if masks is not None else {}),
             }
         )
     manifest: dict[str, Any] = {
@@ -369,6 +474,11 @@ def _ingest_into(
         "dropped": [{"name": a, "reason": b} for a, b in dropped],
         "images": frames_json,
     }
+    if masks is not None and config.masks is not None:
+        stored = [e["fraction"] for e in mask_entries if e is not None]
+        manifest["masks_file"] = MASKS
+        manifest["masks_source"] = str(Path(config.masks).resolve())
+        manifest["mask_mean_fraction"] = float(np.mean(stored)) if stored else None
     posed.write_transforms(tmp / TRANSFORMS, frames_json)
     timings["write_s"] = time.perf_counter() - t3
     manifest["timings"] = timings
@@ -383,6 +493,7 @@ def _ingest_into(
         timings=timings,
         size_bytes=size,
         pose_report=posed.report,
+        masks=sum(e is not None for e in mask_entries),
     )
 
 

@@ -23,22 +23,35 @@ from .report import (
     write_plots,
     depth_to_colour,
 )
+from .maskhead import mask_iou
 from .train import TrainResult, renderer_for
 
 
-def synthetic_clean_loader(dataset: Dataset):
-    """Clean ground truth of a ``rawnerf-synth`` capture's frame, clipped at white like a sensor; else None."""
-    root = Path(dataset.manifest.get("capture", ""))
+def read_clean_truth(folder: Path, name: str) -> np.ndarray | None:
+    """A synthetic view's clean binned raw as the sensor reads it, (H, W, 3) float32; None if absent.
 
-    def load(frame: dict[str, Any]) -> np.ndarray | None:
-        path = root / "ground_truth" / "train" / f"{frame['name']}_camera_rgb.exr"
+    ``NAME_camera_rgb_clipped.exr`` (each site clipped at white before binning) where
+    the capture has it; older captures only have the unclipped ``NAME_camera_rgb.exr``,
+    clipped here after binning (which differs at tiles where only some sites saturate).
+    """
+    for suffix, clip in (("_camera_rgb_clipped.exr", False), ("_camera_rgb.exr", True)):
+        path = folder / f"{name}{suffix}"
         if not path.is_file():
-            return None
+            continue
         try:
             rgb, _ = read_exr(path)
         except RawnerfError:
             return None
-        return np.minimum(rgb, np.float32(1.0))
+        return np.minimum(rgb, np.float32(1.0)) if clip else rgb
+    return None
+
+
+def synthetic_clean_loader(dataset: Dataset):
+    """Clean ground truth of a ``rawnerf-synth`` capture's frame (:func:`read_clean_truth`); else None."""
+    root = Path(dataset.manifest.get("capture", ""))
+
+    def load(frame: dict[str, Any]) -> np.ndarray | None:
+        return read_clean_truth(root / "ground_truth" / "train", frame["name"])
 
     return load
 
@@ -49,6 +62,42 @@ def _display(raw_rgb: np.ndarray, frame: dict[str, Any], gain: float) -> np.ndar
 
     lin = np.clip(raw_rgb @ rec709_from_raw(frame).T * np.float32(gain), 0.0, 1.0)
     return (np.asarray(linear_to_srgb(lin)) * 255.0 + 0.5).astype(np.uint8)
+
+
+def _saved_analysis(run_dir: Path) -> list[dict[str, Any]]:
+    """The model decisions ``train`` saved in config.json (see :mod:`.analysis`)."""
+    import json
+
+    try:
+        return list(json.loads((Path(run_dir) / "config.json").read_text()).get("analysis", []))
+    except (OSError, ValueError):
+        return []
+
+
+def transient_mask_scores(result: TrainResult, dataset: Dataset) -> list[dict[str, Any]]:
+    """Per training frame with a synthetic transient (``NAME_transient_mask.png``): IoU of the
+    rendered transient mask (opacity > 0.5) with it, and how binary the opacity is."""
+    from PIL import Image
+
+    from .model import make_transient_renderer
+
+    root = Path(dataset.manifest.get("capture", "")) / "ground_truth" / "train"
+    render = make_transient_renderer(result.model, result.space)
+    train_idx = dataset.indices("train")
+    poses = dataset.world_from_cam()
+    scores = []
+    for k, i in enumerate(train_idx):
+        name = dataset.frames[i]["name"]
+        path = root / f"{name}_transient_mask.png"
+        if not path.is_file():
+            continue
+        truth = np.asarray(Image.open(path)) > 127
+        opacity = render(result.state.params, poses[i], k)["transient_opacity"]
+        if opacity.shape != truth.shape:
+            continue
+        binary = float(np.mean((opacity < 0.1) | (opacity > 0.9)))
+        scores.append({"name": name, "iou": float(mask_iou(opacity, truth)), "binary_share": binary})
+    return scores
 
 
 def evaluate_run(result: TrainResult, dataset_dir: str | Path, *, max_sheet_rows: int = 4) -> dict[str, Any]:
@@ -64,8 +113,12 @@ def evaluate_run(result: TrainResult, dataset_dir: str | Path, *, max_sheet_rows
     for k, i in enumerate(held.indices):
         frame = dataset.frames[i]
         out = render(result.state.params["field"], dataset.world_from_cam()[i])
-        est = exposed_render(out["rgb"], frame, calibration, ref_group)
+        est = exposed_render(out["rgb"], frame, calibration, ref_group, site_rgb=out.get("site_rgb"),
+                             site_weights=np.asarray(result.model.sites.weights, np.float32))  # fmt: skip
         m = view_metrics(est, held.noisy[k], held.clean[k], frame)
+        if "mask" in out and dataset.masks is not None:
+            # The held-out frame's own ingested mask (for a synthetic capture, the truth).
+            m["mask_iou"] = float(mask_iou(out["mask"], np.asarray(dataset.masks[i], np.float32) >= 0.5))
         m["name"] = frame["name"]
         per_view.append(m)
         if len(sheet) < max_sheet_rows:
@@ -99,6 +152,9 @@ def evaluate_run(result: TrainResult, dataset_dir: str | Path, *, max_sheet_rows
             for g in range(len(groups))
         ],  # fmt: skip
         "devices": [str(d) for d in jax.devices()],
+        "analysis": _saved_analysis(result.run_dir),
     }
+    if result.model.transient is not None:
+        payload["transient_masks"] = transient_mask_scores(result, dataset)
     write_metrics(result.run_dir, payload)
     return payload

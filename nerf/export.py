@@ -7,7 +7,16 @@ For each view ``NAME`` (a source image's name, or ``path_0007``) in the output f
 - ``NAME.png`` (or the ``display_format``): the same, tone-mapped and sRGB-encoded;
   with several EVs, ``NAME_ev+2.png`` ... instead;
 - ``NAME_depth.exr`` (1 channel, scene units of the normalised dataset: expected
-  depth along the camera's -z axis) and ``NAME_depth.png`` (inverse depth, turbo).
+  depth along the camera's -z axis) and ``NAME_depth.png`` (inverse depth, turbo);
+  ``NAME_depth_median.exr`` (where the accumulated weight passes one half) and
+  ``NAME_depth_first.exr`` (the first sample dense enough to be a surface, NaN where
+  none is), the same units (:mod:`rawnerf.nerf.depth` scores all three).
+- With a mask head (a dataset ingested with ``--masks``): ``NAME_mask.exr`` (the
+  object probability, 1 channel) and ``NAME_mask.png`` (255 where it is >= 0.5).
+- With a transient head (:mod:`rawnerf.nerf.transient`), the renders are of the
+  static scene alone; for training views also ``NAME_transient_mask.png`` (8-bit,
+  255 where the image's transient opacity passes 0.5) and
+  ``NAME_transient_opacity.exr`` (the opacity itself, 1 channel).
 
 The exposure is measured once, by auto-exposure on the first view, and reused for
 all views (no flicker along a path).
@@ -28,6 +37,7 @@ from ..isp.develop import DevelopParams, DevelopPlan, plan_develop
 from ..isp.output import OutputOptions, write_developed, write_display_image
 from ..rawio import Metadata, write_exr
 from .report import depth_to_colour
+from .model import make_transient_renderer
 from .views import LoadedRun, ViewSet, renderer, view_list
 
 
@@ -64,6 +74,8 @@ def export_views(
     plan: DevelopPlan | None = None
     records = []
     depth_range: tuple[float, float] | None = None
+    train_names = [run.dataset.frames[i]["name"] for i in run.dataset.indices("train")]
+    masks = make_transient_renderer(run.model, run.space) if run.model.transient is not None else None
     for k, (name, pose, frame) in enumerate(views):
         t0 = time.perf_counter()
         out = render(run.field_params, pose)
@@ -89,6 +101,24 @@ def export_views(
                 depth_range = (float(np.percentile(inv, 1)), float(np.percentile(inv, 99)))
             write_display_image(out_dir / f"{name}_depth.png", depth_to_colour(depth, *depth_range))
             files += [f"{name}_depth.exr", f"{name}_depth.png"]
+            for key, suffix, what in (("median_depth", "median", "median"), ("first_depth", "first", "first-surface")):
+                write_exr(out_dir / f"{name}_depth_{suffix}.exr", np.asarray(out[key], np.float32)[..., None], pixel_type="float",
+                          attributes={"rawnerf:depth": f"{what} camera z, normalised scene units"})  # fmt: skip
+                files.append(f"{name}_depth_{suffix}.exr")
+        if "mask" in out:
+            prob = np.asarray(out["mask"], np.float32)
+            write_exr(out_dir / f"{name}_mask.exr", prob[..., None], pixel_type="float",
+                      attributes={"rawnerf:quantity": "probability that the pixel sees the masked object"})  # fmt: skip
+            codes = np.where(prob >= 0.5, 255, 0).astype(np.uint8)
+            write_display_image(out_dir / f"{name}_mask.png", np.repeat(codes[..., None], 3, axis=-1))
+            files += [f"{name}_mask.exr", f"{name}_mask.png"]
+        if masks is not None and options.views == "train" and name in train_names:
+            opacity = np.asarray(masks(run.params, pose, train_names.index(name))["transient_opacity"], np.float32)
+            write_exr(out_dir / f"{name}_transient_opacity.exr", opacity[..., None], pixel_type="float",
+                      attributes={"rawnerf:quantity": "transient opacity A_t of the training image"})  # fmt: skip
+            mask = np.where(opacity > 0.5, 255, 0).astype(np.uint8)
+            write_display_image(out_dir / f"{name}_transient_mask.png", np.repeat(mask[..., None], 3, axis=-1))
+            files += [f"{name}_transient_opacity.exr", f"{name}_transient_mask.png"]
         records.append({"name": name, "files": files, "seconds": time.perf_counter() - t0})
         progress(k + 1, len(views))
     return records

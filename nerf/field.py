@@ -123,23 +123,38 @@ def interpolate_level(table: jnp.ndarray, points: jnp.ndarray, res: tuple[int, i
     return out
 
 
+def feature_width(cfg: FieldConfig) -> int:
+    """F, the width of the per-point features :func:`query_field_features` returns."""
+    return cfg.hidden or cfg.levels * cfg.features
+
+
 def query_field(params: Params, cfg: FieldConfig, points: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
     """Density (P,) and linear radiance (P, 3) at (P, 3) points in [-1, 1]^3."""
+    density, radiance, _ = query_field_features(params, cfg, points)
+    return density, radiance
+
+
+def query_field_features(params: Params, cfg: FieldConfig, points: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
+    """:func:`query_field` plus the (P, F) features extra heads read (transient, mask).
+
+    The features are the MLP's hidden layer (or the grid features without an MLP):
+    what the static density and radiance are decoded from.
+    """
     feats = [
         interpolate_level(t, points, res, t.shape[0]) for t, res in zip(params["tables"], level_resolutions(cfg))
     ]
     f = feats[0] if len(feats) == 1 else jnp.concatenate(feats, axis=-1)
     if cfg.hidden:
         m = params["mlp"]
-        h = jax.nn.relu(f @ m["w1"] + m["b1"][None, :])
-        out = h @ m["w2"] + params["bias"][None, :]
+        f = jax.nn.relu(f @ m["w1"] + m["b1"][None, :])
+        out = f @ m["w2"] + params["bias"][None, :]
     else:
         out = f[:, :4] + params["bias"][None, :]
     # exp, not softplus: surfaces need densities 100x the initial haze, which exp reaches
     # in a few multiplicative steps (Instant-NGP's choice); clipped against overflow.
     density = jnp.exp(jnp.minimum(out[:, 0] + cfg.density_bias, 15.0))
     radiance = jnp.exp(jnp.minimum(out[:, 1:4] - RADIANCE_SHIFT, 20.0))
-    return density, radiance
+    return density, radiance, f
 
 
 def total_variation(params: Params, cfg: FieldConfig, key: jax.Array, samples: int = 4096) -> jnp.ndarray:

@@ -5,11 +5,21 @@ Names and shapes:
 - ``TrainData``: the training frames on the device. ``images`` (N, H, W, 3)
   float16 binned raw values; ``world_from_cam`` (N, 4, 4) float32 (OpenGL axes);
   ``relative_exposure`` (N,) float32; ``group`` (N,) int32 exposure group.
-- ``TrainState``: ``params`` (``{"field": ..., "calibration": (G, 3)}``), the
-  optimiser state and the step counter. It is a pytree: checkpoints are its
-  leaves.
+- ``TrainState``: ``params`` (``{"field": ..., "calibration": (G, 3)}`` and one
+  subtree per optional part the config switches on: ``"transient"``
+  (:mod:`.transient`), ``"appearance"`` (:mod:`.appearance`); the object-mask
+  head, :mod:`.maskhead`, lives in ``params["field"]["mask"]`` so every renderer of
+  the field has it), the optimiser state and the step counter. It is a pytree: checkpoints are its leaves.
+- Optional parts are ``None`` in :class:`ModelConfig` when off: their parameters,
+  loss terms and compute then do not exist (nothing is computed and masked out).
 - Randomness: one base key per run; step ``k`` uses ``fold_in(base, k)``, so a
   resumed run draws exactly the rays an uninterrupted one would.
+- Sensor sampling (:class:`SiteLayout`): a binned pixel's R, G and B were measured
+  at different sites of its 2x2 CFA tile, a quarter pixel from its centre. With a
+  Bayer layout each pixel is rendered as K = 4 rays, one through each site; site k
+  contributes its own channel (``weights`` (K, 3)), each clipped at white on its
+  own as the sensor clipped it, so ``rays_per_step`` rays are rays_per_step / K
+  pixels.
 """
 
 from __future__ import annotations
@@ -23,11 +33,66 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from .field import FieldConfig, init_field, total_variation
+from .appearance import AppearanceConfig, appearance_penalty, apply_appearance, init_appearance
+from .field import FieldConfig, feature_width, init_field, total_variation
+from .maskhead import composite_mask, init_mask_head, mask_logits, mask_loss
 from .optim import OptimConfig, make_optimizer
-from .rawloss import expose, raw_loss
+from .rawloss import RAW_LOSS_EPS, expose, raw_loss
+from .transient import TransientConfig, composite_transient, init_transient, query_transient, transient_loss
 from .rays import pixel_rays
 from .render import RenderConfig, SceneSpace, distortion_loss, render_rays
+
+
+@dataclasses.dataclass(frozen=True)
+class SiteLayout:
+    """Where a binned pixel's channels were measured, relative to its centre.
+
+    ``offsets``: (K, 2) (du, dv) in binned pixels from the pixel centre, one per site
+    ray; ``weights``: (K, 3), binned channel c = sum_k weights[k, c] * site value k
+    (each row selects the site's own channel; the two green sites get 1/2 each).
+    The default is one ray through the centre for all three channels (images that
+    were not binned from a mosaic).
+    """
+
+    offsets: tuple[tuple[float, float], ...] = ((0.0, 0.0),)
+    weights: tuple[tuple[float, float, float], ...] = ((1.0, 1.0, 1.0),)
+    label: str = "pixel centre"
+
+    @staticmethod
+    def from_cfa(pattern: str) -> SiteLayout:
+        """The four sites of a binned 2x2 tile, ``pattern`` row-major ("RGGB", "GBRG", ...)."""
+        if sorted(pattern) != sorted("RGGB"):
+            raise ValueError(f"not a Bayer pattern: {pattern!r}")
+        offsets, weights = [], []
+        for k, letter in enumerate(pattern):
+            dy, dx = divmod(k, 2)
+            # Site (dy, dx) of the tile is centred a quarter binned pixel off the tile centre.
+            offsets.append(((dx - 0.5) * 0.5, (dy - 0.5) * 0.5))
+            channel = "RGB".index(letter)
+            weights.append(tuple(float(c == channel) * (0.5 if letter == "G" else 1.0) for c in range(3)))
+        return SiteLayout(tuple(offsets), tuple(weights), f"CFA sites ({pattern})")  # type: ignore[arg-type]
+
+    @property
+    def count(self) -> int:
+        return len(self.offsets)
+
+    def offsets_array(self) -> jnp.ndarray:
+        return jnp.asarray(self.offsets, jnp.float32)  # (K, 2)
+
+    def weights_array(self) -> jnp.ndarray:
+        return jnp.asarray(self.weights, jnp.float32)  # (K, 3)
+
+    def bin(self, site_values: jnp.ndarray) -> jnp.ndarray:
+        """(..., K, 3) per-site values -> (..., 3) binned values."""
+        return jnp.einsum("...kc,kc->...c", site_values, self.weights_array())
+
+
+@dataclasses.dataclass(frozen=True)
+class MaskConfig:
+    """The object-mask head: its loss weight and the training masks' mean (its starting point)."""
+
+    weight: float = 0.1  # binary cross-entropy, next to the raw loss
+    mean_fraction: float = 0.5
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,6 +105,11 @@ class ModelConfig:
     rays_per_step: int = 4096
     distortion_weight: float = 0.0  # mip-NeRF 360 distortion regulariser (0: off)
     tv_weight: float = 0.0  # total variation of the dense grid levels (0: off)
+    sites: SiteLayout = SiteLayout()  # how a pixel's channels were sampled (from the dataset's CFA)
+    white: float | None = 1.0  # predictions clip here before the loss, as saturated sites did (None: no clip)
+    transient: TransientConfig | None = None  # NeRF-W transient head (None: none)
+    appearance: AppearanceConfig | None = None  # per-image colour gains (None: none)
+    mask: MaskConfig | None = None  # object-mask head, when the dataset has masks (None: none)
 
 
 class TrainData(NamedTuple):
@@ -47,6 +117,11 @@ class TrainData(NamedTuple):
     world_from_cam: jnp.ndarray
     relative_exposure: jnp.ndarray
     group: jnp.ndarray
+    masks: jnp.ndarray | None = None  # (N, H, W) float16 object masks in [0, 1], when the dataset has them
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.images.shape[0])
 
 
 class TrainState(NamedTuple):
@@ -55,9 +130,24 @@ class TrainState(NamedTuple):
     step: jnp.ndarray  # () int32
 
 
-def init_state(key: jax.Array, cfg: ModelConfig, num_groups: int, radiance: np.ndarray | None = None) -> TrainState:
-    """A fresh state; ``radiance`` (3,) is the typical scene radiance the field starts at."""
-    params = {"field": init_field(key, cfg.field, radiance), "calibration": jnp.zeros((num_groups, 3), jnp.float32)}
+def init_state(
+    key: jax.Array, cfg: ModelConfig, num_groups: int, radiance: np.ndarray | None = None, num_frames: int = 0
+) -> TrainState:
+    """A fresh state; ``radiance`` (3,) is the typical scene radiance the field starts at.
+
+    ``num_frames``: the training images, for the per-image parts (transient, appearance).
+    """
+    # The field keeps the run's key, so a run without optional parts starts as it always did.
+    params: dict[str, Any] = {"field": init_field(key, cfg.field, radiance), "calibration": jnp.zeros((num_groups, 3), jnp.float32)}
+    k_transient = jax.random.fold_in(key, 1)
+    if (cfg.transient is not None or cfg.appearance is not None) and num_frames < 1:
+        raise ValueError("per-image parts (transient, appearance) need num_frames")
+    if cfg.transient is not None:
+        params["transient"] = init_transient(k_transient, cfg.transient, feature_width(cfg.field), num_frames)
+    if cfg.appearance is not None:
+        params["appearance"] = init_appearance(num_frames)
+    if cfg.mask is not None:
+        params["field"]["mask"] = init_mask_head(jax.random.fold_in(key, 2), feature_width(cfg.field), cfg.mask.mean_fraction)
     opt_state = make_optimizer(cfg.optim).init(params)
     return TrainState(params=params, opt_state=opt_state, step=jnp.zeros((), jnp.int32))
 
@@ -73,23 +163,58 @@ def _all_finite(tree: Any) -> jnp.ndarray:
     return jnp.all(jnp.stack(leaves))
 
 
-def sample_training_rays(
-    data: TrainData, space: SceneSpace, key: jax.Array, n: int, sharding: jax.sharding.Sharding | None = None
-) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray, jnp.ndarray]:
-    """``n`` random training pixels: frame index (n,), ray origins and directions (n, 3), targets (n, 3).
+def sample_pixels(
+    data: TrainData, key: jax.Array, n: int, sharding: jax.sharding.Sharding | None = None
+) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
+    """``n`` random training pixels: (n,) int32 frame index, row v and column u.
 
-    ``sharding``: how to lay the rays out over devices (see :mod:`.devices`); what is
+    ``sharding``: how to lay them out over devices (see :mod:`.devices`); what is
     computed from them follows.
     """
     num, h, w = data.images.shape[:3]
     idx = jax.random.randint(key, (n,), 0, num * h * w)
     if sharding is not None:
         idx = jax.lax.with_sharding_constraint(idx, sharding)
-    frame = idx // (h * w)
     pix = idx % (h * w)
-    v, u = pix // w, pix % w
+    return idx // (h * w), pix // w, pix % w
+
+
+def pixel_rays_and_targets(
+    data: TrainData,
+    space: SceneSpace,
+    frame: jnp.ndarray,
+    v: jnp.ndarray,
+    u: jnp.ndarray,
+    offsets: jnp.ndarray | None = None,
+) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
+    """Rays through (n,) pixels and their (n, 3) targets.
+
+    ``offsets``: (K, 2) sub-pixel ray offsets (:class:`SiteLayout`): origins and
+    directions are then (n * K, 3), pixel-major; without them (n, 3) through the
+    pixel centres.
+    """
     target = data.images[frame, v, u].astype(jnp.float32)
-    origins, directions = pixel_rays(space.intrinsics, data.world_from_cam[frame], u.astype(jnp.float32), v.astype(jnp.float32))
+    uf, vf, poses = u.astype(jnp.float32), v.astype(jnp.float32), data.world_from_cam[frame]
+    if offsets is not None:
+        k = offsets.shape[0]
+        uf = (uf[:, None] + offsets[None, :, 0]).reshape(-1)
+        vf = (vf[:, None] + offsets[None, :, 1]).reshape(-1)
+        poses = jnp.repeat(poses, k, axis=0)
+    origins, directions = pixel_rays(space.intrinsics, poses, uf, vf)
+    return origins, directions, target
+
+
+def sample_training_rays(
+    data: TrainData,
+    space: SceneSpace,
+    key: jax.Array,
+    n: int,
+    sharding: jax.sharding.Sharding | None = None,
+    offsets: jnp.ndarray | None = None,
+) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray, jnp.ndarray]:
+    """:func:`sample_pixels` then :func:`pixel_rays_and_targets`: frame (n,), origins, directions, targets."""
+    frame, v, u = sample_pixels(data, key, n, sharding)
+    origins, directions, target = pixel_rays_and_targets(data, space, frame, v, u, offsets)
     return frame, origins, directions, target
 
 
@@ -137,16 +262,47 @@ def make_train_step(
 
     def loss_fn(params: dict[str, Any], data: TrainData, key: jax.Array) -> tuple[jnp.ndarray, dict[str, jnp.ndarray]]:
         k_rays, k_samples, k_tv = jax.random.split(key, 3)
-        frame, origins, directions, target = sample_training_rays(data, space, k_rays, cfg.rays_per_step, ray_sharding)
+        sites = cfg.sites
+        pixels = max(1, cfg.rays_per_step // sites.count)
+        frame, v, u = sample_pixels(data, k_rays, pixels, ray_sharding)
+        origins, directions, target = pixel_rays_and_targets(data, space, frame, v, u, sites.offsets_array())
         out = render_rays(params["field"], cfg.field, space, cfg.render, origins, directions, k_samples)
-        pred = expose(out["rgb"], data.relative_exposure[frame], params["calibration"], data.group[frame], reference_group)
-        data_loss = raw_loss(pred, target)
+        site_frame = jnp.repeat(frame, sites.count)
+        rgb = out["rgb"]
+        if cfg.transient is not None:
+            d_t, c_t, beta = query_transient(params["transient"], cfg.transient, out["points"], out["features"], site_frame)
+            both = composite_transient(out["density"], out["radiance"], d_t, c_t, beta, out["edges"], cfg.transient)
+            rgb = both["rgb"]
+        if cfg.appearance is not None:
+            rgb = apply_appearance(params["appearance"], rgb, site_frame)
+        exposed = expose(
+            rgb, data.relative_exposure[site_frame], params["calibration"], data.group[site_frame], reference_group, cfg.white
+        )
+        pred = sites.bin(exposed.reshape(pixels, sites.count, 3))
+        metrics: dict[str, jnp.ndarray] = {"mse": jnp.mean(jnp.square(pred - target))}
+        if cfg.transient is not None:
+            residual = (pred - target) / (jax.lax.stop_gradient(pred) + RAW_LOSS_EPS)
+            beta_px = jnp.mean(both["beta"].reshape(pixels, sites.count), axis=1)
+            opacity = both["transient_opacity"]
+            data_loss = transient_loss(residual, beta_px, d_t, opacity, cfg.transient)
+            metrics["transient_opacity"] = jnp.mean(opacity)
+        else:
+            data_loss = raw_loss(pred, target)
         loss = data_loss
+        if cfg.appearance is not None:
+            loss = loss + appearance_penalty(params["appearance"], cfg.appearance)
+        if cfg.mask is not None:
+            assert data.masks is not None, "a model with a mask head needs TrainData.masks"
+            feats = out["features"]
+            logits = mask_logits(params["field"]["mask"], feats.reshape(-1, feats.shape[-1])).reshape(out["weights"].shape)
+            prob = jnp.mean(composite_mask(out["weights"], logits).reshape(pixels, sites.count), axis=1)
+            loss = loss + cfg.mask.weight * mask_loss(prob, data.masks[frame, v, u])
         if cfg.distortion_weight:
             loss = loss + cfg.distortion_weight * distortion_loss(out["weights"], out["edges"])
         if cfg.tv_weight:
             loss = loss + cfg.tv_weight * total_variation(params["field"], cfg.field, k_tv)
-        return loss, {"mse": jnp.mean(jnp.square(pred - target)), "data_loss": data_loss}
+        metrics["data_loss"] = data_loss
+        return loss, metrics
 
     return make_guarded_step(loss_fn, make_optimizer(cfg.optim))
 
@@ -182,17 +338,68 @@ def make_image_renderer(cfg: ModelConfig, space: SceneSpace, chunk: int = 8192):
 
     Renders all pixels of the space's intrinsics in fixed-size chunks (one jit
     compilation, the last chunk padded), deterministically (no sample jitter).
+    ``rgb`` (H, W, 3) is the binned radiance of ``cfg.sites``; with several sites
+    ``site_rgb`` (H, W, K, 3) holds each site ray's radiance (for clipping each site
+    at white, :func:`rawnerf.nerf.report.exposed_render`); with a mask head ``mask``
+    (H, W) is the probability that each pixel sees the object.
     """
     intr = space.intrinsics
 
+    sites = cfg.sites
+
     @jax.jit
     def render_chunk(field_params: dict[str, Any], pose: jnp.ndarray, u: jnp.ndarray, v: jnp.ndarray) -> dict[str, jnp.ndarray]:
-        poses = jnp.broadcast_to(pose, (u.shape[0], 4, 4))
-        o, d = pixel_rays(intr, poses, u, v)
+        n, k = u.shape[0], sites.count
+        offsets = sites.offsets_array()
+        uu = (u[:, None] + offsets[None, :, 0]).reshape(-1)
+        vv = (v[:, None] + offsets[None, :, 1]).reshape(-1)
+        o, d = pixel_rays(intr, jnp.broadcast_to(pose, (n * k, 4, 4)), uu, vv)
         out = render_rays(field_params, cfg.field, space, cfg.render, o, d, None)
-        return {k: out[k] for k in ("rgb", "acc", "depth", "median_depth", "first_depth")}
+        site_rgb = out["rgb"].reshape(n, k, 3)
+        # Depth and opacity are means over the site rays (a quarter pixel apart).
+        result = {key: jnp.mean(out[key].reshape(n, k), axis=1) for key in ("acc", "depth", "median_depth", "first_depth")}
+        result["rgb"] = sites.bin(site_rgb)
+        if k > 1:
+            result["site_rgb"] = site_rgb
+        if cfg.mask is not None:
+            feats = out["features"]
+            logits = mask_logits(field_params["mask"], feats.reshape(-1, feats.shape[-1])).reshape(out["weights"].shape)
+            result["mask"] = jnp.mean(composite_mask(out["weights"], logits).reshape(n, k), axis=1)
+        return result
 
     def render(field_params: dict[str, Any], world_from_cam: np.ndarray) -> dict[str, np.ndarray]:
         return render_in_chunks(render_chunk, field_params, world_from_cam, intr, chunk)
+
+    return render
+
+
+def make_transient_renderer(cfg: ModelConfig, space: SceneSpace, chunk: int = 8192):
+    """``render(params, world_from_cam (4, 4), frame) -> dict of (H, W, ...) numpy arrays`` for a training image.
+
+    With the transient head of training image ``frame`` (its index among the training
+    frames): ``transient_opacity`` (H, W), the transient mask A_t in [0, 1], and
+    ``rgb`` (H, W, 3), static and transient radiance composited (what the image
+    showed). Rays through the pixel centres; needs ``cfg.transient``.
+    """
+    if cfg.transient is None:
+        raise ValueError("the model has no transient head")
+    tcfg = cfg.transient
+    intr = space.intrinsics
+
+    @jax.jit
+    def render_chunk(params: dict[str, Any], pose_frame: tuple[jnp.ndarray, jnp.ndarray], u: jnp.ndarray, v: jnp.ndarray) -> dict[str, jnp.ndarray]:
+        pose, frame = pose_frame
+        o, d = pixel_rays(intr, jnp.broadcast_to(pose, (u.shape[0], 4, 4)), u, v)
+        out = render_rays(params["field"], cfg.field, space, cfg.render, o, d, None)
+        frames = jnp.broadcast_to(frame, (u.shape[0],))
+        d_t, c_t, beta = query_transient(params["transient"], tcfg, out["points"], out["features"], frames)
+        both = composite_transient(out["density"], out["radiance"], d_t, c_t, beta, out["edges"], tcfg)
+        return {"rgb": both["rgb"], "transient_opacity": both["transient_opacity"]}
+
+    def render(params: dict[str, Any], world_from_cam: np.ndarray, frame: int) -> dict[str, np.ndarray]:
+        def chunk_fn(p: Any, pose: jnp.ndarray, u: jnp.ndarray, v: jnp.ndarray) -> dict[str, jnp.ndarray]:
+            return render_chunk(p, (pose, jnp.asarray(frame, jnp.int32)), u, v)
+
+        return render_in_chunks(chunk_fn, params, world_from_cam, intr, chunk)
 
     return render

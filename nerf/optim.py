@@ -3,7 +3,11 @@
 Parameter groups (the top-level keys of the parameter pytree):
 
 - ``field``: grid tables and MLP weights;
-- ``calibration``: the (G, 3) per-group shutter corrections.
+- ``transient``: the transient head (:mod:`.transient`), which starts after
+  ``transient_delay`` of the run: the static field first explains what it can,
+  so the head only takes what stays unexplained;
+- ``calibration``: the (G, 3) per-group shutter corrections, and the per-image
+  colour gains (``appearance``): both explain brightness the field should not.
 
 Each group has its gradients clipped by value and then by global norm on its own
 (as RawNeRF does), so a burst of large field gradients cannot throw the
@@ -29,6 +33,7 @@ class OptimConfig:
     clip_norm: float = 1.0  # per-group global norm
     calibration_lr_scale: float = 0.1
     calibration_delay: float = 0.2  # fraction of the steps before calibration starts to learn
+    transient_delay: float = 0.5  # fraction of the steps before the transient head starts to learn
     adam_eps: float = 1e-8
 
 
@@ -56,7 +61,8 @@ def make_optimizer(cfg: OptimConfig) -> optax.GradientTransformation:
         )
 
     def labels(params: dict) -> dict:
-        return {k: ("calibration" if k == "calibration" else "field") for k in params}
+        return {k: ("calibration" if k in ("calibration", "appearance") else "transient" if k == "transient" else "field")
+                for k in params}  # fmt: skip
 
     return optax.multi_transform(
         {
@@ -64,6 +70,7 @@ def make_optimizer(cfg: OptimConfig) -> optax.GradientTransformation:
             # The field must roughly fit before the corrections learn: early on every frame
             # is too dark and the corrections would run off to absorb it.
             "calibration": group(cfg.calibration_lr_scale, int(cfg.calibration_delay * cfg.total_steps)),
+            "transient": group(1.0, int(cfg.transient_delay * cfg.total_steps)),
         },
         labels,
     )

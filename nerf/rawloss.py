@@ -31,13 +31,19 @@ RAW_LOSS_EPS = 1e-3
 
 
 def expose(
-    rgb: jnp.ndarray, relative_exposure: jnp.ndarray, calibration: jnp.ndarray, group: jnp.ndarray, reference_group: int
+    rgb: jnp.ndarray,
+    relative_exposure: jnp.ndarray,
+    calibration: jnp.ndarray,
+    group: jnp.ndarray,
+    reference_group: int,
+    white: float | None = 1.0,
 ) -> jnp.ndarray:
-    """Radiance -> expected raw values of each ray's frame, clipped at white: (R, 3)."""
+    """Radiance -> expected raw values of each ray's frame, clipped at ``white`` (None: not clipped): (R, 3)."""
     is_reference = (jnp.arange(calibration.shape[0]) == reference_group)[:, None]
     delta = jnp.where(is_reference, 0.0, calibration)
     scale = relative_exposure[:, None] * (1.0 + jnp.take(delta, group, axis=0))
-    return jnp.minimum(rgb * scale, 1.0)
+    exposed = rgb * scale
+    return exposed if white is None else jnp.minimum(exposed, white)
 
 
 def raw_loss(prediction: jnp.ndarray, target: jnp.ndarray, eps: float = RAW_LOSS_EPS) -> jnp.ndarray:

@@ -11,7 +11,8 @@ Shapes for the whole module: R rays, S samples per ray.
   the loss's business, not the renderer's).
 - ``depth``: (R,) float32 expected camera-space depth (world units) of the
   surface, ``median_depth`` the depth where the accumulated weight passes 0.5, and
-  ``first_depth`` the first sample whose density passes a threshold.
+  ``first_depth`` the first sample whose density passes a threshold (Dex-NeRF's
+  first surface), NaN where no sample does (no surface found along the ray).
 
 The compositing is a cumulative sum over a dense (R, S) array: on a CPU it costs
 almost nothing next to the field queries.
@@ -24,7 +25,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from .field import FieldConfig, Params, query_field
+from .field import FieldConfig, Params, query_field_features
 from .rays import Intrinsics, Parameterisation, contract, rays_to_ndc
 
 
@@ -56,7 +57,7 @@ class RenderConfig:
     first_surface_density: float = 10.0  # density threshold for ``first_depth``
 
 
-def _ray_samples(
+def sample_along_rays(
     space: SceneSpace, origins: jnp.ndarray, directions: jnp.ndarray, s: int, key: jax.Array | None
 ) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
     """Interval edges u in [0, 1] (R, S+1), field points (R, S, 3) and camera depth (R, S)."""
@@ -147,13 +148,20 @@ def render_rays(
     directions: jnp.ndarray,
     key: jax.Array | None = None,
 ) -> dict[str, jnp.ndarray]:
-    """Renders (R, 3) rays; ``key`` jitters the samples (training), None is deterministic."""
-    u, pts, depth = _ray_samples(space, origins, directions, cfg.samples, key)
+    """Renders (R, 3) rays; ``key`` jitters the samples (training), None is deterministic.
+
+    Besides the composited outputs, returns the per-sample ``density`` (R, S),
+    ``radiance`` (R, S, 3), ``features`` (R, S, F) and field-cube ``points``
+    (R, S, 3) that extra heads (transient, mask) build on, and the interval ``edges`` (R, S + 1); what a caller does not
+    use is compiled away under jit.
+    """
+    u, pts, depth = sample_along_rays(space, origins, directions, cfg.samples, key)
     r, s, _ = pts.shape
-    density, radiance = query_field(params, field, pts.reshape(r * s, 3))
-    out = composite(density.reshape(r, s), radiance.reshape(r, s, 3), u, depth)
-    out["edges"] = u
-    dense = density.reshape(r, s) > cfg.first_surface_density
+    density, radiance, features = query_field_features(params, field, pts.reshape(r * s, 3))
+    density, radiance = density.reshape(r, s), radiance.reshape(r, s, 3)
+    out = composite(density, radiance, u, depth)
+    out.update(edges=u, density=density, radiance=radiance, features=features.reshape(r, s, -1), points=pts)
+    dense = density > cfg.first_surface_density
     first = jnp.argmax(dense, axis=-1)
-    out["first_depth"] = jnp.where(jnp.any(dense, axis=-1), jnp.take_along_axis(depth, first[:, None], axis=-1)[:, 0], depth[:, -1])
+    out["first_depth"] = jnp.where(jnp.any(dense, axis=-1), jnp.take_along_axis(depth, first[:, None], axis=-1)[:, 0], jnp.nan)
     return out

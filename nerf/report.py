@@ -30,12 +30,28 @@ from .metrics import raw_psnr, srgb_protocol
 CleanLoader = Callable[[dict[str, Any]], np.ndarray | None]
 
 
-def exposed_render(rgb: np.ndarray, frame: dict[str, Any], calibration: np.ndarray, reference_group: int) -> np.ndarray:
-    """(H, W, 3) rendered radiance -> the frame's expected raw values, clipped at 1."""
+def exposed_render(
+    rgb: np.ndarray,
+    frame: dict[str, Any],
+    calibration: np.ndarray,
+    reference_group: int,
+    *,
+    site_rgb: np.ndarray | None = None,
+    site_weights: np.ndarray | None = None,
+) -> np.ndarray:
+    """(H, W, 3) rendered radiance -> the frame's expected raw values, clipped at 1.
+
+    With ``site_rgb`` (H, W, K, 3) per-site radiance and ``site_weights`` (K, 3)
+    (:class:`rawnerf.nerf.model.SiteLayout`), each site is clipped at white before
+    binning, as the sensor clips; ``rgb`` is then unused.
+    """
     g = int(frame["exposure_group"])
     delta = np.zeros(3, np.float32) if g == reference_group else np.asarray(calibration[g], np.float32)
     scale = np.float32(frame["relative_exposure"]) * (np.float32(1.0) + delta)
-    return np.minimum(rgb * scale[None, None, :], np.float32(1.0))
+    if site_rgb is None:
+        return np.minimum(rgb * scale[None, None, :], np.float32(1.0))
+    clipped = np.minimum(site_rgb * scale, np.float32(1.0))
+    return np.einsum("hwkc,kc->hwc", clipped, np.asarray(site_weights, np.float32))
 
 
 def rec709_from_raw(frame: dict[str, Any]) -> np.ndarray:
@@ -71,6 +87,8 @@ def describe_held_out(h: dict[str, float]) -> list[str]:
     if not h:
         return ["no held-out views to score"]
     lines = [f"held-out raw PSNR vs the noisy inputs: {h['raw_psnr_vs_input']:.2f} dB (sRGB {h['srgb_psnr_vs_input']:.2f} dB)"]
+    if "mask_iou" in h:
+        lines.append(f"held-out object mask IoU: {h['mask_iou']:.3f}")
     if "raw_psnr_vs_clean" in h:
         lines.append(
             f"held-out raw PSNR vs the clean ground truth: {h['raw_psnr_vs_clean']:.2f} dB "

@@ -50,12 +50,15 @@ from ..dataset.format import Dataset, load_dataset
 from ..rawio import RawnerfError
 from .checkpoint import latest_checkpoint, list_checkpoints, save_checkpoint
 from .devices import data_parallel_mesh, ray_sharding, replicate
+from .analysis import Choice, Decision, analyse_dataset, decide_appearance, decide_transients
+from .appearance import AppearanceConfig
 from .field import FieldConfig
-from .model import ModelConfig, TrainData, TrainState, init_state, make_image_renderer, make_train_step, mean_radiance
+from .model import MaskConfig, ModelConfig, SiteLayout, TrainData, TrainState, init_state, make_image_renderer, make_train_step, mean_radiance
 from .optim import OptimConfig
 from .presets import fit_to_images, preset
 from .rays import Intrinsics
 from .render import RenderConfig, SceneSpace
+from .transient import TransientConfig
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,6 +79,10 @@ class RunConfig:
     max_consecutive_skips: int = 20  # non-finite steps in a row before the last good state is restored
     lr_cut: float = 0.5  # learning-rate multiplier applied at each restore
     max_restores: int = 3  # restores allowed before training gives up with an error
+    transients: Choice = "auto"  # NeRF-W transient head: auto (from the probe), on, off
+    appearance: Choice = "auto"  # per-image colour gains: auto (from the probe), on, off
+    lambda_u: float = 0.01  # transient density regulariser, when the head is on
+    probe_steps: int = 200  # steps of the static probe behind the "auto" decisions (0: no probe, both off)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,13 +142,15 @@ def space_from_manifest(manifest: dict[str, Any], downscale: int = 1) -> SceneSp
 
 
 def train_data(dataset: Dataset, indices: list[int]) -> TrainData:
-    """The training frames as device arrays (float16 pixels, float32 poses)."""
+    """The training frames as device arrays (float16 pixels and masks, float32 poses)."""
     frames = dataset.frames
+    masks = getattr(dataset, "masks", None)
     return TrainData(
         images=jnp.asarray(np.asarray(dataset.images[indices])),
         world_from_cam=jnp.asarray(dataset.world_from_cam()[indices]),
         relative_exposure=jnp.asarray([frames[i]["relative_exposure"] for i in indices], jnp.float32),
         group=jnp.asarray([frames[i]["exposure_group"] for i in indices], jnp.int32),
+        masks=None if masks is None else jnp.asarray(np.asarray(masks[indices])),
     )
 
 
@@ -154,14 +163,43 @@ def model_from_json(d: dict[str, Any]) -> ModelConfig:
     field["resolution"] = tuple(field["resolution"])
     # Every other (scalar) field the saved config has, so a resumed run keeps settings added later;
     # ones an older config lacks keep their defaults.
-    nested = {"field", "render", "optim"}
+    nested = {"field", "render", "optim", "sites", "transient", "appearance", "mask"}
     scalars = {f.name: d[f.name] for f in dataclasses.fields(ModelConfig) if f.name not in nested and f.name in d}
     return ModelConfig(
         field=FieldConfig(**field),
         render=RenderConfig(**d["render"]),
         optim=OptimConfig(**d["optim"]),
+        sites=site_layout_from_json(d.get("sites")),
+        transient=None if d.get("transient") is None else TransientConfig(**d["transient"]),
+        appearance=None if d.get("appearance") is None else AppearanceConfig(**d["appearance"]),
+        mask=None if d.get("mask") is None else MaskConfig(**d["mask"]),
         **scalars,
     )
+
+
+def site_layout_from_json(d: dict[str, Any] | None) -> SiteLayout:
+    """A saved :class:`SiteLayout`; configs saved before layouts existed used the pixel centre."""
+    if d is None:
+        return SiteLayout()
+    return SiteLayout(
+        offsets=tuple(tuple(float(x) for x in o) for o in d["offsets"]),  # type: ignore[arg-type]
+        weights=tuple(tuple(float(x) for x in w) for w in d["weights"]),  # type: ignore[arg-type]
+        label=str(d.get("label", "")),
+    )
+
+
+def sensor_sites(dataset: Dataset, indices: list[int]) -> tuple[SiteLayout, str]:
+    """The :class:`SiteLayout` of the training frames' CFA, with the reason (for people)."""
+    patterns = {str(dataset.frames[i].get("cfa_pattern") or "") for i in indices}
+    if len(patterns) == 1:
+        (pattern,) = patterns
+        if sorted(pattern) == sorted("RGGB"):
+            return SiteLayout.from_cfa(pattern), (
+                f"sensor sampling: one ray per CFA site ({pattern}): a binned pixel's R, G and B were measured "
+                "a quarter pixel apart, each clipped at white on its own"
+            )
+    why = "frames have different CFA patterns" if len(patterns) > 1 else "the frames were not binned from a Bayer mosaic"
+    return SiteLayout(), f"sensor sampling: one ray per pixel centre ({why})"
 
 
 def _write_json(path: Path, payload: dict[str, Any]) -> None:
@@ -327,6 +365,74 @@ def _device_mesh(run: RunConfig, model: ModelConfig, run_dir: Path, on_note: Cal
     return data_parallel_mesh(local[:n])
 
 
+def _decide_parts(
+    dataset: Dataset,
+    train_idx: list[int],
+    data: TrainData,
+    space: SceneSpace,
+    model: ModelConfig,
+    reference_group: int,
+    radiance: np.ndarray,
+    run: RunConfig,
+    total: int,
+    size_why: str,
+) -> list[Decision]:
+    """Every optional part on or off, with its reason (:mod:`.analysis`); probes if "auto" asks."""
+    from .probe import probe_scene
+
+    decisions = analyse_dataset(dataset, train_idx)
+    decisions.append(Decision("model size", True, size_why))
+    sites, why = sensor_sites(dataset, train_idx)
+    decisions.append(Decision("sensor sampling", sites.count > 1, why.removeprefix("sensor sampling: ")))
+    masks = getattr(dataset, "masks", None)
+    if masks is not None:
+        share = float(np.mean(np.asarray(masks[train_idx], np.float32)))
+        decisions.append(Decision("masks", True, f"the dataset has object masks ({100 * share:.3g} % of training pixels): "
+                                  "a mask channel is trained and rendered"))  # fmt: skip
+    else:
+        decisions.append(Decision("masks", False, "the dataset has no object masks (ingest --masks DIR adds them)"))
+    names = [dataset.frames[i]["name"] for i in train_idx]
+    stats, steps = None, 0
+    if "auto" in (run.transients, run.appearance):
+        # A fraction of a short run, at most probe_steps: the probe must not cost more than the run.
+        steps = min(run.probe_steps, max(0, total // 5))
+        if steps >= 10:
+            key = jax.random.fold_in(jax.random.PRNGKey(run.seed), 7)
+            stats = probe_scene(dataset, train_idx, data, space, model, reference_group, radiance, key, steps)
+    if stats is None and "auto" in (run.transients, run.appearance):
+        why = "no probe (the run is too short for one)"
+        if run.transients == "auto":
+            decisions.append(Decision("transients", False, why))
+        if run.appearance == "auto":
+            decisions.append(Decision("appearance", False, why))
+    if stats is not None or run.transients != "auto":
+        decisions.append(decide_transients(stats, names, run.transients, steps))
+    if stats is not None or run.appearance != "auto":
+        decisions.append(decide_appearance(stats, run.appearance, steps))
+    return decisions
+
+
+def _with_parts(
+    model: ModelConfig, decisions: list[Decision], run: RunConfig, sites: SiteLayout, masks: np.ndarray | None
+) -> ModelConfig:
+    """``model`` with the optional parts ``decisions`` switched on (the rest None); ``masks``:
+    the training frames' (N, H, W) masks, when the dataset has them."""
+    on = {d.part: d.on for d in decisions}
+    return dataclasses.replace(
+        model,
+        sites=sites if on.get("sensor sampling") else SiteLayout(),
+        white=1.0 if on.get("saturation", True) else None,
+        transient=TransientConfig(lambda_u=run.lambda_u) if on.get("transients") else None,
+        appearance=AppearanceConfig() if on.get("appearance") else None,
+        mask=MaskConfig(mean_fraction=float(np.mean(np.asarray(masks, np.float32)))) if masks is not None else None,
+    )
+
+
+def _train_masks(dataset: Dataset, train_idx: list[int]) -> np.ndarray | None:
+    masks = getattr(dataset, "masks", None)
+    return None if masks is None else np.asarray(masks[train_idx])
+
+
 def _placed(state: TrainState, mesh: Mesh | None) -> TrainState:
     return state if mesh is None else replicate(state, mesh)
 
@@ -387,9 +493,8 @@ def train(
             raise RawnerfError(run_dir, "already holds a run; pass --resume to continue it or choose another directory")
         if run.preset == "auto":
             run = dataclasses.replace(run, preset=_auto_preset(run, run_dir, on_note))
-        model, why = fit_to_images(preset(run.preset, run.steps), space.intrinsics.width)
+        model, size_why = fit_to_images(preset(run.preset, run.steps), space.intrinsics.width)
         model = model_for_run(model, run)
-        on_note(why)
         total = run.steps or model.optim.total_steps
     mesh = _device_mesh(run, model, run_dir, on_note)
     if mesh is not None:
@@ -397,15 +502,22 @@ def train(
         data = replicate(data, mesh)
     base_key = jax.random.PRNGKey(run.seed)
     init_key, step_key = jax.random.split(base_key)
-    step_fn = make_step(model, space, reference_group)
     radiance = starting_radiance(dataset, train_idx, data, on_warning)
-    state = _placed(init_state(init_key, model, num_groups, radiance), mesh)
+    n_frames = len(train_idx)
+    decisions: list[Decision] = []
+    if not resume:
+        decisions = _decide_parts(dataset, train_idx, data, space, model, reference_group, radiance, run, total, size_why)
+        model = _with_parts(model, decisions, run, sensor_sites(dataset, train_idx)[0], _train_masks(dataset, train_idx))
+        for d in decisions:
+            on_note(d.line())
+    step_fn = make_step(model, space, reference_group)
+    state = _placed(init_state(init_key, model, num_groups, radiance, n_frames), mesh)
     if not resume and run.minutes is not None and run.steps is None:
         total = _steps_for_minutes(step_fn, state, data, step_key, run.minutes)
         model, _ = fit_to_images(preset(run.preset, total), space.intrinsics.width)
-        model = model_for_run(model, run)
+        model = _with_parts(model_for_run(model, run), decisions, run, sensor_sites(dataset, train_idx)[0], _train_masks(dataset, train_idx))
         step_fn = make_step(model, space, reference_group)
-        state = _placed(init_state(init_key, model, num_groups, radiance), mesh)
+        state = _placed(init_state(init_key, model, num_groups, radiance, n_frames), mesh)
     run_dir.mkdir(parents=True, exist_ok=True)
     if not resume:
         _write_json(
@@ -417,6 +529,7 @@ def train(
                 "dataset": str(Path(dataset_dir).resolve()),
                 "space": {"parameterisation": space.parameterisation, "near": space.near, "far": space.far},
                 "devices": [str(d) for d in jax.devices()],
+                "analysis": [d.to_json() for d in decisions],
             },
         )
         log_path.write_text("")

@@ -40,6 +40,7 @@ class LoadedRun:
     space: SceneSpace
     field_params: Any
     calibration: np.ndarray  # (G, 3)
+    params: Any  # every parameter (field, calibration and the optional parts)
     step: int
     dataset: Dataset
 
@@ -58,7 +59,7 @@ def load_run(run_dir: str | Path) -> LoadedRun:
     dataset = load_dataset(saved["dataset"])
     space = space_from_manifest(dataset.manifest)
     num_groups = len(dataset.manifest["exposure"]["groups"])
-    template = init_state(jax.random.PRNGKey(0), model, num_groups)
+    template = init_state(jax.random.PRNGKey(0), model, num_groups, num_frames=len(dataset.indices("train")))
     loaded = load_latest_checkpoint(run_dir / "checkpoints", template)
     if loaded is None:
         raise RawnerfError(run_dir / "checkpoints", "no usable checkpoint")
@@ -69,6 +70,7 @@ def load_run(run_dir: str | Path) -> LoadedRun:
         space=space,
         field_params=state.params["field"],
         calibration=np.asarray(state.params["calibration"]),
+        params=state.params,
         step=step,
         dataset=dataset,
     )

@@ -24,6 +24,10 @@ resolution of ``bin_bayer(read_raw(dng))``:
   miscalibration and transient in it. It is *not* clipped at 1 (HDR). For test
   views: at the reference exposure (the preset's base shutter, ISO and aperture,
   as frame 0), no miscalibration, no transient.
+- ``*_camera_rgb_clipped.exr``: the same, with each *site* clipped at white before
+  binning, as the sensor clips: the noise-free expectation of the binned raw
+  everywhere, saturated tiles included (a tile with one saturated green site
+  reads (1 + g) / 2 in green, not min(g_mean, 1)). The reference for scoring.
 - ``*_rec709.exr``: (H/2, W/2, 3) float32 scene-linear Rec.709 radiance times
   the frame's nominal exposure scale (no miscalibration), the 2x2 mean of the
   full-resolution render: what an exact develop (white balance by AsShotNeutral,
@@ -130,6 +134,7 @@ class FrameImages:
 
     dn: np.ndarray | None  # (H, W) uint16 raw DN of the active area; None for held-out views
     camera_rgb: np.ndarray  # (H/2, W/2, 3) float32 clean binned camera RGB (normalised, unclipped)
+    camera_rgb_clipped: np.ndarray  # (H/2, W/2, 3) float32 the same with every site clipped at white first
     rec709: np.ndarray  # (H/2, W/2, 3) float32 linear Rec.709 radiance x nominal exposure scale
     geometry: GeometryImages  # at the binned camera
     saturated_fraction: float  # of mosaic sites whose clean signal reaches white
@@ -221,6 +226,7 @@ def simulate_frame(plan: CapturePlan, frame: FramePlan) -> FrameImages:
     return FrameImages(
         dn=dn,
         camera_rgb=binned_from_mosaic(signal, sensor.cfa_pattern),
+        camera_rgb_clipped=binned_from_mosaic(np.minimum(signal, _F32(1.0)), sensor.cfa_pattern),
         rec709=_box_mean(radiance) * _F32(scale),
         geometry=render_geometry(scene, binned_camera(frame.camera)),
         saturated_fraction=float(np.mean(signal >= 1)),
@@ -256,18 +262,22 @@ def _write_frame(root: Path, plan: CapturePlan, frame: FramePlan) -> dict[str, A
         "FNumber": float(exp.f_number),
         "rawnerf:iso": float(exp.iso),
     }
-    written["camera_rgb"] = f"{stem}_camera_rgb.exr"
-    write_exr(
-        root / written["camera_rgb"],
-        images.camera_rgb,
-        pixel_type="float",
-        chromaticities=camera_chromaticities(sensor),
-        attributes={
-            **common,
-            "rawnerf:space": "camera RGB, normalised 0 black 1 white (binned raw expectation)",
-            "rawnerf:miscalibration": list(exp.miscalibration),
-        },
-    )
+    for key, image, what in (
+        ("camera_rgb", images.camera_rgb, "binned raw expectation"),
+        ("camera_rgb_clipped", images.camera_rgb_clipped, "sites clipped at white, binned raw expectation"),
+    ):
+        written[key] = f"{stem}_{key}.exr"
+        write_exr(
+            root / written[key],
+            image,
+            pixel_type="float",
+            chromaticities=camera_chromaticities(sensor),
+            attributes={
+                **common,
+                "rawnerf:space": f"camera RGB, normalised 0 black 1 white ({what})",
+                "rawnerf:miscalibration": list(exp.miscalibration),
+            },
+        )
     written["rec709"] = f"{stem}_rec709.exr"
     write_exr(
         root / written["rec709"],
@@ -459,3 +469,94 @@ def write_true_poses(capture_dir: str | os.PathLike[str]) -> Path:
     path = root / "transforms.json"
     write_transforms_json(path, poses)
     return path
+
+
+def object_mask(capture_dir: str | os.PathLike[str], view: str, objects: Sequence[str]) -> np.ndarray:
+    """(H/2, W/2) bool: where view ``view`` (a train frame ``IMG_0003`` or a test view ``TEST_0000``) sees ``objects``.
+
+    From the view's ``*_object_ids.png`` and the names in ``capture.json``
+    "objects"; the exact truth for mask IoU, at the binned resolution.
+
+    Raises:
+        RawnerfError: no capture.json, an unknown view, or unknown object names
+            (the known ones are listed).
+    """
+    root = Path(capture_dir)
+    manifest = _read_capture_manifest(root)
+    ids = _object_ids(root / "capture.json", manifest, objects)
+    entries = {f["name"]: f for f in manifest.get("frames", []) + manifest.get("test_frames", [])}
+    if view not in entries:
+        raise RawnerfError(root / "capture.json", f"no view {view!r} (views are {', '.join(sorted(entries)[:4])}, ...)")
+    return _view_mask(root, entries[view], ids)
+
+
+def check_object_names(names: Sequence[str], known: Sequence[str], source: Any, option: str) -> None:
+    """Refuses an empty list or names not in ``known`` (``option``: the CLI flag, for the message)."""
+    prefix = f"{option}: " if option else ""
+    if not names:
+        raise RawnerfError(source, f"{prefix}no object named for the mask; choose from {', '.join(known)}")
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        raise RawnerfError(source, f"{prefix}unknown object {', '.join(map(repr, unknown))}; the capture's objects are {', '.join(known)}")
+
+
+def write_object_masks(
+    capture_dir: str | os.PathLike[str],
+    objects: Sequence[str],
+    out_dir: str | os.PathLike[str] | None = None,
+    *,
+    overwrite: bool = False,
+) -> Path:
+    """Writes one 8-bit mask PNG per train frame, 255 where ``objects`` are seen, 0 elsewhere; returns the folder.
+
+    The masks are named like the raws (``IMG_0003.png`` for ``raw/IMG_0003.dng``),
+    at the binned resolution, ready for ``rawnerf-ingest --masks``. ``out_dir``
+    defaults to ``CAPTURE/masks``; it is written under a temporary name and renamed.
+
+    Raises:
+        RawnerfError: unknown object names (the known ones are listed), or
+            ``out_dir`` exists and is not empty without ``overwrite``.
+    """
+    root = Path(capture_dir)
+    manifest = _read_capture_manifest(root)
+    ids = _object_ids(root / "capture.json", manifest, objects)  # before anything is written
+    out = root / "masks" if out_dir is None else Path(out_dir)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
+        raise RawnerfError(out, "exists and is not empty; choose another folder or pass overwrite=True")
+    with atomic_directory(out, overwrite=overwrite) as tmp:
+        for frame in manifest["frames"]:
+            mask = _view_mask(root, frame, ids)
+            _write_png(tmp / f"{frame['name']}.png", np.where(mask, 255, 0).astype(np.uint8))
+    return out
+
+
+def _view_mask(root: Path, entry: dict[str, Any], ids: Sequence[int]) -> np.ndarray:
+    """(H/2, W/2) bool: where the view of a capture.json entry sees one of ``ids``."""
+    from PIL import Image
+
+    path = root / entry["files"]["object_ids"]
+    try:
+        with Image.open(path) as im:
+            id_image = np.asarray(im)
+    except (OSError, ValueError) as exc:
+        raise RawnerfError(path, f"unreadable object-id image ({exc})") from None
+    return np.isin(id_image, np.asarray(ids, dtype=id_image.dtype))
+
+
+def _read_capture_manifest(root: Path) -> dict[str, Any]:
+    path = root / "capture.json"
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise RawnerfError(root, "not a synthetic capture (no capture.json); make one with rawnerf-synth") from None
+    except (OSError, ValueError) as exc:
+        raise RawnerfError(path, f"unreadable capture manifest ({exc})") from None
+
+
+def _object_ids(source: Path, manifest: dict[str, Any], names: Sequence[str]) -> tuple[int, ...]:
+    """The ids of the objects called ``names`` in a capture manifest's "objects"."""
+    by_name: dict[str, list[int]] = {}
+    for o in manifest.get("objects", []):
+        by_name.setdefault(o["name"], []).append(int(o["id"]))
+    check_object_names(names, list(by_name), source, "")
+    return tuple(i for n in names for i in by_name[n])

@@ -27,7 +27,7 @@ from rawnerf.nerf.reference import (
     sample_edges,
     stratified_edges,
 )
-from rawnerf.nerf.render import SceneSpace, _ray_samples
+from rawnerf.nerf.render import SceneSpace, sample_along_rays
 
 #: A small network with the reference's structure (skip, bottleneck, colour branch), for speed.
 TINY = ReferenceConfig(
@@ -79,7 +79,7 @@ def test_samples_and_points_agree_with_the_fast_renderer(parameterisation: str) 
     space = SceneSpace(parameterisation=parameterisation, near=near, far=8.0, intrinsics=INTR, start=2.0)
     poses = jnp.broadcast_to(jnp.eye(4, dtype=jnp.float32).at[:3, 3].set(jnp.asarray([0.1, -0.2, 0.3], jnp.float32)), (3, 4, 4))
     o, d = pixel_rays(INTR, poses, jnp.asarray([0.0, 2.5, 5.0], jnp.float32), jnp.asarray([0.0, 1.0, 3.0], jnp.float32))
-    u, pts, depth = _ray_samples(space, o, d, 16, None)
+    u, pts, depth = sample_along_rays(space, o, d, 16, None)
     edges = sample_edges(space, 3, 16, None)
     np.testing.assert_allclose(np.asarray(edges), np.asarray(u), atol=1e-6)
     lo, hi = parameter_range(space)

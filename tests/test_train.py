@@ -63,8 +63,12 @@ def test_train_cli_outputs_and_improves_on_noisy_input(tiny_dataset: Path, tmp_p
         train_main([str(tiny_dataset), "-o", str(run_dir), "--steps", "300", "--log-every", "100"])
     assert info.value.code == 0
     out = capsys.readouterr().out
-    assert "step    100/300" in out and "model: grid" in out and "rays/s" in out and "eta" in out
+    assert "step    100/300" in out and "model: model size: on (grid" in out and "rays/s" in out and "eta" in out
+    # Every optional part is printed with its reason; this capture needs none of the per-image ones.
+    for part in ("exposure calibration: off", "saturation: on", "sensor sampling: on", "masks: off", "transients: off"):
+        assert f"model: {part}" in out, part
     metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert {d["part"] for d in metrics["analysis"]} >= {"transients", "appearance", "masks", "saturation"}
     h = metrics["held_out"]
     # Even a seconds-long fit averages the noise of the dark, ISO 12800 frames away.
     assert h["srgb_psnr_vs_clean"] > h["input_srgb_psnr_vs_clean"] + 1.0
@@ -210,8 +214,10 @@ def test_nan_pixels_in_the_dataset_skip_only_the_steps_that_sample_them(nano_dat
     images.flush()
     del images
     warnings: list[str] = []
-    run = RunConfig(steps=40, log_every=10, checkpoint_every=40, rays_per_step=256, seed=2)
+    # 1024 rays = 256 pixels a step (one ray per CFA site of each).
+    run = RunConfig(steps=40, log_every=10, checkpoint_every=40, rays_per_step=1024, seed=2)
     result = train(copy, tmp_path / "run", run, on_warning=warnings.append)
+    assert result.model.sites.count == 4
     name = load_dataset(copy).frames[frame]["name"]
     assert f"training frames with NaN/Inf pixels: {name} (16 px)" in warnings[0]
     skipped = [s for e in _events(tmp_path / "run") for s in e["steps"]]

@@ -1,0 +1,77 @@
+"""The analysis probe: a short static fit of the training views, to see what it cannot explain.
+
+:func:`probe_scene` trains a plain copy of the run's model (no optional parts, one
+ray per pixel, fewer rays a step) for a few hundred steps, renders every training
+view at 1/``downscale`` resolution and hands the renders, with the training frames
+block-averaged to that size (which also averages their noise down), to
+:func:`rawnerf.nerf.analysis.residual_statistics`. Its parameters are then
+discarded: the run itself starts from scratch with the parts the probe called for,
+so a resumed run never depends on the probe.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import jax
+import numpy as np
+
+from .analysis import ResidualStats, downscale_frames, residual_statistics
+from .model import ModelConfig, SiteLayout, TrainData, init_state, make_image_renderer, make_train_step
+from .render import SceneSpace
+from .report import exposed_render
+
+PROBE_RAYS = 2048
+
+
+def probe_model(model: ModelConfig, steps: int) -> ModelConfig:
+    """The run's model stripped to its static core, scheduled for ``steps``."""
+    optim = dataclasses.replace(model.optim, total_steps=steps, warmup_steps=max(1, min(model.optim.warmup_steps, steps // 10)))
+    return dataclasses.replace(
+        model,
+        transient=None,
+        appearance=None,
+        sites=SiteLayout(),
+        rays_per_step=min(model.rays_per_step, PROBE_RAYS),
+        optim=optim,
+    )
+
+
+def probe_scene(
+    dataset: object,
+    indices: Sequence[int],
+    data: TrainData,
+    space: SceneSpace,
+    model: ModelConfig,
+    reference_group: int,
+    radiance: np.ndarray,
+    key: jax.Array,
+    steps: int,
+    downscale: int = 4,
+) -> ResidualStats:
+    """Residual statistics of a ``steps``-step static fit (see the module docstring)."""
+    cfg = probe_model(model, steps)
+    frames = [dataset.frames[i] for i in indices]  # type: ignore[attr-defined]
+    num_groups = len(dataset.manifest["exposure"]["groups"])  # type: ignore[attr-defined]
+    step = make_train_step(cfg, space, reference_group)
+    state = init_state(key, cfg, num_groups, radiance)
+    for _ in range(steps):
+        state, _ = step(state, data, key)
+    k = space.intrinsics
+    # Block means of f x f pixels, the remainder cropped: the grid shares the top-left corner.
+    f = downscale
+    small = dataclasses.replace(space, intrinsics=k.scaled(1.0 / f, 1.0 / f, max(1, k.width // f), max(1, k.height // f)))
+    render = make_image_renderer(cfg, small)
+    params = state.params
+    calibration = np.asarray(jax.device_get(params["calibration"]))
+    poses = np.asarray(jax.device_get(data.world_from_cam))
+    renders = np.stack(
+        [exposed_render(render(params["field"], poses[n])["rgb"], f, calibration, reference_group) for n, f in enumerate(frames)]
+    )
+    images, saturated = downscale_frames(
+        np.asarray(dataset.images[list(indices)]), np.asarray(dataset.saturated[list(indices)]), downscale  # type: ignore[attr-defined]
+    )
+    h, w = renders.shape[1:3]
+    groups = np.array([int(f["exposure_group"]) for f in frames])
+    return residual_statistics(images[:, :h, :w], renders, saturated[:, :h, :w], groups)

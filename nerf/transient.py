@@ -1,0 +1,154 @@
+"""Transient objects, the NeRF-W way: a per-image transient field with per-ray uncertainty.
+
+Things that are in some training images and not in others (a passer-by, a car, a
+bar someone held up) cannot be explained by one static scene. NeRF-W (Martin-Brualla
+et al. 2021) gives each training image ``i`` an embedding ``e_i`` and adds a second,
+image-dependent field on top of the static one: at each sample a transient density
+``sigma_t``, radiance ``c_t`` and uncertainty ``beta``, decoded by a small MLP from
+``e_i``, the static field's features and the head's own coarse feature grid (the
+static features are nearly constant in empty space, where transients stand, so they
+alone cannot say where a transient is). Both fields are composited together
+(densities add), so the transient one can occlude the static scene; the static
+field alone is what novel views show.
+
+Names and shapes (R rays, S samples per ray, F feature width, E embedding width,
+N training images):
+
+- ``points``: (R, S, 3) float32 sample positions in the field's cube [-1, 1]^3;
+- ``features``: (R, S, F) float32 per-sample features of the static field
+  (:func:`rawnerf.nerf.field.query_field_features`), read without gradient: the
+  transient head may use what the static field knows but must not change it;
+- ``frame``: (R,) int32 the training image each ray comes from;
+- ``density_t``: (R, S) float32 >= 0, ``radiance_t``: (R, S, 3) float32 >= 0 linear
+  camera RGB, ``beta``: (R, S) float32 > 0 per-sample uncertainty;
+- ``u``: (R, S + 1) float32 interval edges (as in :mod:`rawnerf.nerf.render`).
+
+Compositing (NeRF-W eq. 9), with alpha = 1 - exp(-sigma delta) per field:
+
+    T_i   = exp(-sum_{j<i} (sigma_s,j + sigma_t,j) delta_j)
+    C     = sum_i T_i (alpha_s,i c_s,i + alpha_t,i c_t,i)
+    A_t   = sum_i T_i alpha_t,i                         (the transient opacity: its mask)
+    beta  = beta_min + sum_i T_i alpha_t,i beta_i       (per-ray uncertainty)
+
+The loss is NeRF-W's (eq. 10) on RawNeRF's relative residual r = (C_hat - y) / (sg(C_hat) + eps)
+instead of the absolute one, so the uncertainty is relative too, times 2 beta_min^2 so
+that a ray with no transient (beta = beta_min) costs exactly the plain raw loss (its
+gradients, and so their clipping, keep the scale they have without the head):
+
+    L_t = 2 beta_min^2 [ mean(r^2 / (2 beta^2)) + mean(log(beta / beta_min))
+                         + lambda_u mean(sigma_t) + binary_weight mean(A_t (1 - A_t)) ]
+
+The head learns only after a delay (:class:`rawnerf.nerf.optim.OptimConfig`
+``transient_delay``): learning from the first step, a head that starts grey at the
+scene's radiance swallowed the static room (13.8 dB instead of 28.3, measured).
+
+The last term is the mask refinement: it pushes each ray's transient opacity to 0
+or 1, so the transient mask comes out binary and opaque without a segmentation
+network (none can be downloaded here), instead of a faint haze the uncertainty
+term alone leaves. ``lambda_u`` keeps the transient field from explaining the
+static scene (NeRF-W uses 0.01).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .field import interpolate_level
+
+Params = dict[str, Any]
+
+
+@dataclasses.dataclass(frozen=True)
+class TransientConfig:
+    """The transient head's size and its loss weights."""
+
+    embedding: int = 16  # E, per training image
+    hidden: int = 32
+    lambda_u: float = 0.01  # transient density regulariser
+    beta_min: float = 0.1  # uncertainty floor (relative, as the raw loss's residual is)
+    binary_weight: float = 0.05  # mask refinement: A_t (1 - A_t)
+    density_bias: float = -4.0  # a fresh head is transparent: exp(-4) ~ 0.02
+    grid: int = 48  # cells a side of the head's own dense feature grid
+    grid_features: int = 4
+
+
+def init_transient(key: jax.Array, cfg: TransientConfig, feature_width: int, num_frames: int) -> Params:
+    """Embeddings (small normal), MLP weights (He init) and output biases, float32.
+
+    The head starts transparent (``density_bias``) and dark, so it explains nothing
+    until the static field leaves something unexplained.
+    """
+    k_embed, k1, k2, k_grid = jax.random.split(key, 4)
+    width = feature_width + cfg.embedding + cfg.grid_features
+    return {
+        "grid": jax.random.uniform(k_grid, (cfg.grid**3, cfg.grid_features), jnp.float32, -1e-4, 1e-4),
+        "embedding": jax.random.normal(k_embed, (num_frames, cfg.embedding), jnp.float32) * np.float32(0.1),
+        "w1": jax.random.normal(k1, (width, cfg.hidden), jnp.float32) * np.float32(np.sqrt(2.0 / width)),
+        "b1": jnp.zeros((cfg.hidden,), jnp.float32),
+        "w2": jax.random.normal(k2, (cfg.hidden, 5), jnp.float32) * np.float32(0.1 * np.sqrt(1.0 / cfg.hidden)),
+        "b2": jnp.asarray([cfg.density_bias, -5.0, -5.0, -5.0, 0.0], jnp.float32),
+    }
+
+
+def query_transient(
+    params: Params, cfg: TransientConfig, points: jnp.ndarray, features: jnp.ndarray, frame: jnp.ndarray
+) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
+    """Transient density (R, S), radiance (R, S, 3) and uncertainty (R, S) of each sample."""
+    r, s, _ = features.shape
+    embed = jnp.take(params["embedding"], frame, axis=0)  # (R, E)
+    res = (cfg.grid, cfg.grid, cfg.grid)
+    local = interpolate_level(params["grid"], points.reshape(r * s, 3), res, cfg.grid**3).reshape(r, s, -1)
+    x = jnp.concatenate(
+        [jax.lax.stop_gradient(features), local, jnp.broadcast_to(embed[:, None, :], (r, s, embed.shape[-1]))], axis=-1
+    )
+    h = jax.nn.relu(x @ params["w1"] + params["b1"][None, None, :])
+    out = h @ params["w2"] + params["b2"][None, None, :]
+    density = jnp.exp(jnp.minimum(out[..., 0], 15.0))
+    radiance = jnp.exp(jnp.minimum(out[..., 1:4], 20.0))
+    beta = jax.nn.softplus(out[..., 4])
+    return density, radiance, beta
+
+
+def composite_transient(
+    density_s: jnp.ndarray,
+    radiance_s: jnp.ndarray,
+    density_t: jnp.ndarray,
+    radiance_t: jnp.ndarray,
+    beta: jnp.ndarray,
+    u: jnp.ndarray,
+    cfg: TransientConfig,
+) -> dict[str, jnp.ndarray]:
+    """Static and transient fields composited together (see the module docstring).
+
+    Returns ``rgb`` (R, 3) the combined radiance, ``transient_opacity`` (R,) A_t and
+    ``beta`` (R,) the per-ray uncertainty.
+    """
+    delta = u[:, 1:] - u[:, :-1]
+    tau_s, tau_t = density_s * delta, density_t * delta
+    tau = tau_s + tau_t
+    trans = jnp.exp(-jnp.concatenate([jnp.zeros_like(tau[:, :1]), jnp.cumsum(tau[:, :-1], axis=-1)], axis=-1))
+    w_s = trans * (1.0 - jnp.exp(-tau_s))
+    w_t = trans * (1.0 - jnp.exp(-tau_t))
+    rgb = jnp.einsum("rs,rsc->rc", w_s, radiance_s) + jnp.einsum("rs,rsc->rc", w_t, radiance_t)
+    return {
+        "rgb": rgb,
+        "transient_opacity": jnp.sum(w_t, axis=-1),
+        "beta": cfg.beta_min + jnp.sum(w_t * beta, axis=-1),
+    }
+
+
+def transient_loss(
+    residual: jnp.ndarray, beta: jnp.ndarray, density_t: jnp.ndarray, opacity_t: jnp.ndarray, cfg: TransientConfig
+) -> jnp.ndarray:
+    """NeRF-W's loss on (R, 3) relative residuals with (R,) uncertainties, plus the regularisers."""
+    colour = jnp.mean(jnp.square(residual) / (2.0 * jnp.square(beta)[:, None]))
+    # Offset so a ray at the floor adds 0 (see the module docstring).
+    log_beta = jnp.mean(jnp.log(beta / cfg.beta_min))
+    binary = jnp.mean(opacity_t * (1.0 - opacity_t))
+    nerf_w = colour + log_beta + cfg.lambda_u * jnp.mean(density_t) + cfg.binary_weight * binary
+    return 2.0 * cfg.beta_min**2 * nerf_w

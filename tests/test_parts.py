@@ -1,0 +1,277 @@
+"""The optional model parts (issue 8) and what switches them on: transient head, appearance
+gains, sensor-site sampling, the scene analysis, and their plumbing through train and develop."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rawnerf.dataset.ingest import IngestConfig, ingest
+from rawnerf.nerf.analysis import (
+    APPEARANCE_SPREAD,
+    FRAME_OUTLIER_SHARE,
+    decide_appearance,
+    decide_transients,
+    residual_statistics,
+)
+from rawnerf.nerf.appearance import AppearanceConfig, apply_appearance, gains, init_appearance
+from rawnerf.nerf.model import ModelConfig, SiteLayout, init_state, make_transient_renderer
+from rawnerf.nerf.render import composite
+from rawnerf.nerf.train import RunConfig, model_from_json, model_to_json, train
+from rawnerf.nerf.transient import TransientConfig, composite_transient, transient_loss
+from rawnerf.synth.capture import make_capture, write_object_masks, write_true_poses
+from rawnerf.synth.presets import preset_by_name
+
+# --- sensor sites -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("pattern", ["RGGB", "BGGR", "GRBG", "GBRG"])
+def test_site_layout_puts_each_channel_at_its_site(pattern: str) -> None:
+    layout = SiteLayout.from_cfa(pattern)
+    offsets, weights = np.asarray(layout.offsets), np.asarray(layout.weights)
+    assert layout.count == 4 and weights.sum(axis=0).tolist() == [1.0, 1.0, 1.0]
+    for k, letter in enumerate(pattern):
+        dy, dx = divmod(k, 2)
+        # Site (dy, dx) of the 2x2 tile: a quarter binned pixel left/up (0) or right/down (1).
+        assert offsets[k].tolist() == [-0.25 if dx == 0 else 0.25, -0.25 if dy == 0 else 0.25]
+        assert weights[k, "RGB".index(letter)] == (0.5 if letter == "G" else 1.0)
+    # Binning four site values: R and B from their sites, G the mean of the two.
+    site_values = jnp.asarray(np.arange(12, dtype=np.float32).reshape(4, 3))
+    binned = np.asarray(layout.bin(site_values))
+    r, b = pattern.index("R"), pattern.index("B")
+    g = [k for k, c in enumerate(pattern) if c == "G"]
+    assert binned.tolist() == [3.0 * r, (3.0 * g[0] + 1 + 3.0 * g[1] + 1) / 2, 3.0 * b + 2]
+    with pytest.raises(ValueError, match="Bayer"):
+        SiteLayout.from_cfa("RGBW")
+
+
+def test_pixel_centre_layout_is_one_ray() -> None:
+    layout = SiteLayout()
+    rgb = jnp.asarray([[[0.2, 0.3, 0.4]]], jnp.float32)  # (1, K=1, 3)
+    np.testing.assert_allclose(np.asarray(layout.bin(rgb)), [[0.2, 0.3, 0.4]])
+
+
+# --- transient head ---------------------------------------------------------------------------
+
+
+def _edges(r: int, s: int) -> jnp.ndarray:
+    return jnp.broadcast_to(jnp.linspace(0.0, 1.0, s + 1, dtype=jnp.float32), (r, s + 1))
+
+
+def test_empty_transient_field_leaves_the_static_composite() -> None:
+    cfg = TransientConfig()
+    key = jax.random.PRNGKey(0)
+    density = jax.random.uniform(key, (5, 8), jnp.float32, 0.0, 20.0)
+    radiance = jax.random.uniform(jax.random.fold_in(key, 1), (5, 8, 3), jnp.float32)
+    u = _edges(5, 8)
+    static = composite(density, radiance, u, jnp.zeros((5, 8), jnp.float32))
+    both = composite_transient(density, radiance, jnp.zeros((5, 8)), radiance, jnp.ones((5, 8)), u, cfg)
+    np.testing.assert_allclose(np.asarray(both["rgb"]), np.asarray(static["rgb"]), rtol=1e-6, atol=1e-7)
+    np.testing.assert_array_equal(np.asarray(both["transient_opacity"]), 0.0)
+    np.testing.assert_allclose(np.asarray(both["beta"]), cfg.beta_min)
+
+
+def test_transient_composite_by_hand() -> None:
+    """One interval of width 1: static density ln 2, transient ln 2 (each alpha 1/2, T = 1)."""
+    cfg = TransientConfig(beta_min=0.1)
+    ln2 = np.float32(np.log(2.0))
+    out = composite_transient(
+        jnp.full((1, 1), ln2), jnp.full((1, 1, 3), 2.0), jnp.full((1, 1), ln2), jnp.full((1, 1, 3), 4.0),
+        jnp.full((1, 1), 0.6), _edges(1, 1), cfg,
+    )  # fmt: skip
+    # C = 1/2 * 2 + 1/2 * 4 = 3; A_t = 1/2; beta = 0.1 + 1/2 * 0.6.
+    np.testing.assert_allclose(np.asarray(out["rgb"]), [[3.0, 3.0, 3.0]], rtol=1e-6)
+    assert float(out["transient_opacity"][0]) == pytest.approx(0.5, rel=1e-6)
+    assert float(out["beta"][0]) == pytest.approx(0.4, rel=1e-6)
+
+
+def test_transient_loss_formula_and_floor() -> None:
+    cfg = TransientConfig(beta_min=0.1, lambda_u=0.01, binary_weight=0.05)
+    residual = jnp.asarray([[0.2, -0.1, 0.0], [0.3, 0.3, 0.3]], jnp.float32)
+    beta = jnp.asarray([0.1, 0.4], jnp.float32)
+    density = jnp.asarray([[1.0, 3.0]], jnp.float32)
+    opacity = jnp.asarray([0.0, 0.5], jnp.float32)
+    nerf_w = (
+        np.mean([0.04 / 0.02, 0.01 / 0.02, 0.0, 0.09 / 0.32, 0.09 / 0.32, 0.09 / 0.32])
+        + np.mean([0.0, np.log(4.0)])
+        + 0.01 * 2.0
+        + 0.05 * np.mean([0.0, 0.25])
+    )
+    expected = 2 * 0.1**2 * nerf_w
+    assert float(transient_loss(residual, beta, density, opacity, cfg)) == pytest.approx(expected, rel=1e-5)
+    # At the floor, with no transient density, it is exactly the plain raw loss.
+    r = jnp.asarray([[0.5, 0.1, -0.2]], jnp.float32)
+    floor = transient_loss(r, jnp.asarray([0.1]), jnp.zeros((1, 4)), jnp.zeros((1,)), cfg)
+    assert float(floor) == pytest.approx(float(jnp.mean(jnp.square(r))), rel=1e-5)
+
+
+@pytest.mark.parametrize("scale", [0.0, 1e-8, 1e4])
+def test_transient_gradients_finite_at_extremes(scale: float) -> None:
+    cfg = TransientConfig()
+
+    def loss(log_d: jnp.ndarray) -> jnp.ndarray:
+        d_t = jnp.exp(log_d)
+        both = composite_transient(jnp.full((2, 4), scale), jnp.full((2, 4, 3), scale), d_t, jnp.full((2, 4, 3), 0.5),
+                                   jnp.full((2, 4), 0.2), _edges(2, 4), cfg)  # fmt: skip
+        residual = (both["rgb"] - 0.3) / (jax.lax.stop_gradient(both["rgb"]) + 1e-3)
+        return transient_loss(residual, both["beta"], d_t, both["transient_opacity"], cfg)
+
+    for start in (-30.0, 0.0, 12.0):
+        g = jax.grad(loss)(jnp.full((2, 4), start, jnp.float32))
+        assert np.all(np.isfinite(np.asarray(g))), (scale, start)
+
+
+# --- appearance -------------------------------------------------------------------------------
+
+
+def test_appearance_gains_are_centred_per_channel() -> None:
+    params = init_appearance(3)
+    params = {"log_gain": params["log_gain"] + jnp.asarray([[0.1, 0.0, 0.0], [0.3, 0.2, 0.0], [0.5, 0.1, 0.0]], jnp.float32)}
+    g = np.log(np.asarray(gains(params)))
+    np.testing.assert_allclose(g.mean(axis=0), 0.0, atol=1e-6)
+    np.testing.assert_allclose(g[:, 0], [-0.2, 0.0, 0.2], atol=1e-6)
+    out = apply_appearance(params, jnp.ones((2, 3), jnp.float32), jnp.asarray([0, 2], jnp.int32))
+    np.testing.assert_allclose(np.log(np.asarray(out))[:, 0], [-0.2, 0.2], atol=1e-6)
+    assert AppearanceConfig().weight > 0
+
+
+# --- analysis ---------------------------------------------------------------------------------
+
+
+def _frames(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """n (32, 48) renders of a smooth scene and noisy observations of them."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:32, 0:48].astype(np.float32)
+    base = 0.2 + 0.1 * np.sin(xx / 7.0)[..., None] * np.ones(3, np.float32) + 0.05 * np.cos(yy / 5.0)[..., None]
+    renders = np.repeat(base[None], n, axis=0).astype(np.float32)
+    images = (renders + rng.normal(0.0, 0.01, renders.shape)).astype(np.float32)
+    return images, renders
+
+
+def test_analysis_finds_a_localised_blob_in_few_frames() -> None:
+    images, renders = _frames(10)
+    images[3, 5:17, 10:22] = [0.9, 0.1, 0.1]  # a red bar in frame 3 only (9 % of its pixels)
+    images[7, 20:30, 30:44] += 0.5  # and a bright one in frame 7
+    stats = residual_statistics(images, renders, np.zeros(images.shape[:3], bool), np.zeros(10, int))
+    assert np.flatnonzero(stats.localised()).tolist() == [3, 7]
+    assert stats.outlier_share[3] >= FRAME_OUTLIER_SHARE and stats.blob_share[3] > 0.9
+    names = [f"IMG_{i}" for i in range(10)]
+    d = decide_transients(stats, names, "auto", 200)
+    assert d.on and "2 of 10" in d.reason and "IMG_3" in d.reason
+    # Forced choices do not look at the data.
+    assert decide_transients(None, names, "off", 0).on is False
+    assert decide_transients(None, names, "on", 0).reason == "--transients on"
+
+
+def test_analysis_keeps_transients_off_for_noise_and_common_misfit() -> None:
+    images, renders = _frames(10, seed=1)
+    stats = residual_statistics(images, renders, np.zeros(images.shape[:3], bool), np.zeros(10, int))
+    assert not stats.localised().any()
+    assert not decide_transients(stats, [str(i) for i in range(10)], "auto", 200).on
+    # The same misfit in most frames (e.g. a lamp the short probe has not fitted): not transients.
+    images[:, 2:12, 2:12] += 0.6
+    stats = residual_statistics(images, renders, np.zeros(images.shape[:3], bool), np.zeros(10, int))
+    assert stats.localised().sum() == 10
+    d = decide_transients(stats, [str(i) for i in range(10)], "auto", 200)
+    assert not d.on and "misfit" in d.reason
+    # Saturated pixels say nothing: a saturated blob is not an outlier.
+    images, renders = _frames(10, seed=2)
+    images[4, 5:17, 10:22] = 1.0
+    sat = np.zeros(images.shape[:3], bool)
+    sat[4, 5:17, 10:22] = True
+    assert not residual_statistics(images, renders, sat, np.zeros(10, int)).localised().any()
+
+
+def test_analysis_appearance_from_unexplained_gains() -> None:
+    images, renders = _frames(12, seed=3)
+    groups = np.repeat([0, 1, 2], 4)
+    flat = residual_statistics(images, renders, np.zeros(images.shape[:3], bool), groups)
+    assert flat.appearance_spread() < 0.005 and not decide_appearance(flat, "auto", 200).on
+    # Per-group brightness is the exposure calibration's business, not appearance.
+    by_group = images * np.float32(1.2) ** groups[:, None, None, None]
+    stats = residual_statistics(by_group, renders, np.zeros(images.shape[:3], bool), groups)
+    assert stats.appearance_spread() < 0.005
+    # +-10 % per frame and channel, beyond any group: on.
+    rng = np.random.default_rng(4)
+    flicker = images * rng.uniform(0.9, 1.1, (12, 1, 1, 3)).astype(np.float32)
+    stats = residual_statistics(flicker, renders, np.zeros(images.shape[:3], bool), groups)
+    assert stats.appearance_spread() > APPEARANCE_SPREAD
+    assert decide_appearance(stats, "auto", 200).on
+
+
+# --- through train, resume and develop ----------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def tiny_transients(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("transients")
+    p = dataclasses.replace(preset_by_name("transients"), views=8, test_views=0, width=128, height=96, jpeg=False, transients=2)
+    make_capture(root / "capture", p, seed=2)
+    write_true_poses(root / "capture")
+    write_object_masks(root / "capture", ["crate", "ball"])
+    ingest(root / "capture", root / "dataset", IngestConfig(workers=1, holdout_every=4, poses="file", masks=root / "capture" / "masks"))
+    return root / "dataset"
+
+
+def test_forced_parts_train_resume_and_render(tiny_transients: Path, tmp_path: Path) -> None:
+    from rawnerf.nerf.evaluate import evaluate_run
+    from rawnerf.nerf.export import ExportOptions, export_views
+    from rawnerf.nerf.views import load_run
+
+    notes: list[str] = []
+    run = RunConfig(steps=30, log_every=10, checkpoint_every=15, transients="on", appearance="on", eval_every=0)
+    result = train(tiny_transients, tmp_path / "run", run, on_note=notes.append)
+    model = result.model
+    assert model.transient is not None and model.appearance is not None and model.mask is not None
+    assert model.sites.count == 4 and model.white == 1.0
+    assert {"transient", "appearance"} <= set(result.state.params) and "mask" in result.state.params["field"]
+    assert result.state.params["transient"]["embedding"].shape[0] == result.state.params["appearance"]["log_gain"].shape[0]
+    assert any(n.startswith("transients: on (--transients on)") for n in notes)
+    assert any(n.startswith("masks: on") for n in notes)
+    # The saved config round-trips, so --resume rebuilds the same model.
+    saved = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert model_from_json(saved["model"]) == model == model_from_json(model_to_json(model))
+    half = train(tiny_transients, tmp_path / "part", run, stop_after=15)
+    resumed = train(tiny_transients, tmp_path / "part", run, resume=True)
+    assert half.steps == 15 and resumed.steps == 30
+    for a, b in zip(jax.tree_util.tree_leaves(result.state.params), jax.tree_util.tree_leaves(resumed.state.params)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+
+    metrics = evaluate_run(result, tiny_transients)
+    assert 0.0 <= metrics["held_out"]["mask_iou"] <= 1.0
+    assert [m["name"] for m in metrics["transient_masks"]]  # the synthetic bars of the training frames
+    assert {d["part"] for d in metrics["analysis"]} >= {"transients", "appearance", "masks"}
+
+    loaded = load_run(tmp_path / "run")
+    records = export_views(loaded, tmp_path / "renders", ExportOptions(views="train"))
+    files = set(records[0]["files"])
+    name = records[0]["name"]
+    assert {f"{name}_transient_mask.png", f"{name}_transient_opacity.exr", f"{name}_mask.png", f"{name}_mask.exr"} <= files
+    for f in files:
+        assert (tmp_path / "renders" / f).is_file()
+    render = make_transient_renderer(loaded.model, loaded.space)
+    out = render(loaded.params, loaded.dataset.world_from_cam()[loaded.dataset.indices("train")[0]], 0)
+    assert out["transient_opacity"].shape == out["rgb"].shape[:2]
+    assert np.all((out["transient_opacity"] >= 0) & (out["transient_opacity"] <= 1 + 1e-6))
+
+
+def test_parts_off_do_not_exist(tiny_transients: Path, tmp_path: Path) -> None:
+    """Forced off (and too short to probe), the optional parts have no parameters at all."""
+    notes: list[str] = []
+    result = train(tiny_transients, tmp_path / "run", RunConfig(steps=20, transients="off", appearance="auto"), on_note=notes.append)
+    assert result.model.transient is None and result.model.appearance is None
+    assert set(result.state.params) == {"field", "calibration"}
+    assert any(n.startswith("appearance: off (no probe") for n in notes)
+    # A model without parts keeps the exact initial field it always had (the run's key).
+    plain = init_state(jax.random.PRNGKey(0), ModelConfig(), 1)
+    with_parts = init_state(jax.random.PRNGKey(0), dataclasses.replace(ModelConfig(), transient=TransientConfig()), 1, num_frames=3)
+    for a, b in zip(jax.tree_util.tree_leaves(plain.params["field"]), jax.tree_util.tree_leaves(with_parts.params["field"])):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    with pytest.raises(ValueError, match="num_frames"):
+        init_state(jax.random.PRNGKey(0), dataclasses.replace(ModelConfig(), appearance=AppearanceConfig()), 1)
