@@ -9,7 +9,7 @@ For each view ``NAME`` (a source image's name, or ``path_0007``) in the output f
 - ``NAME_depth.exr`` (1 channel, scene units of the normalised dataset: expected
   depth along the camera's -z axis) and ``NAME_depth.png`` (inverse depth, turbo);
   ``NAME_depth_median.exr`` (where the accumulated weight passes one half) and
-  ``NAME_depth_first.exr`` (the first sample dense enough to be a surface, NaN where
+  ``NAME_depth_first.exr`` (the first sample dense enough to be a surface, 0 where
   none is), the same units (:mod:`rawnerf.nerf.depth` scores all three).
 - With a mask head (a dataset ingested with ``--masks``): ``NAME_mask.exr`` (the
   object probability, 1 channel) and ``NAME_mask.png`` (255 where it is >= 0.5).
@@ -102,8 +102,10 @@ def export_views(
             write_display_image(out_dir / f"{name}_depth.png", depth_to_colour(depth, *depth_range))
             files += [f"{name}_depth.exr", f"{name}_depth.png"]
             for key, suffix, what in (("median_depth", "median", "median"), ("first_depth", "first", "first-surface")):
-                write_exr(out_dir / f"{name}_depth_{suffix}.exr", np.asarray(out[key], np.float32)[..., None], pixel_type="float",
-                          attributes={"rawnerf:depth": f"{what} camera z, normalised scene units"})  # fmt: skip
+                # 0 where no surface was found (NaN in the render), as the synthetic ground truth marks it.
+                values = np.nan_to_num(np.asarray(out[key], np.float32), nan=0.0)
+                write_exr(out_dir / f"{name}_depth_{suffix}.exr", values[..., None], pixel_type="float",
+                          attributes={"rawnerf:depth": f"{what} camera z, normalised scene units; 0: no surface"})  # fmt: skip
                 files.append(f"{name}_depth_{suffix}.exr")
         if "mask" in out:
             prob = np.asarray(out["mask"], np.float32)

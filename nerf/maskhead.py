@@ -61,6 +61,20 @@ def composite_mask(weights: jnp.ndarray, logits: jnp.ndarray) -> jnp.ndarray:
     return jnp.sum(weights * jax.nn.sigmoid(logits), axis=-1)
 
 
+def surface_mask(weights: jnp.ndarray, logits: jnp.ndarray) -> jnp.ndarray:
+    """(R,) float32: :func:`composite_mask` over the ray's opacity, the object probability of
+    the surface the ray sees.
+
+    The model renders this one: a field that is still partly translucent (dark
+    surfaces drawn as transparency, opacity 0.27 on ``dark-room``, measured) caps the
+    plain composite at its opacity, so it could never pass 0.5 there; divided by the
+    opacity it is the mean of m_i under the ray's weights. Opacities under 1e-3 divide
+    by 1e-3 instead, so a ray through empty space stays near 0.
+    """
+    acc = jnp.sum(weights, axis=-1)
+    return composite_mask(weights, logits) / jnp.maximum(acc, jnp.float32(1e-3))
+
+
 def mask_loss(probability: jnp.ndarray, target: jnp.ndarray) -> jnp.ndarray:
     """Mean binary cross-entropy of (R,) float32 ray probabilities against (R,) targets in [0, 1]; a float32 scalar.
 

@@ -35,7 +35,7 @@ import optax
 
 from .appearance import AppearanceConfig, appearance_penalty, apply_appearance, init_appearance
 from .field import FieldConfig, feature_width, init_field, total_variation
-from .maskhead import composite_mask, init_mask_head, mask_logits, mask_loss
+from .maskhead import init_mask_head, mask_logits, mask_loss, surface_mask
 from .optim import OptimConfig, make_optimizer
 from .rawloss import RAW_LOSS_EPS, expose, raw_loss
 from .transient import TransientConfig, composite_transient, init_transient, query_transient, transient_loss
@@ -295,7 +295,7 @@ def make_train_step(
             assert data.masks is not None, "a model with a mask head needs TrainData.masks"
             feats = out["features"]
             logits = mask_logits(params["field"]["mask"], feats.reshape(-1, feats.shape[-1])).reshape(out["weights"].shape)
-            prob = jnp.mean(composite_mask(out["weights"], logits).reshape(pixels, sites.count), axis=1)
+            prob = jnp.mean(surface_mask(out["weights"], logits).reshape(pixels, sites.count), axis=1)
             loss = loss + cfg.mask.weight * mask_loss(prob, data.masks[frame, v, u])
         if cfg.distortion_weight:
             loss = loss + cfg.distortion_weight * distortion_loss(out["weights"], out["edges"])
@@ -364,7 +364,7 @@ def make_image_renderer(cfg: ModelConfig, space: SceneSpace, chunk: int = 8192):
         if cfg.mask is not None:
             feats = out["features"]
             logits = mask_logits(field_params["mask"], feats.reshape(-1, feats.shape[-1])).reshape(out["weights"].shape)
-            result["mask"] = jnp.mean(composite_mask(out["weights"], logits).reshape(n, k), axis=1)
+            result["mask"] = jnp.mean(surface_mask(out["weights"], logits).reshape(n, k), axis=1)
         return result
 
     def render(field_params: dict[str, Any], world_from_cam: np.ndarray) -> dict[str, np.ndarray]:

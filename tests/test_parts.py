@@ -127,6 +127,16 @@ def test_transient_gradients_finite_at_extremes(scale: float) -> None:
         assert np.all(np.isfinite(np.asarray(g))), (scale, start)
 
 
+def test_surface_mask_is_the_composite_over_opacity() -> None:
+    from rawnerf.nerf.maskhead import composite_mask, surface_mask
+
+    weights = jnp.asarray([[0.1, 0.2, 0.0], [0.0, 0.0, 0.0]], jnp.float32)  # opacity 0.3, then nothing
+    logits = jnp.asarray([[50.0, 0.0, -50.0], [50.0, 50.0, 50.0]], jnp.float32)
+    # m = (1, 0.5, 0): composite 0.1 + 0.1 = 0.2 <= opacity 0.3; on the surface 0.2 / 0.3.
+    np.testing.assert_allclose(np.asarray(composite_mask(weights, logits)), [0.2, 0.0], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(surface_mask(weights, logits)), [2.0 / 3.0, 0.0], atol=1e-6)
+
+
 # --- appearance -------------------------------------------------------------------------------
 
 
