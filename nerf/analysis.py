@@ -195,7 +195,7 @@ def decide_appearance(stats: ResidualStats | None, choice: Choice, probe_steps: 
     assert stats is not None
     spread = stats.appearance_spread()
     if spread > APPEARANCE_SPREAD:
-        return Decision("appearance", True, f"frame brightness varies by {100 * spread:.2g} % (robust std over frames) beyond "
+        return Decision("appearance", True, f"frame brightness varies by {100 * spread:.3g} % (robust std over frames) beyond "
                         f"what the exposure explains, after a {probe_steps}-step probe: a colour gain is learned per image")  # fmt: skip
-    return Decision("appearance", False, f"frame brightness varies by {100 * spread:.2g} % beyond the exposure "
+    return Decision("appearance", False, f"frame brightness varies by {100 * spread:.3g} % beyond the exposure "
                     f"(under {100 * APPEARANCE_SPREAD:g} %)")  # fmt: skip

@@ -144,7 +144,7 @@ def space_from_manifest(manifest: dict[str, Any], downscale: int = 1) -> SceneSp
 def train_data(dataset: Dataset, indices: list[int]) -> TrainData:
     """The training frames as device arrays (float16 pixels and masks, float32 poses)."""
     frames = dataset.frames
-    masks = getattr(dataset, "masks", None)
+    masks = dataset.masks
     return TrainData(
         images=jnp.asarray(np.asarray(dataset.images[indices])),
         world_from_cam=jnp.asarray(dataset.world_from_cam()[indices]),
@@ -384,7 +384,7 @@ def _decide_parts(
     decisions.append(Decision("model size", True, size_why))
     sites, why = sensor_sites(dataset, train_idx)
     decisions.append(Decision("sensor sampling", sites.count > 1, why.removeprefix("sensor sampling: ")))
-    masks = getattr(dataset, "masks", None)
+    masks = dataset.masks
     if masks is not None:
         share = float(np.mean(np.asarray(masks[train_idx], np.float32)))
         decisions.append(Decision("masks", True, f"the dataset has object masks ({100 * share:.3g} % of training pixels): "
@@ -429,7 +429,7 @@ def _with_parts(
 
 
 def _train_masks(dataset: Dataset, train_idx: list[int]) -> np.ndarray | None:
-    masks = getattr(dataset, "masks", None)
+    masks = dataset.masks
     return None if masks is None else np.asarray(masks[train_idx])
 
 

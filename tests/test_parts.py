@@ -221,11 +221,11 @@ def test_analysis_appearance_from_unexplained_gains() -> None:
 @pytest.fixture(scope="module")
 def tiny_transients(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("transients")
-    p = dataclasses.replace(preset_by_name("transients"), views=8, test_views=0, width=128, height=96, jpeg=False, transients=2)
+    p = dataclasses.replace(preset_by_name("transients"), views=6, test_views=0, width=96, height=72, jpeg=False, transients=2)
     make_capture(root / "capture", p, seed=2)
     write_true_poses(root / "capture")
     write_object_masks(root / "capture", ["crate", "ball"])
-    ingest(root / "capture", root / "dataset", IngestConfig(workers=1, holdout_every=4, poses="file", masks=root / "capture" / "masks"))
+    ingest(root / "capture", root / "dataset", IngestConfig(workers=1, holdout_every=3, poses="file", masks=root / "capture" / "masks"))
     return root / "dataset"
 
 
@@ -235,7 +235,7 @@ def test_forced_parts_train_resume_and_render(tiny_transients: Path, tmp_path: P
     from rawnerf.nerf.views import load_run
 
     notes: list[str] = []
-    run = RunConfig(steps=30, log_every=10, checkpoint_every=15, transients="on", appearance="on", eval_every=0)
+    run = RunConfig(steps=20, log_every=10, checkpoint_every=10, rays_per_step=1024, transients="on", appearance="on", eval_every=0)
     result = train(tiny_transients, tmp_path / "run", run, on_note=notes.append)
     model = result.model
     assert model.transient is not None and model.appearance is not None and model.mask is not None
@@ -247,9 +247,9 @@ def test_forced_parts_train_resume_and_render(tiny_transients: Path, tmp_path: P
     # The saved config round-trips, so --resume rebuilds the same model.
     saved = json.loads((tmp_path / "run" / "config.json").read_text())
     assert model_from_json(saved["model"]) == model == model_from_json(model_to_json(model))
-    half = train(tiny_transients, tmp_path / "part", run, stop_after=15)
+    half = train(tiny_transients, tmp_path / "part", run, stop_after=10)
     resumed = train(tiny_transients, tmp_path / "part", run, resume=True)
-    assert half.steps == 15 and resumed.steps == 30
+    assert half.steps == 10 and resumed.steps == 20
     for a, b in zip(jax.tree_util.tree_leaves(result.state.params), jax.tree_util.tree_leaves(resumed.state.params)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
 
@@ -274,7 +274,7 @@ def test_forced_parts_train_resume_and_render(tiny_transients: Path, tmp_path: P
 def test_parts_off_do_not_exist(tiny_transients: Path, tmp_path: Path) -> None:
     """Forced off (and too short to probe), the optional parts have no parameters at all."""
     notes: list[str] = []
-    result = train(tiny_transients, tmp_path / "run", RunConfig(steps=20, transients="off", appearance="auto"), on_note=notes.append)
+    result = train(tiny_transients, tmp_path / "run", RunConfig(steps=20, rays_per_step=1024, transients="off", appearance="auto"), on_note=notes.append)
     assert result.model.transient is None and result.model.appearance is None
     assert set(result.state.params) == {"field", "calibration"}
     assert any(n.startswith("appearance: off (no probe") for n in notes)
