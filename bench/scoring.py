@@ -188,11 +188,11 @@ def make_sample_renderer(
     ``sites``: the model's :class:`rawnerf.nerf.model.SiteLayout`; each pixel is then
     rendered as one ray per site and binned, as the model was trained.
     """
-    offsets = np.zeros((1, 2), np.float32) if sites is None else np.asarray(sites.offsets, np.float32)
-    k = offsets.shape[0]
-    u = (np.asarray(held.u, np.float32)[:, None] + offsets[None, :, 0]).reshape(-1)
-    v = (np.asarray(held.v, np.float32)[:, None] + offsets[None, :, 1]).reshape(-1)
-    o, d = pixel_rays(intrinsics, jnp.asarray(np.repeat(held.poses[held.view], k, axis=0)), jnp.asarray(u), jnp.asarray(v))
+    u, v = jnp.asarray(held.u, jnp.float32), jnp.asarray(held.v, jnp.float32)
+    k = 1 if sites is None else sites.count
+    if sites is not None:
+        u, v = sites.site_coordinates(u, v)
+    o, d = pixel_rays(intrinsics, jnp.asarray(np.repeat(held.poses[held.view], k, axis=0)), u, v)
     n = o.shape[0]
     pad = (-n) % chunk
     o = jnp.concatenate([o, jnp.broadcast_to(o[:1], (pad, 3))])

@@ -82,6 +82,11 @@ class SiteLayout:
     def weights_array(self) -> jnp.ndarray:
         return jnp.asarray(self.weights, jnp.float32)  # (K, 3)
 
+    def site_coordinates(self, u: jnp.ndarray, v: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+        """(n,) pixel columns and rows -> (n * K,) coordinates of their site rays, pixel-major."""
+        offsets = self.offsets_array()
+        return (u[:, None] + offsets[None, :, 0]).reshape(-1), (v[:, None] + offsets[None, :, 1]).reshape(-1)
+
     def bin(self, site_values: jnp.ndarray) -> jnp.ndarray:
         """(..., K, 3) per-site values -> (..., 3) binned values."""
         return jnp.einsum("...kc,kc->...c", site_values, self.weights_array())
@@ -185,21 +190,16 @@ def pixel_rays_and_targets(
     frame: jnp.ndarray,
     v: jnp.ndarray,
     u: jnp.ndarray,
-    offsets: jnp.ndarray | None = None,
+    sites: SiteLayout = SiteLayout(),
 ) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
     """Rays through (n,) pixels and their (n, 3) targets.
 
-    ``offsets``: (K, 2) sub-pixel ray offsets (:class:`SiteLayout`): origins and
-    directions are then (n * K, 3), pixel-major; without them (n, 3) through the
-    pixel centres.
+    ``sites``: one ray per site (:class:`SiteLayout`): origins and directions are
+    (n * K, 3), pixel-major; the default is one ray through each pixel centre.
     """
     target = data.images[frame, v, u].astype(jnp.float32)
-    uf, vf, poses = u.astype(jnp.float32), v.astype(jnp.float32), data.world_from_cam[frame]
-    if offsets is not None:
-        k = offsets.shape[0]
-        uf = (uf[:, None] + offsets[None, :, 0]).reshape(-1)
-        vf = (vf[:, None] + offsets[None, :, 1]).reshape(-1)
-        poses = jnp.repeat(poses, k, axis=0)
+    uf, vf = sites.site_coordinates(u.astype(jnp.float32), v.astype(jnp.float32))
+    poses = jnp.repeat(data.world_from_cam[frame], sites.count, axis=0)
     origins, directions = pixel_rays(space.intrinsics, poses, uf, vf)
     return origins, directions, target
 
@@ -210,12 +210,19 @@ def sample_training_rays(
     key: jax.Array,
     n: int,
     sharding: jax.sharding.Sharding | None = None,
-    offsets: jnp.ndarray | None = None,
 ) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray, jnp.ndarray]:
-    """:func:`sample_pixels` then :func:`pixel_rays_and_targets`: frame (n,), origins, directions, targets."""
+    """:func:`sample_pixels` then :func:`pixel_rays_and_targets` (pixel centres): frame (n,), origins, directions, targets."""
     frame, v, u = sample_pixels(data, key, n, sharding)
-    origins, directions, target = pixel_rays_and_targets(data, space, frame, v, u, offsets)
+    origins, directions, target = pixel_rays_and_targets(data, space, frame, v, u)
     return frame, origins, directions, target
+
+
+def pixel_mask(head: dict[str, Any], out: dict[str, jnp.ndarray], k: int) -> jnp.ndarray:
+    """(n,) object probability of each pixel: the mask head on ``render_rays``' output for
+    n * K site rays (:func:`rawnerf.nerf.maskhead.surface_mask`), averaged over each pixel's K."""
+    feats = out["features"]
+    logits = mask_logits(head, feats.reshape(-1, feats.shape[-1])).reshape(out["weights"].shape)
+    return jnp.mean(surface_mask(out["weights"], logits).reshape(-1, k), axis=1)
 
 
 LossFn = Callable[[dict[str, Any], TrainData, jax.Array], tuple[jnp.ndarray, dict[str, jnp.ndarray]]]
@@ -265,7 +272,7 @@ def make_train_step(
         sites = cfg.sites
         pixels = max(1, cfg.rays_per_step // sites.count)
         frame, v, u = sample_pixels(data, k_rays, pixels, ray_sharding)
-        origins, directions, target = pixel_rays_and_targets(data, space, frame, v, u, sites.offsets_array())
+        origins, directions, target = pixel_rays_and_targets(data, space, frame, v, u, sites)
         out = render_rays(params["field"], cfg.field, space, cfg.render, origins, directions, k_samples)
         site_frame = jnp.repeat(frame, sites.count)
         rgb = out["rgb"]
@@ -293,9 +300,7 @@ def make_train_step(
             loss = loss + appearance_penalty(params["appearance"], cfg.appearance)
         if cfg.mask is not None:
             assert data.masks is not None, "a model with a mask head needs TrainData.masks"
-            feats = out["features"]
-            logits = mask_logits(params["field"]["mask"], feats.reshape(-1, feats.shape[-1])).reshape(out["weights"].shape)
-            prob = jnp.mean(surface_mask(out["weights"], logits).reshape(pixels, sites.count), axis=1)
+            prob = pixel_mask(params["field"]["mask"], out, sites.count)
             loss = loss + cfg.mask.weight * mask_loss(prob, data.masks[frame, v, u])
         if cfg.distortion_weight:
             loss = loss + cfg.distortion_weight * distortion_loss(out["weights"], out["edges"])
@@ -350,9 +355,7 @@ def make_image_renderer(cfg: ModelConfig, space: SceneSpace, chunk: int = 8192):
     @jax.jit
     def render_chunk(field_params: dict[str, Any], pose: jnp.ndarray, u: jnp.ndarray, v: jnp.ndarray) -> dict[str, jnp.ndarray]:
         n, k = u.shape[0], sites.count
-        offsets = sites.offsets_array()
-        uu = (u[:, None] + offsets[None, :, 0]).reshape(-1)
-        vv = (v[:, None] + offsets[None, :, 1]).reshape(-1)
+        uu, vv = sites.site_coordinates(u, v)
         o, d = pixel_rays(intr, jnp.broadcast_to(pose, (n * k, 4, 4)), uu, vv)
         out = render_rays(field_params, cfg.field, space, cfg.render, o, d, None)
         site_rgb = out["rgb"].reshape(n, k, 3)
@@ -362,9 +365,7 @@ def make_image_renderer(cfg: ModelConfig, space: SceneSpace, chunk: int = 8192):
         if k > 1:
             result["site_rgb"] = site_rgb
         if cfg.mask is not None:
-            feats = out["features"]
-            logits = mask_logits(field_params["mask"], feats.reshape(-1, feats.shape[-1])).reshape(out["weights"].shape)
-            result["mask"] = jnp.mean(surface_mask(out["weights"], logits).reshape(n, k), axis=1)
+            result["mask"] = pixel_mask(field_params["mask"], out, k)
         return result
 
     def render(field_params: dict[str, Any], world_from_cam: np.ndarray) -> dict[str, np.ndarray]:

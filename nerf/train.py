@@ -191,15 +191,15 @@ def site_layout_from_json(d: dict[str, Any] | None) -> SiteLayout:
 def sensor_sites(dataset: Dataset, indices: list[int]) -> tuple[SiteLayout, str]:
     """The :class:`SiteLayout` of the training frames' CFA, with the reason (for people)."""
     patterns = {str(dataset.frames[i].get("cfa_pattern") or "") for i in indices}
-    if len(patterns) == 1:
-        (pattern,) = patterns
-        if sorted(pattern) == sorted("RGGB"):
-            return SiteLayout.from_cfa(pattern), (
-                f"sensor sampling: one ray per CFA site ({pattern}): a binned pixel's R, G and B were measured "
-                "a quarter pixel apart, each clipped at white on its own"
-            )
-    why = "frames have different CFA patterns" if len(patterns) > 1 else "the frames were not binned from a Bayer mosaic"
-    return SiteLayout(), f"sensor sampling: one ray per pixel centre ({why})"
+    if len(patterns) > 1:
+        return SiteLayout(), "one ray per pixel centre (frames have different CFA patterns)"
+    (pattern,) = patterns
+    try:
+        sites = SiteLayout.from_cfa(pattern)
+    except ValueError:
+        return SiteLayout(), "one ray per pixel centre (the frames were not binned from a Bayer mosaic)"
+    return sites, (f"one ray per CFA site ({pattern}): a binned pixel's R, G and B were measured "
+                   "a quarter pixel apart, each clipped at white on its own")  # fmt: skip
 
 
 def _write_json(path: Path, payload: dict[str, Any]) -> None:
@@ -383,10 +383,9 @@ def _decide_parts(
     decisions = analyse_dataset(dataset, train_idx)
     decisions.append(Decision("model size", True, size_why))
     sites, why = sensor_sites(dataset, train_idx)
-    decisions.append(Decision("sensor sampling", sites.count > 1, why.removeprefix("sensor sampling: ")))
-    masks = dataset.masks
-    if masks is not None:
-        share = float(np.mean(np.asarray(masks[train_idx], np.float32)))
+    decisions.append(Decision("sensor sampling", sites.count > 1, why))
+    if data.masks is not None:
+        share = float(jnp.mean(data.masks.astype(jnp.float32)))
         decisions.append(Decision("masks", True, f"the dataset has object masks ({100 * share:.3g} % of training pixels): "
                                   "a mask channel is trained and rendered"))  # fmt: skip
     else:
@@ -413,10 +412,10 @@ def _decide_parts(
 
 
 def _with_parts(
-    model: ModelConfig, decisions: list[Decision], run: RunConfig, sites: SiteLayout, masks: np.ndarray | None
+    model: ModelConfig, decisions: list[Decision], run: RunConfig, sites: SiteLayout, masks: jnp.ndarray | None
 ) -> ModelConfig:
     """``model`` with the optional parts ``decisions`` switched on (the rest None); ``masks``:
-    the training frames' (N, H, W) masks, when the dataset has them."""
+    the training frames' (N, H, W) masks (``TrainData.masks``), when the dataset has them."""
     on = {d.part: d.on for d in decisions}
     return dataclasses.replace(
         model,
@@ -424,13 +423,8 @@ def _with_parts(
         white=1.0 if on.get("saturation", True) else None,
         transient=TransientConfig(lambda_u=run.lambda_u) if on.get("transients") else None,
         appearance=AppearanceConfig() if on.get("appearance") else None,
-        mask=MaskConfig(mean_fraction=float(np.mean(np.asarray(masks, np.float32)))) if masks is not None else None,
+        mask=MaskConfig(mean_fraction=float(jnp.mean(masks.astype(jnp.float32)))) if masks is not None else None,
     )
-
-
-def _train_masks(dataset: Dataset, train_idx: list[int]) -> np.ndarray | None:
-    masks = dataset.masks
-    return None if masks is None else np.asarray(masks[train_idx])
 
 
 def _placed(state: TrainState, mesh: Mesh | None) -> TrainState:
@@ -507,7 +501,8 @@ def train(
     decisions: list[Decision] = []
     if not resume:
         decisions = _decide_parts(dataset, train_idx, data, space, model, reference_group, radiance, run, total, size_why)
-        model = _with_parts(model, decisions, run, sensor_sites(dataset, train_idx)[0], _train_masks(dataset, train_idx))
+        sites = sensor_sites(dataset, train_idx)[0]
+        model = _with_parts(model, decisions, run, sites, data.masks)
         for d in decisions:
             on_note(d.line())
     step_fn = make_step(model, space, reference_group)
@@ -515,7 +510,7 @@ def train(
     if not resume and run.minutes is not None and run.steps is None:
         total = _steps_for_minutes(step_fn, state, data, step_key, run.minutes)
         model, _ = fit_to_images(preset(run.preset, total), space.intrinsics.width)
-        model = _with_parts(model_for_run(model, run), decisions, run, sensor_sites(dataset, train_idx)[0], _train_masks(dataset, train_idx))
+        model = _with_parts(model_for_run(model, run), decisions, run, sites, data.masks)
         step_fn = make_step(model, space, reference_group)
         state = _placed(init_state(init_key, model, num_groups, radiance, n_frames), mesh)
     run_dir.mkdir(parents=True, exist_ok=True)
