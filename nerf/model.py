@@ -38,7 +38,14 @@ from .field import FieldConfig, feature_width, init_field, total_variation
 from .maskhead import init_mask_head, mask_logits, mask_loss, surface_mask
 from .optim import OptimConfig, make_optimizer
 from .rawloss import RAW_LOSS_EPS, expose, raw_loss
-from .transient import TransientConfig, composite_transient, init_transient, query_transient, transient_loss
+from .transient import (
+    TransientConfig,
+    composite_transient,
+    init_transient,
+    query_transient,
+    transient_loss,
+    uncertainty_floor,
+)
 from .rays import pixel_rays
 from .render import RenderConfig, SceneSpace, distortion_loss, render_rays
 
@@ -87,6 +94,10 @@ class SiteLayout:
         offsets = self.offsets_array()
         return (u[:, None] + offsets[None, :, 0]).reshape(-1), (v[:, None] + offsets[None, :, 1]).reshape(-1)
 
+    def variance_weights(self) -> jnp.ndarray:
+        """(3,) the share of one site's noise variance a binned channel keeps: sum_k weights[k, c]^2."""
+        return jnp.sum(jnp.square(self.weights_array()), axis=0)
+
     def bin(self, site_values: jnp.ndarray) -> jnp.ndarray:
         """(..., K, 3) per-site values -> (..., 3) binned values."""
         return jnp.einsum("...kc,kc->...c", site_values, self.weights_array())
@@ -123,6 +134,7 @@ class TrainData(NamedTuple):
     relative_exposure: jnp.ndarray
     group: jnp.ndarray
     masks: jnp.ndarray | None = None  # (N, H, W) float16 object masks in [0, 1], when the dataset has them
+    noise: jnp.ndarray | None = None  # (N, 3, 2) float32 NoiseProfile (S, O) per channel, when every raw has one
 
     @property
     def num_frames(self) -> int:
@@ -275,23 +287,28 @@ def make_train_step(
         origins, directions, target = pixel_rays_and_targets(data, space, frame, v, u, sites)
         out = render_rays(params["field"], cfg.field, space, cfg.render, origins, directions, k_samples)
         site_frame = jnp.repeat(frame, sites.count)
-        rgb = out["rgb"]
+
+        def predict(rgb: jnp.ndarray) -> jnp.ndarray:
+            """(R * K, 3) radiance -> (R, 3) the binned raw values the camera would have measured."""
+            if cfg.appearance is not None:
+                rgb = apply_appearance(params["appearance"], rgb, site_frame)
+            exposed = expose(
+                rgb, data.relative_exposure[site_frame], params["calibration"], data.group[site_frame], reference_group, cfg.white
+            )
+            return sites.bin(exposed.reshape(pixels, sites.count, 3))
+
+        pred = predict(out["rgb"])
+        metrics: dict[str, jnp.ndarray] = {"mse": jnp.mean(jnp.square(pred - target))}
         if cfg.transient is not None:
             d_t, c_t, beta = query_transient(params["transient"], cfg.transient, out["points"], out["features"], site_frame)
             both = composite_transient(out["density"], out["radiance"], d_t, c_t, beta, out["edges"], cfg.transient)
-            rgb = both["rgb"]
-        if cfg.appearance is not None:
-            rgb = apply_appearance(params["appearance"], rgb, site_frame)
-        exposed = expose(
-            rgb, data.relative_exposure[site_frame], params["calibration"], data.group[site_frame], reference_group, cfg.white
-        )
-        pred = sites.bin(exposed.reshape(pixels, sites.count, 3))
-        metrics: dict[str, jnp.ndarray] = {"mse": jnp.mean(jnp.square(pred - target))}
-        if cfg.transient is not None:
-            residual = (pred - target) / (jax.lax.stop_gradient(pred) + RAW_LOSS_EPS)
-            beta_px = jnp.mean(both["beta"].reshape(pixels, sites.count), axis=1)
+            joint = predict(both["rgb"])
+            noise = None if data.noise is None else data.noise[frame]
+            floor = uncertainty_floor(joint, noise, sites.variance_weights(), cfg.transient)
+            uncertainty = jnp.mean(both["uncertainty"].reshape(pixels, sites.count), axis=1)
             opacity = both["transient_opacity"]
-            data_loss = transient_loss(residual, beta_px, d_t, opacity, cfg.transient)
+            residual = (joint - target) / (jax.lax.stop_gradient(joint) + RAW_LOSS_EPS)
+            data_loss = transient_loss(residual, floor, uncertainty, d_t, opacity, cfg.transient)
             metrics["transient_opacity"] = jnp.mean(opacity)
         else:
             data_loss = raw_loss(pred, target)

@@ -151,7 +151,22 @@ def train_data(dataset: Dataset, indices: list[int]) -> TrainData:
         relative_exposure=jnp.asarray([frames[i]["relative_exposure"] for i in indices], jnp.float32),
         group=jnp.asarray([frames[i]["exposure_group"] for i in indices], jnp.int32),
         masks=None if masks is None else jnp.asarray(np.asarray(masks[indices])),
+        noise=noise_profiles([frames[i] for i in indices]),
     )
+
+
+def noise_profiles(frames: list[dict[str, Any]]) -> jnp.ndarray | None:
+    """(N, 3, 2) float32 each frame's DNG NoiseProfile (S, O) per R, G, B; None unless every frame has one.
+
+    A NoiseProfile holds one pair for all planes or one per CFA plane colour (R, G, B).
+    """
+    out = []
+    for f in frames:
+        pairs = (f.get("metadata") or {}).get("noise_profile")
+        if not pairs or len(pairs) not in (1, 3):
+            return None
+        out.append(np.broadcast_to(np.asarray(pairs, np.float32).reshape(-1, 2), (3, 2)))
+    return jnp.asarray(np.stack(out)) if out else None
 
 
 def model_to_json(cfg: ModelConfig) -> dict[str, Any]:

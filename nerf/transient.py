@@ -21,22 +21,39 @@ N training images):
 - ``frame``: (R,) int32 the training image each ray comes from;
 - ``density_t``: (R, S) float32 >= 0, ``radiance_t``: (R, S, 3) float32 >= 0 linear
   camera RGB, ``beta``: (R, S) float32 > 0 per-sample uncertainty;
-- ``u``: (R, S + 1) float32 interval edges (as in :mod:`rawnerf.nerf.render`).
+- ``u``: (R, S + 1) float32 interval edges (as in :mod:`rawnerf.nerf.render`);
+- ``noise``: (R, 3, 2) float32 the NoiseProfile (S, O) per channel of each ray's
+  image: a site's noise variance is S x + O at raw value x (white = 1).
 
 Compositing (NeRF-W eq. 9), with alpha = 1 - exp(-sigma delta) per field:
 
     T_i   = exp(-sum_{j<i} (sigma_s,j + sigma_t,j) delta_j)
     C     = sum_i T_i (alpha_s,i c_s,i + alpha_t,i c_t,i)
     A_t   = sum_i T_i alpha_t,i                         (the transient opacity: its mask)
-    beta  = beta_min + sum_i T_i alpha_t,i beta_i       (per-ray uncertainty)
+    beta  = beta_0 + sum_i T_i alpha_t,i beta_i         (per-ray uncertainty)
 
 The loss is NeRF-W's (eq. 10) on RawNeRF's relative residual r = (C_hat - y) / (sg(C_hat) + eps)
-instead of the absolute one, so the uncertainty is relative too, times 2 beta_min^2 so
-that a ray with no transient (beta = beta_min) costs exactly the plain raw loss (its
+instead of the absolute one, so the uncertainty is relative too, times 2 beta_0^2 so
+that a ray with no transient (beta = beta_0) costs exactly the plain raw loss (its
 gradients, and so their clipping, keep the scale they have without the head):
 
-    L_t = 2 beta_min^2 [ mean(r^2 / (2 beta^2)) + mean(log(beta / beta_min))
-                         + lambda_u mean(sigma_t) + binary_weight mean(A_t (1 - A_t)) ]
+    L_t = mean(2 beta_0^2 [ r^2 / (2 beta^2) + log(beta / beta_0) ])
+          + 2 beta_min^2 [ lambda_u mean(sigma_t) + binary_weight mean(A_t (1 - A_t)) ]
+
+The floor ``beta_0`` is per ray: the larger of ``beta_min`` and the relative noise the
+sensor's NoiseProfile predicts for that pixel (:func:`uncertainty_floor`). NeRF-W's
+photos are clean, so any residual above its floor is content; a raw pixel's residual
+is mostly noise (at ISO 800 a shadow's is 10-20 % of its value, above beta_min), and
+with a fixed floor the head learned a faint haze of uncertainty over every noisy
+shadow, which both down-weighted them and mixed its colour into the static scene.
+With the noise floor, the uncertainty only pays where the residual is beyond noise.
+
+Each sample's ``beta_i`` is bounded by ``beta_max`` (a sigmoid, not NeRF-W's softplus),
+so a ray's uncertainty above the floor is at most ``beta_max A_t``: being unsure costs
+transient opacity. With an unbounded ``beta_i`` a faint haze (A_t ~ 0.03) bought any
+uncertainty it liked wherever the static field was not yet exact, and the head stayed
+a haze: on ``transients`` its masks scored IoU 0.01 against the bars; bounded, 0.22
+(1000 steps, measured with ``bench/transients.py``'s captures).
 
 The head learns only after a delay (:class:`rawnerf.nerf.optim.OptimConfig`
 ``transient_delay``): learning from the first step, a head that starts grey at the
@@ -59,6 +76,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .field import interpolate_level
+from .rawloss import RAW_LOSS_EPS
 
 Params = dict[str, Any]
 
@@ -75,6 +93,7 @@ class TransientConfig:
     density_bias: float = -4.0  # a fresh head is transparent: exp(-4) ~ 0.02
     grid: int = 48  # cells a side of the head's own dense feature grid
     grid_features: int = 4
+    beta_max: float = 1.0  # a sample's uncertainty beta_i is at most this (relative)
 
 
 def init_transient(key: jax.Array, cfg: TransientConfig, feature_width: int, num_frames: int) -> Params:
@@ -110,7 +129,7 @@ def query_transient(
     out = h @ params["w2"] + params["b2"][None, None, :]
     density = jnp.exp(jnp.minimum(out[..., 0], 15.0))
     radiance = jnp.exp(jnp.minimum(out[..., 1:4], 20.0))
-    beta = jax.nn.softplus(out[..., 4])
+    beta = cfg.beta_max * jax.nn.sigmoid(out[..., 4])
     return density, radiance, beta
 
 
@@ -126,7 +145,7 @@ def composite_transient(
     """Static and transient fields composited together (see the module docstring).
 
     Returns ``rgb`` (R, 3) the combined radiance, ``transient_opacity`` (R,) A_t and
-    ``beta`` (R,) the per-ray uncertainty.
+    ``uncertainty`` (R,) sum_i T_i alpha_t,i beta_i, the uncertainty above the floor.
     """
     delta = u[:, 1:] - u[:, :-1]
     tau_s, tau_t = density_s * delta, density_t * delta
@@ -138,17 +157,40 @@ def composite_transient(
     return {
         "rgb": rgb,
         "transient_opacity": jnp.sum(w_t, axis=-1),
-        "beta": cfg.beta_min + jnp.sum(w_t * beta, axis=-1),
+        "uncertainty": jnp.sum(w_t * beta, axis=-1),
     }
 
 
-def transient_loss(
-    residual: jnp.ndarray, beta: jnp.ndarray, density_t: jnp.ndarray, opacity_t: jnp.ndarray, cfg: TransientConfig
+def uncertainty_floor(
+    prediction: jnp.ndarray, noise: jnp.ndarray | None, variance_weights: jnp.ndarray, cfg: TransientConfig
 ) -> jnp.ndarray:
-    """NeRF-W's loss on (R, 3) relative residuals with (R,) uncertainties, plus the regularisers."""
-    colour = jnp.mean(jnp.square(residual) / (2.0 * jnp.square(beta)[:, None]))
-    # Offset so a ray at the floor adds 0 (see the module docstring).
-    log_beta = jnp.mean(jnp.log(beta / cfg.beta_min))
+    """(R,) per-pixel floor beta_0 of the relative uncertainty (see the module docstring).
+
+    ``prediction``: (R, 3) predicted raw values (read without gradient); ``noise``:
+    (R, 3, 2) NoiseProfile of each pixel's image, or None where the raws carry none
+    (the floor is then ``beta_min``); ``variance_weights``: (3,) how much of a site's
+    variance a binned channel keeps (1/2 for the mean of two green sites).
+    """
+    r = prediction.shape[0]
+    if noise is None:
+        return jnp.full((r,), cfg.beta_min, jnp.float32)
+    x = jnp.maximum(jax.lax.stop_gradient(prediction), 0.0)
+    variance = (noise[..., 0] * x + noise[..., 1]) * variance_weights[None, :]
+    relative = variance / jnp.square(x + RAW_LOSS_EPS)
+    return jnp.sqrt(jnp.maximum(jnp.mean(relative, axis=-1), cfg.beta_min**2))
+
+
+def transient_loss(
+    residual: jnp.ndarray,
+    floor: jnp.ndarray,
+    uncertainty: jnp.ndarray,
+    density_t: jnp.ndarray,
+    opacity_t: jnp.ndarray,
+    cfg: TransientConfig,
+) -> jnp.ndarray:
+    """NeRF-W's loss on (R, 3) relative residuals, (R,) floors and uncertainties above them, plus the regularisers."""
+    beta = floor + uncertainty
+    per_ray = jnp.mean(jnp.square(residual), axis=-1) / (2.0 * jnp.square(beta)) + jnp.log(beta / floor)
+    data = jnp.mean(2.0 * jnp.square(floor) * per_ray)
     binary = jnp.mean(opacity_t * (1.0 - opacity_t))
-    nerf_w = colour + log_beta + cfg.lambda_u * jnp.mean(density_t) + cfg.binary_weight * binary
-    return 2.0 * cfg.beta_min**2 * nerf_w
+    return data + 2.0 * cfg.beta_min**2 * (cfg.lambda_u * jnp.mean(density_t) + cfg.binary_weight * binary)

@@ -23,8 +23,8 @@ from rawnerf.nerf.analysis import (
 from rawnerf.nerf.appearance import AppearanceConfig, apply_appearance, gains, init_appearance
 from rawnerf.nerf.model import ModelConfig, SiteLayout, init_state, make_transient_renderer
 from rawnerf.nerf.render import composite
-from rawnerf.nerf.train import RunConfig, model_from_json, model_to_json, train
-from rawnerf.nerf.transient import TransientConfig, composite_transient, transient_loss
+from rawnerf.nerf.train import RunConfig, model_from_json, model_to_json, noise_profiles, train
+from rawnerf.nerf.transient import TransientConfig, composite_transient, transient_loss, uncertainty_floor
 from rawnerf.synth.capture import make_capture, write_object_masks, write_true_poses
 from rawnerf.synth.presets import preset_by_name
 
@@ -74,7 +74,7 @@ def test_empty_transient_field_leaves_the_static_composite() -> None:
     both = composite_transient(density, radiance, jnp.zeros((5, 8)), radiance, jnp.ones((5, 8)), u, cfg)
     np.testing.assert_allclose(np.asarray(both["rgb"]), np.asarray(static["rgb"]), rtol=1e-6, atol=1e-7)
     np.testing.assert_array_equal(np.asarray(both["transient_opacity"]), 0.0)
-    np.testing.assert_allclose(np.asarray(both["beta"]), cfg.beta_min)
+    np.testing.assert_array_equal(np.asarray(both["uncertainty"]), 0.0)
 
 
 def test_transient_composite_by_hand() -> None:
@@ -85,30 +85,46 @@ def test_transient_composite_by_hand() -> None:
         jnp.full((1, 1), ln2), jnp.full((1, 1, 3), 2.0), jnp.full((1, 1), ln2), jnp.full((1, 1, 3), 4.0),
         jnp.full((1, 1), 0.6), _edges(1, 1), cfg,
     )  # fmt: skip
-    # C = 1/2 * 2 + 1/2 * 4 = 3; A_t = 1/2; beta = 0.1 + 1/2 * 0.6.
+    # C = 1/2 * 2 + 1/2 * 4 = 3; A_t = 1/2; uncertainty above the floor = 1/2 * 0.6.
     np.testing.assert_allclose(np.asarray(out["rgb"]), [[3.0, 3.0, 3.0]], rtol=1e-6)
     assert float(out["transient_opacity"][0]) == pytest.approx(0.5, rel=1e-6)
-    assert float(out["beta"][0]) == pytest.approx(0.4, rel=1e-6)
+    assert float(out["uncertainty"][0]) == pytest.approx(0.3, rel=1e-6)
 
 
 def test_transient_loss_formula_and_floor() -> None:
     cfg = TransientConfig(beta_min=0.1, lambda_u=0.01, binary_weight=0.05)
     residual = jnp.asarray([[0.2, -0.1, 0.0], [0.3, 0.3, 0.3]], jnp.float32)
-    beta = jnp.asarray([0.1, 0.4], jnp.float32)
+    floor = jnp.asarray([0.1, 0.2], jnp.float32)
+    uncertainty = jnp.asarray([0.0, 0.2], jnp.float32)  # beta = 0.1 and 0.4
     density = jnp.asarray([[1.0, 3.0]], jnp.float32)
     opacity = jnp.asarray([0.0, 0.5], jnp.float32)
-    nerf_w = (
-        np.mean([0.04 / 0.02, 0.01 / 0.02, 0.0, 0.09 / 0.32, 0.09 / 0.32, 0.09 / 0.32])
-        + np.mean([0.0, np.log(4.0)])
-        + 0.01 * 2.0
-        + 0.05 * np.mean([0.0, 0.25])
-    )
-    expected = 2 * 0.1**2 * nerf_w
-    assert float(transient_loss(residual, beta, density, opacity, cfg)) == pytest.approx(expected, rel=1e-5)
-    # At the floor, with no transient density, it is exactly the plain raw loss.
-    r = jnp.asarray([[0.5, 0.1, -0.2]], jnp.float32)
-    floor = transient_loss(r, jnp.asarray([0.1]), jnp.zeros((1, 4)), jnp.zeros((1,)), cfg)
-    assert float(floor) == pytest.approx(float(jnp.mean(jnp.square(r))), rel=1e-5)
+    data = np.mean([
+        2 * 0.1**2 * (np.mean([0.04, 0.01, 0.0]) / (2 * 0.1**2) + 0.0),
+        2 * 0.2**2 * (0.09 / (2 * 0.4**2) + np.log(2.0)),
+    ])  # fmt: skip
+    expected = data + 2 * 0.1**2 * (0.01 * 2.0 + 0.05 * np.mean([0.0, 0.25]))
+    got = transient_loss(residual, floor, uncertainty, density, opacity, cfg)
+    assert float(got) == pytest.approx(expected, rel=1e-5)
+    # At the floor, with no transient density, it is exactly the plain raw loss, whatever the floor.
+    r = jnp.asarray([[0.5, 0.1, -0.2], [0.3, 0.0, 0.1]], jnp.float32)
+    at_floor = transient_loss(r, jnp.asarray([0.1, 0.7]), jnp.zeros((2,)), jnp.zeros((2, 4)), jnp.zeros((2,)), cfg)
+    assert float(at_floor) == pytest.approx(float(jnp.mean(jnp.square(r))), rel=1e-5)
+
+
+def test_uncertainty_floor_is_the_relative_noise() -> None:
+    """beta_0 = sqrt(mean_c (S x + O) w_c / (x + eps)^2), never below beta_min; beta_min without a profile."""
+    cfg = TransientConfig(beta_min=0.1)
+    pred = jnp.asarray([[0.01, 0.02, 0.01], [0.5, 0.5, 0.5], [0.0, 0.0, 0.0]], jnp.float32)
+    noise = jnp.broadcast_to(jnp.asarray([[1.6e-4, 8e-8]] * 3, jnp.float32), (3, 3, 2))
+    weights = SiteLayout.from_cfa("RGGB").variance_weights()
+    np.testing.assert_allclose(np.asarray(weights), [1.0, 0.5, 1.0])
+    got = np.asarray(uncertainty_floor(pred, noise, weights, cfg))
+    x = np.asarray(pred, np.float64)
+    rel = (1.6e-4 * x + 8e-8) * np.asarray([1.0, 0.5, 1.0]) / (x + 1e-3) ** 2
+    want = np.sqrt(np.maximum(rel.mean(-1), 0.01))
+    np.testing.assert_allclose(got, want, rtol=1e-5)
+    assert got[0] > 0.1 and got[1] == pytest.approx(0.1)  # a noisy shadow vs a bright, clean pixel
+    np.testing.assert_array_equal(np.asarray(uncertainty_floor(pred, None, weights, cfg)), np.float32(0.1))
 
 
 @pytest.mark.parametrize("scale", [0.0, 1e-8, 1e4])
@@ -120,7 +136,8 @@ def test_transient_gradients_finite_at_extremes(scale: float) -> None:
         both = composite_transient(jnp.full((2, 4), scale), jnp.full((2, 4, 3), scale), d_t, jnp.full((2, 4, 3), 0.5),
                                    jnp.full((2, 4), 0.2), _edges(2, 4), cfg)  # fmt: skip
         residual = (both["rgb"] - 0.3) / (jax.lax.stop_gradient(both["rgb"]) + 1e-3)
-        return transient_loss(residual, both["beta"], d_t, both["transient_opacity"], cfg)
+        floor = jnp.full((2,), cfg.beta_min, jnp.float32)
+        return transient_loss(residual, floor, both["uncertainty"], d_t, both["transient_opacity"], cfg)
 
     for start in (-30.0, 0.0, 12.0):
         g = jax.grad(loss)(jnp.full((2, 4), start, jnp.float32))
@@ -285,3 +302,32 @@ def test_parts_off_do_not_exist(tiny_transients: Path, tmp_path: Path) -> None:
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     with pytest.raises(ValueError, match="num_frames"):
         init_state(jax.random.PRNGKey(0), dataclasses.replace(ModelConfig(), appearance=AppearanceConfig()), 1)
+
+
+def test_noise_profiles_from_the_frames_metadata() -> None:
+    """One pair for all planes is broadcast to R, G, B; one frame without a profile means none."""
+    one = {"metadata": {"noise_profile": [[1e-4, 2e-8]]}}
+    three = {"metadata": {"noise_profile": [[1e-4, 1e-8], [2e-4, 2e-8], [3e-4, 3e-8]]}}
+    got = np.asarray(noise_profiles([one, three]))
+    assert got.shape == (2, 3, 2) and got.dtype == np.float32
+    np.testing.assert_allclose(got[0], [[1e-4, 2e-8]] * 3)
+    np.testing.assert_allclose(got[1, :, 0], [1e-4, 2e-4, 3e-4])
+    assert noise_profiles([one, {"metadata": {"noise_profile": None}}]) is None
+    assert noise_profiles([one, {"metadata": {"noise_profile": [[1e-4, 0.0]] * 2}}]) is None  # neither 1 nor 3 pairs
+
+
+def test_uncertainty_above_the_floor_needs_transient_opacity() -> None:
+    """beta_i <= beta_max, so a ray's uncertainty is at most beta_max * A_t (no cheap haze of doubt)."""
+    from rawnerf.nerf.transient import init_transient, query_transient
+
+    cfg = TransientConfig(beta_max=1.0)
+    key = jax.random.PRNGKey(3)
+    params = init_transient(key, cfg, feature_width=8, num_frames=2)
+    params["b2"] = params["b2"].at[4].set(50.0)  # as unsure as the head can be
+    points = jax.random.uniform(key, (6, 8, 3), jnp.float32, -1.0, 1.0)
+    features = jax.random.normal(jax.random.fold_in(key, 1), (6, 8, 8), jnp.float32)
+    d_t, c_t, beta = query_transient(params, cfg, points, features, jnp.asarray([0, 1, 0, 1, 0, 1], jnp.int32))
+    assert float(jnp.max(beta)) <= cfg.beta_max and float(jnp.min(beta)) > 0.0
+    out = composite_transient(jnp.ones((6, 8)), jnp.ones((6, 8, 3)), d_t, c_t, beta, _edges(6, 8), cfg)
+    assert np.all(np.asarray(out["uncertainty"]) <= cfg.beta_max * np.asarray(out["transient_opacity"]) + 1e-7)
+
