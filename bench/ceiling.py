@@ -17,8 +17,13 @@ pixels and split into the dark pixels (every channel of the truth below 0.2,
 about 94 % of them) and the bright ones (lamps, window), with the bright pixels'
 share of the squared error.
 
-Run: ``.venv/bin/python bench/ceiling.py`` (about a minute). Writes
-``bench/results/ceiling.json``.
+With ``--run RUN`` (a ``rawnerf-train`` run on a ``rawnerf-synth`` capture) it also
+scores that run's renders the same way, on its held-out views *and* on a few of its
+training views: a model whose training views score no better than its held-out ones
+is limited by how well it fits, not by how it generalises to new views.
+
+Run: ``.venv/bin/python bench/ceiling.py [--run RUN]`` (about a minute, plus a few
+seconds a rendered view). Writes ``bench/results/ceiling.json``.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import tyro
 from scipy.ndimage import gaussian_filter
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -42,6 +48,14 @@ from rawnerf.synth.capture import make_capture, write_true_poses
 from rawnerf.synth.presets import preset_by_name
 
 DARK = 0.2
+
+
+@dataclasses.dataclass(frozen=True)
+class Args:
+    run: Path | None = None
+    """A trained run to score too (held-out and training views)."""
+    train_views: int = 3
+    """How many of the run's training views to render."""
 
 
 def scores(estimate: np.ndarray, clean: np.ndarray) -> dict[str, float]:
@@ -61,7 +75,34 @@ def blur(img: np.ndarray, sigma: float) -> np.ndarray:
     return np.stack([gaussian_filter(img[..., c], sigma) for c in range(3)], axis=-1)
 
 
-def main() -> None:
+def run_scores(run_dir: Path, train_views: int) -> dict[str, dict[str, float]]:
+    """Mean :func:`scores` of a trained run's renders on its held-out and first training views."""
+    from rawnerf.nerf.report import exposed_render
+    from rawnerf.nerf.views import load_run, renderer
+
+    run = load_run(run_dir)
+    dataset = run.dataset
+    clean_of = synthetic_clean_loader(dataset)
+    render = renderer(run)
+    ref = int(dataset.manifest["exposure"]["reference_group"])
+    weights = np.asarray(run.model.sites.weights, np.float32)
+    out: dict[str, dict[str, float]] = {}
+    for split, indices in (("held-out", dataset.indices("test")), ("training", dataset.indices("train")[:train_views])):
+        rows = []
+        for i in indices:
+            frame = dataset.frames[i]
+            clean = clean_of(frame)
+            if clean is None:
+                raise SystemExit(f"{run_dir}: its dataset has no synthetic clean truth for {frame['name']}")
+            r = render(run.field_params, dataset.world_from_cam()[i])
+            est = exposed_render(r["rgb"], frame, run.calibration, ref, site_rgb=r.get("site_rgb"), site_weights=weights)
+            rows.append(scores(est, clean))
+        if rows:
+            out[f"run, {split} views ({len(rows)})"] = {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
+    return out
+
+
+def main(args: Args) -> None:
     with tempfile.TemporaryDirectory(prefix="bench-ceiling-") as tmp:
         root = Path(tmp)
         p = dataclasses.replace(preset_by_name("dark-room"), test_views=0, jpeg=False)
@@ -81,6 +122,8 @@ def main() -> None:
             for name, est in cases.items():
                 rows.setdefault(name, []).append(scores(est, clean))
     table = {name: {k: float(np.mean([r[k] for r in rs])) for k in rs[0]} for name, rs in rows.items()}
+    if args.run is not None:
+        table.update(run_scores(args.run, args.train_views))
     noisy = table["noisy input"]["all"]
     print_table(
         "dark-room held-out views: raw PSNR (dB) against the clean truth",
@@ -88,8 +131,9 @@ def main() -> None:
         [[n, f"{t['all']:.2f}", f"{t['dark']:.2f}", f"{t['bright']:.2f}", f"{t['bright_share']:.2f}"] for n, t in table.items()],
     )
     print(f"issue 6's target, noisy + 10 dB: {noisy + 10:.2f} dB raw PSNR")
-    write_json("ceiling", {"views": len(held.indices), "train_views": n_train, "scores": table, "target_raw_psnr": noisy + 10})
+    write_json("ceiling", {"views": len(held.indices), "train_views": n_train, "scores": table, "target_raw_psnr": noisy + 10,
+                           "run": None if args.run is None else str(args.run)})  # fmt: skip
 
 
 if __name__ == "__main__":
-    main()
+    main(tyro.cli(Args))
