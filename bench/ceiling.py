@@ -85,7 +85,6 @@ def run_scores(run_dir: Path, train_views: int) -> dict[str, dict[str, float]]:
     clean_of = synthetic_clean_loader(dataset)
     render = renderer(run)
     ref = int(dataset.manifest["exposure"]["reference_group"])
-    weights = np.asarray(run.model.sites.weights, np.float32)
     out: dict[str, dict[str, float]] = {}
     for split, indices in (("held-out", dataset.indices("test")), ("training", dataset.indices("train")[:train_views])):
         rows = []
@@ -95,7 +94,8 @@ def run_scores(run_dir: Path, train_views: int) -> dict[str, dict[str, float]]:
             if clean is None:
                 raise SystemExit(f"{run_dir}: its dataset has no synthetic clean truth for {frame['name']}")
             r = render(run.field_params, dataset.world_from_cam()[i])
-            est = exposed_render(r["rgb"], frame, run.calibration, ref, site_rgb=r.get("site_rgb"), site_weights=weights)
+            est = exposed_render(r["rgb"], frame, run.calibration, ref, site_rgb=r.get("site_rgb"),
+                                 site_weights=run.model.sites.weights)  # fmt: skip
             rows.append(scores(est, clean))
         if rows:
             out[f"run, {split} views ({len(rows)})"] = {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}

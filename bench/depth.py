@@ -51,8 +51,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import print_table, write_json
+from scoring import make_dataset
 from rawnerf.dataset.format import Dataset, load_dataset
-from rawnerf.dataset.ingest import IngestConfig, ingest
 from rawnerf.nerf.depth import (
     NERF_DEPTHS,
     SgmConfig,
@@ -66,7 +66,6 @@ from rawnerf.nerf.depth import (
 from rawnerf.nerf.report import rec709_from_raw
 from rawnerf.nerf.train import RunConfig, renderer_for, space_from_manifest, train
 from rawnerf.rawio import read_exr
-from rawnerf.synth.capture import make_capture, write_true_poses
 from rawnerf.synth.presets import preset_by_name
 
 METHODS = {"depth": "NeRF expected", "median_depth": "NeRF median", "first_depth": "NeRF first surface"}
@@ -92,14 +91,9 @@ class Settings:
 def prepare(root: Path, name: str, s: Settings) -> tuple[Path, Path]:
     """The capture and its ingested dataset (true poses, every 8th frame held out)."""
     p = preset_by_name(name)
-    changes: dict[str, Any] = {"test_views": 0, "jpeg": False}
-    for field in ("views", "width", "height"):
-        if getattr(s, field) is not None:
-            changes[field] = getattr(s, field)
-    make_capture(root / "capture", dataclasses.replace(p, **changes), seed=s.seed)
-    write_true_poses(root / "capture")
-    ingest(root / "capture", root / "dataset", IngestConfig(workers=2, holdout_every=8, poses="file"))
-    return root / "capture", root / "dataset"
+    dataset, _ = make_dataset(root, s.views or p.views, s.width or p.width, s.seed, "file", scene=name,
+                              height=s.height or p.height)  # fmt: skip
+    return root / "capture", dataset
 
 
 def _clean_camera_rgb(capture: Path, frame: dict[str, Any]) -> np.ndarray:

@@ -40,15 +40,13 @@ import tyro
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import machine, print_table, write_json  # noqa: E402
+from scoring import make_dataset  # noqa: E402
 
 from rawnerf.dataset.format import load_dataset  # noqa: E402
-from rawnerf.dataset.ingest import IngestConfig, ingest  # noqa: E402
 from rawnerf.nerf.evaluate import evaluate_run, read_clean_truth  # noqa: E402
 from rawnerf.nerf.metrics import raw_psnr, srgb_protocol  # noqa: E402
 from rawnerf.nerf.report import exposed_render, rec709_from_raw  # noqa: E402
 from rawnerf.nerf.train import RunConfig, renderer_for, train  # noqa: E402
-from rawnerf.synth.capture import make_capture, write_true_poses  # noqa: E402
-from rawnerf.synth.presets import preset_by_name  # noqa: E402
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,12 +62,10 @@ class Args:
 
 
 def _capture(root: Path, name: str, args: Args, transients: int) -> Path:
-    p = dataclasses.replace(preset_by_name("transients"), views=args.views, test_views=0, width=args.width,
-                            height=args.height, jpeg=False, transients=transients)  # fmt: skip
-    make_capture(root / f"{name}-capture", p, seed=args.seed)
-    write_true_poses(root / f"{name}-capture")
-    ingest(root / f"{name}-capture", root / f"{name}-dataset", IngestConfig(workers=2, holdout_every=8, poses="file"))
-    return root / f"{name}-dataset"
+    """The ``transients`` preset with ``transients`` bars, ingested with its true poses."""
+    dataset, _ = make_dataset(root / name, args.views, args.width, args.seed, "file", scene="transients",
+                              height=args.height, transients=transients)  # fmt: skip
+    return dataset
 
 
 def _static_scores(result: Any, dataset_dir: Path) -> dict[str, float]:
@@ -86,7 +82,7 @@ def _static_scores(result: Any, dataset_dir: Path) -> dict[str, float]:
         f = ds.frames[i]
         out = render(result.state.params["field"], ds.world_from_cam()[i])
         est = exposed_render(out["rgb"], f, cal, ref, site_rgb=out.get("site_rgb"),
-                             site_weights=np.asarray(result.model.sites.weights, np.float32))  # fmt: skip
+                             site_weights=result.model.sites.weights)  # fmt: skip
         clean = read_clean_truth(truth_dir, f["name"])
         keep = np.ones(clean.shape[:2], bool)
         bar = truth_dir / f"{f['name']}_transient_mask.png"

@@ -173,12 +173,13 @@ def read_mask(path: str | Path, shape: tuple[int, int], full_resolution: bool, l
     import OpenImageIO as oiio
 
     from ..rawio import input_file_size
+    from ..rawio.exr import oiio_message
 
     path = str(path)
     input_file_size(path, limits, "a mask image")
     inp = oiio.ImageInput.open(path)
     if inp is None:
-        message = " ".join(oiio.geterror().replace(path, "the file").split())
+        message = oiio_message(oiio.geterror(), path)
         raise RawnerfError(path, f"unreadable mask image ({message or 'unknown format'}); expected a PNG, TIFF or JPEG")
     try:
         kind = _MASK_FORMATS.get(inp.format_name())
@@ -188,7 +189,7 @@ def read_mask(path: str | Path, shape: tuple[int, int], full_resolution: bool, l
         limits.check_dimensions(path, spec.width, spec.height, "mask")
         pixels = inp.read_image(0, 0, 0, spec.nchannels, oiio.UNKNOWN)  # native type: 16-bit stays 16-bit
         if pixels is None:
-            message = " ".join(inp.geterror().replace(path, "the file").split())
+            message = oiio_message(inp.geterror(), path)
             raise RawnerfError(path, f"damaged or truncated {kind} mask ({message or 'read failed'})")
         alpha = spec.alpha_channel
     finally:

@@ -114,7 +114,7 @@ def evaluate_run(result: TrainResult, dataset_dir: str | Path, *, max_sheet_rows
         frame = dataset.frames[i]
         out = render(result.state.params["field"], dataset.world_from_cam()[i])
         est = exposed_render(out["rgb"], frame, calibration, ref_group, site_rgb=out.get("site_rgb"),
-                             site_weights=np.asarray(result.model.sites.weights, np.float32))  # fmt: skip
+                             site_weights=result.model.sites.weights)  # fmt: skip
         m = view_metrics(est, held.noisy[k], held.clean[k], frame)
         if "mask" in out and dataset.masks is not None:
             # The held-out frame's own ingested mask (for a synthetic capture, the truth).

@@ -37,7 +37,7 @@ from .appearance import AppearanceConfig, appearance_penalty, apply_appearance, 
 from .field import FieldConfig, feature_width, init_field, total_variation
 from .maskhead import init_mask_head, mask_logits, mask_loss, surface_mask
 from .optim import OptimConfig, make_optimizer
-from .rawloss import RAW_LOSS_EPS, expose, raw_loss
+from .rawloss import expose, raw_loss, relative_residual
 from .transient import (
     TransientConfig,
     composite_transient,
@@ -297,21 +297,22 @@ def make_train_step(
             )
             return sites.bin(exposed.reshape(pixels, sites.count, 3))
 
-        pred = predict(out["rgb"])
-        metrics: dict[str, jnp.ndarray] = {"mse": jnp.mean(jnp.square(pred - target))}
-        if cfg.transient is not None:
+        if cfg.transient is None:
+            pred = predict(out["rgb"])
+            data_loss = raw_loss(pred, target)
+        else:
             d_t, c_t, beta = query_transient(params["transient"], cfg.transient, out["points"], out["features"], site_frame)
             both = composite_transient(out["density"], out["radiance"], d_t, c_t, beta, out["edges"], cfg.transient)
-            joint = predict(both["rgb"])
+            pred = predict(both["rgb"])
             noise = None if data.noise is None else data.noise[frame]
-            floor = uncertainty_floor(joint, noise, sites.variance_weights(), cfg.transient)
+            floor = uncertainty_floor(pred, noise, sites.variance_weights(), cfg.transient)
             uncertainty = jnp.mean(both["uncertainty"].reshape(pixels, sites.count), axis=1)
             opacity = both["transient_opacity"]
-            residual = (joint - target) / (jax.lax.stop_gradient(joint) + RAW_LOSS_EPS)
+            residual = relative_residual(pred, target)
             data_loss = transient_loss(residual, floor, uncertainty, d_t, opacity, cfg.transient)
+        metrics: dict[str, jnp.ndarray] = {"mse": jnp.mean(jnp.square(pred - target))}
+        if cfg.transient is not None:
             metrics["transient_opacity"] = jnp.mean(opacity)
-        else:
-            data_loss = raw_loss(pred, target)
         loss = data_loss
         if cfg.appearance is not None:
             loss = loss + appearance_penalty(params["appearance"], cfg.appearance)

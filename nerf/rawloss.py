@@ -46,7 +46,11 @@ def expose(
     return exposed if white is None else jnp.minimum(exposed, white)
 
 
+def relative_residual(prediction: jnp.ndarray, target: jnp.ndarray, eps: float = RAW_LOSS_EPS) -> jnp.ndarray:
+    """(R, 3) (y_hat - y) / (sg(y_hat) + eps): the residual RawNeRF's loss squares."""
+    return (prediction - target) / (jax.lax.stop_gradient(prediction) + eps)
+
+
 def raw_loss(prediction: jnp.ndarray, target: jnp.ndarray, eps: float = RAW_LOSS_EPS) -> jnp.ndarray:
     """RawNeRF's weighted L2 between (R, 3) clipped predictions and noisy targets: a scalar."""
-    weight = 1.0 / (jax.lax.stop_gradient(prediction) + eps)
-    return jnp.mean(jnp.square((prediction - target) * weight))
+    return jnp.mean(jnp.square(relative_residual(prediction, target, eps)))

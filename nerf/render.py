@@ -107,13 +107,17 @@ def ray_points(space: SceneSpace, origins: jnp.ndarray, directions: jnp.ndarray,
     return origins[:, None, :] + t[..., None] * directions[:, None, :], t
 
 
+def transmittance(tau: jnp.ndarray) -> jnp.ndarray:
+    """(R, S) optical depths sigma_i delta_i -> (R, S) T_i = exp(-sum_{j<i} tau_j), the light left before sample i."""
+    return jnp.exp(-jnp.concatenate([jnp.zeros_like(tau[:, :1]), jnp.cumsum(tau[:, :-1], axis=-1)], axis=-1))
+
+
 def composite(density: jnp.ndarray, radiance: jnp.ndarray, u: jnp.ndarray, depth: jnp.ndarray) -> dict[str, jnp.ndarray]:
     """Volume rendering of (R, S) densities and (R, S, 3) radiance on edges u (R, S+1)."""
     delta = u[:, 1:] - u[:, :-1]
     tau = density * delta
     alpha = 1.0 - jnp.exp(-tau)
-    trans = jnp.exp(-jnp.concatenate([jnp.zeros_like(tau[:, :1]), jnp.cumsum(tau[:, :-1], axis=-1)], axis=-1))
-    weights = alpha * trans
+    weights = alpha * transmittance(tau)
     acc = jnp.sum(weights, axis=-1)
     rgb = jnp.einsum("rs,rsc->rc", weights, radiance)
     exp_depth = jnp.sum(weights * depth, axis=-1) / jnp.maximum(acc, 1e-6)

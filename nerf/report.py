@@ -37,12 +37,12 @@ def exposed_render(
     reference_group: int,
     *,
     site_rgb: np.ndarray | None = None,
-    site_weights: np.ndarray | None = None,
+    site_weights: Any = None,
 ) -> np.ndarray:
     """(H, W, 3) rendered radiance -> the frame's expected raw values, clipped at 1.
 
-    With ``site_rgb`` (H, W, K, 3) per-site radiance and ``site_weights`` (K, 3)
-    (:class:`rawnerf.nerf.model.SiteLayout`), each site is clipped at white before
+    With ``site_rgb`` (H, W, K, 3) per-site radiance and ``site_weights`` (K, 3), array-like
+    (:class:`rawnerf.nerf.model.SiteLayout` ``weights``), each site is clipped at white before
     binning, as the sensor clips; ``rgb`` is then unused.
     """
     g = int(frame["exposure_group"])

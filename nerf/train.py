@@ -391,14 +391,17 @@ def _decide_parts(
     run: RunConfig,
     total: int,
     size_why: str,
+    sites: tuple[SiteLayout, str],
 ) -> list[Decision]:
-    """Every optional part on or off, with its reason (:mod:`.analysis`); probes if "auto" asks."""
+    """Every optional part on or off, with its reason (:mod:`.analysis`); probes if "auto" asks.
+
+    ``sites``: :func:`sensor_sites` of the training frames.
+    """
     from .probe import probe_scene
 
     decisions = analyse_dataset(dataset, train_idx)
     decisions.append(Decision("model size", True, size_why))
-    sites, why = sensor_sites(dataset, train_idx)
-    decisions.append(Decision("sensor sampling", sites.count > 1, why))
+    decisions.append(Decision("sensor sampling", sites[0].count > 1, sites[1]))
     if data.masks is not None:
         share = float(jnp.mean(data.masks.astype(jnp.float32)))
         decisions.append(Decision("masks", True, f"the dataset has object masks ({100 * share:.3g} % of training pixels): "
@@ -515,8 +518,10 @@ def train(
     n_frames = len(train_idx)
     decisions: list[Decision] = []
     if not resume:
-        decisions = _decide_parts(dataset, train_idx, data, space, model, reference_group, radiance, run, total, size_why)
-        sites = sensor_sites(dataset, train_idx)[0]
+        site_choice = sensor_sites(dataset, train_idx)
+        sites = site_choice[0]
+        decisions = _decide_parts(dataset, train_idx, data, space, model, reference_group, radiance, run, total, size_why,
+                                  site_choice)  # fmt: skip
         model = _with_parts(model, decisions, run, sites, data.masks)
         for d in decisions:
             on_note(d.line())

@@ -77,6 +77,7 @@ import numpy as np
 
 from .field import interpolate_level
 from .rawloss import RAW_LOSS_EPS
+from .render import transmittance
 
 Params = dict[str, Any]
 
@@ -149,8 +150,7 @@ def composite_transient(
     """
     delta = u[:, 1:] - u[:, :-1]
     tau_s, tau_t = density_s * delta, density_t * delta
-    tau = tau_s + tau_t
-    trans = jnp.exp(-jnp.concatenate([jnp.zeros_like(tau[:, :1]), jnp.cumsum(tau[:, :-1], axis=-1)], axis=-1))
+    trans = transmittance(tau_s + tau_t)
     w_s = trans * (1.0 - jnp.exp(-tau_s))
     w_t = trans * (1.0 - jnp.exp(-tau_t))
     rgb = jnp.einsum("rs,rsc->rc", w_s, radiance_s) + jnp.einsum("rs,rsc->rc", w_t, radiance_t)

@@ -37,7 +37,7 @@ EXR_MAGIC = b"\x76\x2f\x31\x01"
 PixelType = Literal["half", "float"]
 
 
-def _one_line(text: str, path: str) -> str:
+def oiio_message(text: str, path: str) -> str:
     """OpenImageIO's message on one line, without the path it often repeats (the error names it already)."""
     return " ".join(text.replace(f" ({path})", "").replace(path, "the file").split())
 
@@ -69,7 +69,7 @@ def read_exr(path: str | os.PathLike[str], *, limits: Limits = Limits()) -> tupl
         raise RawnerfError(path, "not an OpenEXR file (its first bytes are not the EXR signature); is it misnamed?")
     inp = oiio.ImageInput.open(path)
     if inp is None:
-        raise RawnerfError(path, f"not a readable EXR ({_one_line(oiio.geterror(), path) or 'unknown format'})")
+        raise RawnerfError(path, f"not a readable EXR ({oiio_message(oiio.geterror(), path) or 'unknown format'})")
     try:
         if inp.format_name() != "openexr":
             raise RawnerfError(path, f"not an OpenEXR file (it reads as {inp.format_name()})")
@@ -81,7 +81,7 @@ def read_exr(path: str | os.PathLike[str], *, limits: Limits = Limits()) -> tupl
             raise RawnerfError(path, f"EXR declares {spec.nchannels} channels; the file is damaged")
         pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
         if pixels is None:
-            raise RawnerfError(path, f"damaged or truncated EXR pixels ({_one_line(inp.geterror(), path) or 'read failed'})")
+            raise RawnerfError(path, f"damaged or truncated EXR pixels ({oiio_message(inp.geterror(), path) or 'read failed'})")
         attributes = {a.name: a.value for a in spec.extra_attribs}
     finally:
         inp.close()
