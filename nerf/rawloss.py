@@ -48,7 +48,8 @@ def expose(
 
 def relative_residual(prediction: jnp.ndarray, target: jnp.ndarray, eps: float = RAW_LOSS_EPS) -> jnp.ndarray:
     """(R, 3) (y_hat - y) / (sg(y_hat) + eps): the residual RawNeRF's loss squares."""
-    return (prediction - target) / (jax.lax.stop_gradient(prediction) + eps)
+    # Times the reciprocal (not a division): the exact arithmetic raw_loss always had.
+    return (prediction - target) * (1.0 / (jax.lax.stop_gradient(prediction) + eps))
 
 
 def raw_loss(prediction: jnp.ndarray, target: jnp.ndarray, eps: float = RAW_LOSS_EPS) -> jnp.ndarray:
