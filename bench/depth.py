@@ -32,8 +32,9 @@ surface for its depths to find.
 
 Run: ``.venv/bin/python bench/depth.py`` (both presets at their own size and
 view count, 800 steps: about 9 minutes on 2 cores); ``--quick`` for a tiny run
-(about a minute and a half).
-Writes ``bench/results/depth.json`` (``depth_quick.json`` with ``--quick``).
+(about a minute and a half); ``--sampler proposal`` trains with proposal sampling.
+Writes ``bench/results/depth.json`` (``depth_quick.json`` with ``--quick``; the
+sampler's name appended with ``--sampler``).
 """
 
 from __future__ import annotations
@@ -86,6 +87,7 @@ class Settings:
     # frames a lower MAE and more coverage than 0.1 or 0.05 (orbit neighbours are farther anyway).
     baseline_ratio: float = 0.2
     quick: bool = False
+    sampler: str | None = None  # None: the fast preset's (uniform); "proposal": rawnerf-train --sampler proposal
 
 
 def prepare(root: Path, name: str, s: Settings) -> tuple[Path, Path]:
@@ -120,7 +122,8 @@ def run_preset(root: Path, name: str, s: Settings) -> dict[str, Any]:
     times["capture_and_ingest_s"] = time.perf_counter() - t0
     dataset = load_dataset(dataset_dir)
     t0 = time.perf_counter()
-    result = train(dataset_dir, root / "run", RunConfig(preset="fast", steps=s.steps, eval_every=0, checkpoint_every=s.steps))
+    result = train(dataset_dir, root / "run", RunConfig(preset="fast", steps=s.steps, eval_every=0, checkpoint_every=s.steps,
+                                                           sampler=s.sampler))  # fmt: skip
     times["train_s"] = time.perf_counter() - t0
     scale = scene_scale(dataset.manifest)
     intr = space_from_manifest(dataset.manifest).intrinsics
@@ -187,10 +190,12 @@ def parse_args(argv: list[str] | None = None) -> Settings:
     ap.add_argument("--baseline-ratio", type=float, default=Settings.baseline_ratio,
                     help="smallest stereo baseline, as a fraction of the held-out frame's near depth")  # fmt: skip
     ap.add_argument("--quick", action="store_true", help="tiny captures (16 views of 256x192) and 150 steps")
+    ap.add_argument("--sampler", choices=("uniform", "proposal"), default=None,
+                    help="samples along rays (default: the fast preset's, uniform)")  # fmt: skip
     a = ap.parse_args(argv)
     s = Settings(
         presets=tuple(a.presets), views=a.views, width=a.width, height=a.height, steps=a.steps, seed=a.seed,
-        block_size=a.block_size, baseline_ratio=a.baseline_ratio, quick=a.quick,
+        block_size=a.block_size, baseline_ratio=a.baseline_ratio, quick=a.quick, sampler=a.sampler,
     )  # fmt: skip
     if a.quick:
         s = dataclasses.replace(s, views=a.views or 16, width=a.width or 256, height=a.height or 192, steps=min(a.steps, 150))
@@ -218,7 +223,8 @@ def main(argv: list[str] | None = None) -> None:
         baselines = [v["baseline_m"] for v in r["per_view"]]
         print(
             f"{r['preset']}: {r['train_views']} train / {r['held_out_views']} held-out views of {r['image_size'][0]}x"
-            f"{r['image_size'][1]} binned px, {r['parameterisation']}; fast preset {r['steps']} steps "
+            f"{r['image_size'][1]} binned px, {r['parameterisation']}; fast preset, {s.sampler or 'uniform'} sampler, "
+            f"{r['steps']} steps "
             f"({r['times']['train_s']:.0f} s, {r['rays_per_s']:.0f} rays/s); stereo baselines "
             f"{min(baselines):.3f}-{max(baselines):.3f} m; SGM {r['times']['sgm_s'] / max(len(baselines), 1) / 2:.2f} s a pair; "
             f"NeRF mean opacity {np.mean([v['nerf_mean_opacity'] for v in r['per_view']]):.2f}"
@@ -226,7 +232,7 @@ def main(argv: list[str] | None = None) -> None:
     total = time.perf_counter() - t_start
     print(f"total {total:.0f} s")
     write_json(
-        "depth_quick" if s.quick else "depth",
+        ("depth_quick" if s.quick else "depth") + (f"_{s.sampler}" if s.sampler else ""),
         {"settings": dataclasses.asdict(s), "sgm": dataclasses.asdict(SgmConfig(block_size=s.block_size)),
          "devices": [str(d) for d in jax.devices()], "results": results, "total_s": total},
     )  # fmt: skip

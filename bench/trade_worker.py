@@ -66,7 +66,7 @@ from rawnerf.nerf.reference import (  # noqa: E402
     reference_config,
     render_reference_rays,
 )
-from rawnerf.nerf.render import SceneSpace, render_rays  # noqa: E402
+from rawnerf.nerf.render import SceneSpace, proposal_penalty, render_rays  # noqa: E402
 from rawnerf.nerf.train import space_from_manifest, train_data  # noqa: E402
 
 StepFn = Callable[[TrainState, TrainData, jax.Array], tuple[TrainState, dict[str, jnp.ndarray]]]
@@ -233,7 +233,7 @@ def make_ldr_step(model: ModelConfig, space: SceneSpace) -> StepFn:
         _, origins, directions, target = sample_training_rays(data, space, k_rays, model.rays_per_step)
         out = render_rays(params["field"], model.field, space, model.render, origins, directions, k_samples)
         loss = jnp.mean(jnp.square(srgb_encode(out["rgb"]) - target))
-        return loss, {"mse": loss}
+        return loss + proposal_penalty(model.render, out), {"mse": loss}
 
     return make_guarded_step(loss_fn, make_optimizer(model.optim))
 

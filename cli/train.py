@@ -57,6 +57,11 @@ class TrainArgs:
     """Write a checkpoint every N steps (the last 3 are kept)."""
     rays_per_step: int | None = None
     """Rays per training step (default: the preset's)."""
+    sampler: Literal["uniform", "proposal"] | None = None
+    """Where the samples go along each ray (default: the preset's, uniform): uniform
+    (stratified), or proposal: a small density grid learns where the surfaces are and
+    the samples are drawn there (mip-NeRF 360's proposal sampling; about a third slower
+    per ray, see the README's benchmarks for what it buys)."""
     devices: int = 0
     """Devices to split each step's rays over, parameters replicated (0: all local
     devices; 1: no sharding). The rays per step must be a multiple of it."""
@@ -98,6 +103,7 @@ def run(args: TrainArgs) -> int:
         log_every=args.log_every,
         checkpoint_every=args.checkpoint_every,
         rays_per_step=args.rays_per_step,
+        sampler=args.sampler,
         devices=args.devices,
         transients=args.transients,
         appearance=args.appearance,

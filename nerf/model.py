@@ -8,8 +8,9 @@ Names and shapes:
 - ``TrainState``: ``params`` (``{"field": ..., "calibration": (G, 3)}`` and one
   subtree per optional part the config switches on: ``"transient"``
   (:mod:`.transient`), ``"appearance"`` (:mod:`.appearance`); the object-mask
-  head, :mod:`.maskhead`, lives in ``params["field"]["mask"]`` so every renderer of
-  the field has it), the optimiser state and the step counter. It is a pytree: checkpoints are its leaves.
+  head, :mod:`.maskhead`, lives in ``params["field"]["mask"]`` and the proposal grid,
+  :mod:`.proposal`, in ``params["field"]["proposal"]``, so every renderer of the
+  field has them), the optimiser state and the step counter. It is a pytree: checkpoints are its leaves.
 - Optional parts are ``None`` in :class:`ModelConfig` when off: their parameters,
   loss terms and compute then do not exist (nothing is computed and masked out).
 - Randomness: one base key per run; step ``k`` uses ``fold_in(base, k)``, so a
@@ -37,17 +38,19 @@ from .appearance import AppearanceConfig, appearance_penalty, apply_appearance, 
 from .field import FieldConfig, feature_width, init_field, total_variation
 from .maskhead import init_mask_head, mask_logits, mask_loss, surface_mask
 from .optim import OptimConfig, make_optimizer
+from .proposal import init_proposal
 from .rawloss import expose, raw_loss, relative_residual
 from .transient import (
     TransientConfig,
     composite_transient,
     init_transient,
+    masked_raw_loss,
     query_transient,
     transient_loss,
     uncertainty_floor,
 )
 from .rays import pixel_rays
-from .render import RenderConfig, SceneSpace, distortion_loss, render_rays
+from .render import RenderConfig, SceneSpace, distortion_loss, proposal_penalty, render_rays
 
 
 @dataclasses.dataclass(frozen=True)
@@ -156,6 +159,8 @@ def init_state(
     """
     # The field keeps the run's key, so a run without optional parts starts as it always did.
     params: dict[str, Any] = {"field": init_field(key, cfg.field, radiance), "calibration": jnp.zeros((num_groups, 3), jnp.float32)}
+    if cfg.render.proposal is not None:
+        params["field"]["proposal"] = init_proposal(cfg.render.proposal)
     k_transient = jax.random.fold_in(key, 1)
     if (cfg.transient is not None or cfg.appearance is not None) and num_frames < 1:
         raise ValueError("per-image parts (transient, appearance) need num_frames")
@@ -301,15 +306,21 @@ def make_train_step(
             pred = predict(out["rgb"])
             data_loss = raw_loss(pred, target)
         else:
+            # The head learns on the joint render over a fixed static scene; the static field
+            # learns the raw loss on its own render, without the pixels the head masks
+            # (see transient.py: "Who learns from what").
+            sg = jax.lax.stop_gradient
             d_t, c_t, beta = query_transient(params["transient"], cfg.transient, out["points"], out["features"], site_frame)
-            both = composite_transient(out["density"], out["radiance"], d_t, c_t, beta, out["edges"], cfg.transient)
-            pred = predict(both["rgb"])
+            both = composite_transient(sg(out["density"]), sg(out["radiance"]), d_t, c_t, beta, out["edges"], cfg.transient)
+            joint = predict(both["rgb"])
             noise = None if data.noise is None else data.noise[frame]
-            floor = uncertainty_floor(pred, noise, sites.variance_weights(), cfg.transient)
+            floor = uncertainty_floor(joint, noise, sites.variance_weights(), cfg.transient)
             uncertainty = jnp.mean(both["uncertainty"].reshape(pixels, sites.count), axis=1)
             opacity = both["transient_opacity"]
-            residual = relative_residual(pred, target)
-            data_loss = transient_loss(residual, floor, uncertainty, d_t, opacity, cfg.transient)
+            head_loss = transient_loss(relative_residual(joint, target), floor, uncertainty, d_t, opacity, cfg.transient)
+            pred = predict(out["rgb"])
+            pixel_opacity = jnp.mean(opacity.reshape(pixels, sites.count), axis=1)
+            data_loss = head_loss + masked_raw_loss(pred, target, pixel_opacity, cfg.transient)
         metrics: dict[str, jnp.ndarray] = {"mse": jnp.mean(jnp.square(pred - target))}
         if cfg.transient is not None:
             metrics["transient_opacity"] = jnp.mean(opacity)
@@ -320,6 +331,7 @@ def make_train_step(
             assert data.masks is not None, "a model with a mask head needs TrainData.masks"
             prob = pixel_mask(params["field"]["mask"], out, sites.count)
             loss = loss + cfg.mask.weight * mask_loss(prob, data.masks[frame, v, u])
+        loss = loss + proposal_penalty(cfg.render, out)
         if cfg.distortion_weight:
             loss = loss + cfg.distortion_weight * distortion_loss(out["weights"], out["edges"])
         if cfg.tv_weight:

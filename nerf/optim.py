@@ -5,7 +5,7 @@ Parameter groups (the top-level keys of the parameter pytree):
 - ``field``: grid tables and MLP weights;
 - ``transient``: the transient head (:mod:`.transient`), which starts after
   ``transient_delay`` of the run: the static field first explains what it can,
-  so the head only takes what stays unexplained;
+  so the head only masks what stays unexplained;
 - ``calibration``: the (G, 3) per-group shutter corrections, and the per-image
   colour gains (``appearance``): both explain brightness the field should not.
 

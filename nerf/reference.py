@@ -68,7 +68,8 @@ from .model import TrainData, TrainState, make_guarded_step, render_in_chunks, s
 from .optim import OptimConfig, make_optimizer
 from .rawloss import expose, raw_loss
 from .rays import pixel_rays
-from .render import SceneSpace, composite, parameter_range, ray_points
+from .proposal import resample_edges
+from .render import SceneSpace, composite, ray_points, sample_edges
 
 Params = dict[str, Any]
 
@@ -187,57 +188,6 @@ def init_reference(key: jax.Array, cfg: ReferenceConfig, num_groups: int, radian
 
 
 # --- sampling ----------------------------------------------------------------------------------
-
-
-def stratified_edges(num_rays: int, samples: int, key: jax.Array | None) -> jnp.ndarray:
-    """(R, S + 1) float32 edges in [0, 1]: uniform, interior edges jittered within their bin if ``key``."""
-    u = jnp.broadcast_to(jnp.linspace(0.0, 1.0, samples + 1, dtype=jnp.float32)[None, :], (num_rays, samples + 1))
-    if key is None:
-        return u
-    jitter = jax.random.uniform(key, (num_rays, samples + 1), jnp.float32, -0.5, 0.5) / samples
-    return jnp.clip(u + jitter.at[:, 0].set(0.0).at[:, -1].set(0.0), 0.0, 1.0)
-
-
-def sample_edges(space: SceneSpace, num_rays: int, samples: int, key: jax.Array | None) -> jnp.ndarray:
-    """(R, S + 1) float32 coarse edges: :func:`stratified_edges` stretched over :func:`parameter_range`."""
-    lo, hi = parameter_range(space)
-    return lo + stratified_edges(num_rays, samples, key) * (hi - lo)
-
-
-def resample_edges(key: jax.Array | None, edges: jnp.ndarray, weights: jnp.ndarray, count: int, padding: float = 0.01) -> jnp.ndarray:
-    """Inverse-CDF importance sampling of ``count`` sorted edges per ray.
-
-    Args:
-        key: jitters the CDF positions within their strata (training); None takes
-            them evenly spaced (rendering).
-        edges: (R, S + 1) float32 sorted interval edges.
-        weights: (R, S) float32 non-negative interval weights (gradients are stopped).
-        count: edges to draw (``count - 1`` new intervals); the first and last equal
-            ``edges``'s, so the new intervals cover the same span.
-        padding: added to every (max-blurred) weight, so no interval is left without
-            samples.
-
-    Returns:
-        (R, count) float32 sorted edges within ``[edges[:, 0], edges[:, -1]]``.
-    """
-    w = jax.lax.stop_gradient(weights)
-    # mip-NeRF's 2-tap max blur: a thin surface also draws samples in its neighbours.
-    w_pad = jnp.concatenate([w[:, :1], w, w[:, -1:]], axis=-1)
-    w_max = jnp.maximum(w_pad[:, :-1], w_pad[:, 1:])
-    w = 0.5 * (w_max[:, :-1] + w_max[:, 1:]) + padding
-    pdf = w / jnp.sum(w, axis=-1, keepdims=True)
-    cdf = jnp.concatenate([jnp.zeros_like(pdf[:, :1]), jnp.minimum(jnp.cumsum(pdf, axis=-1), 1.0)], axis=-1)
-    cdf = cdf.at[:, -1].set(1.0)
-    r = edges.shape[0]
-    s = stratified_edges(r, count - 1, key)  # (R, count), 0 and 1 at the ends
-    # Bin of each position: the number of interior CDF knots at or below it.
-    idx = jnp.sum(s[:, :, None] >= cdf[:, None, 1:-1], axis=-1)
-    lo_c = jnp.take_along_axis(cdf, idx, axis=-1)
-    hi_c = jnp.take_along_axis(cdf, idx + 1, axis=-1)
-    lo_e = jnp.take_along_axis(edges, idx, axis=-1)
-    hi_e = jnp.take_along_axis(edges, idx + 1, axis=-1)
-    frac = jnp.clip((s - lo_c) / jnp.maximum(hi_c - lo_c, 1e-12), 0.0, 1.0)
-    return jax.lax.stop_gradient(lo_e + frac * (hi_e - lo_e))
 
 
 def _render_pass(

@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 
 from .field import FieldConfig, Params, query_field_features
+from .proposal import ProposalConfig, interlevel_loss, query_proposal_density, resample_edges, stratified_edges
 from .rays import Intrinsics, Parameterisation, contract, rays_to_ndc
 
 
@@ -55,22 +56,20 @@ class SceneSpace:
 class RenderConfig:
     samples: int = 48
     first_surface_density: float = 10.0  # density threshold for ``first_depth``
+    proposal: ProposalConfig | None = None  # where the samples go: a proposal grid, or uniform (None)
+
+
+def sample_edges(space: SceneSpace, num_rays: int, samples: int, key: jax.Array | None) -> jnp.ndarray:
+    """(R, S + 1) float32 stratified edges (jittered if ``key``) stretched over :func:`parameter_range`."""
+    lo, hi = parameter_range(space)
+    return lo + stratified_edges(num_rays, samples, key) * (hi - lo)
 
 
 def sample_along_rays(
     space: SceneSpace, origins: jnp.ndarray, directions: jnp.ndarray, s: int, key: jax.Array | None
 ) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
     """Interval edges u in [0, 1] (R, S+1), field points (R, S, 3) and camera depth (R, S)."""
-    r = origins.shape[0]
-    u = jnp.linspace(0.0, 1.0, s + 1, dtype=jnp.float32)[None, :]
-    if key is not None:
-        # Stratified: jitter each interior edge within its bin, keeping the edges ordered.
-        jitter = jax.random.uniform(key, (r, s + 1), jnp.float32, -0.5, 0.5) / s
-        u = jnp.clip(u + jitter.at[:, 0].set(0.0).at[:, -1].set(0.0), 0.0, 1.0)
-    else:
-        u = jnp.broadcast_to(u, (r, s + 1))
-    lo, hi = parameter_range(space)
-    u = lo + u * (hi - lo)
+    u = sample_edges(space, origins.shape[0], s, key)
     mid = 0.5 * (u[:, 1:] + u[:, :-1])
     pts, depth = ray_points(space, origins, directions, mid)
     return u, pts, depth
@@ -112,12 +111,15 @@ def transmittance(tau: jnp.ndarray) -> jnp.ndarray:
     return jnp.exp(-jnp.concatenate([jnp.zeros_like(tau[:, :1]), jnp.cumsum(tau[:, :-1], axis=-1)], axis=-1))
 
 
+def composite_weights(density: jnp.ndarray, u: jnp.ndarray) -> jnp.ndarray:
+    """(R, S) densities on edges u (R, S+1) -> (R, S) weights w_i = T_i (1 - exp(-sigma_i delta_i))."""
+    tau = density * (u[:, 1:] - u[:, :-1])
+    return (1.0 - jnp.exp(-tau)) * transmittance(tau)
+
+
 def composite(density: jnp.ndarray, radiance: jnp.ndarray, u: jnp.ndarray, depth: jnp.ndarray) -> dict[str, jnp.ndarray]:
     """Volume rendering of (R, S) densities and (R, S, 3) radiance on edges u (R, S+1)."""
-    delta = u[:, 1:] - u[:, :-1]
-    tau = density * delta
-    alpha = 1.0 - jnp.exp(-tau)
-    weights = alpha * transmittance(tau)
+    weights = composite_weights(density, u)
     acc = jnp.sum(weights, axis=-1)
     rgb = jnp.einsum("rs,rsc->rc", weights, radiance)
     exp_depth = jnp.sum(weights * depth, axis=-1) / jnp.maximum(acc, 1e-6)
@@ -143,6 +145,13 @@ def distortion_loss(weights: jnp.ndarray, edges: jnp.ndarray) -> jnp.ndarray:
     return jnp.mean(cross + own)
 
 
+def proposal_penalty(cfg: RenderConfig, out: dict[str, jnp.ndarray]) -> jnp.ndarray | float:
+    """The weighted proposal loss of a :func:`render_rays` output, 0 when samples are uniform."""
+    if cfg.proposal is None:
+        return 0.0
+    return cfg.proposal.loss_weight * out["proposal_loss"]
+
+
 def render_rays(
     params: Params,
     field: FieldConfig,
@@ -157,14 +166,26 @@ def render_rays(
     Besides the composited outputs, returns the per-sample ``density`` (R, S),
     ``radiance`` (R, S, 3), ``features`` (R, S, F) and field-cube ``points``
     (R, S, 3) that extra heads (transient, mask) build on, and the interval ``edges`` (R, S + 1); what a caller does not
-    use is compiled away under jit.
+    use is compiled away under jit. With ``cfg.proposal`` the samples are placed by the
+    proposal grid ``params["proposal"]`` (:mod:`.proposal`), and ``proposal_loss`` ()
+    is the loss that teaches it.
     """
-    u, pts, depth = sample_along_rays(space, origins, directions, cfg.samples, key)
+    if cfg.proposal is None:
+        u, pts, depth = sample_along_rays(space, origins, directions, cfg.samples, key)
+    else:
+        k_proposal, k_resample = (None, None) if key is None else jax.random.split(key)
+        u_p, pts_p, _ = sample_along_rays(space, origins, directions, cfg.proposal.samples, k_proposal)
+        density_p = query_proposal_density(params["proposal"], cfg.proposal, pts_p)
+        weights_p = composite_weights(density_p, u_p)
+        u = resample_edges(k_resample, u_p, weights_p, cfg.samples + 1, cfg.proposal.padding)
+        pts, depth = ray_points(space, origins, directions, 0.5 * (u[:, 1:] + u[:, :-1]))
     r, s, _ = pts.shape
     density, radiance, features = query_field_features(params, field, pts.reshape(r * s, 3))
     density, radiance = density.reshape(r, s), radiance.reshape(r, s, 3)
     out = composite(density, radiance, u, depth)
     out.update(edges=u, density=density, radiance=radiance, features=features.reshape(r, s, -1), points=pts)
+    if cfg.proposal is not None:
+        out["proposal_loss"] = interlevel_loss(u, out["weights"], u_p, weights_p)
     dense = density > cfg.first_surface_density
     first = jnp.argmax(dense, axis=-1)
     out["first_depth"] = jnp.where(jnp.any(dense, axis=-1), jnp.take_along_axis(depth, first[:, None], axis=-1)[:, 0], jnp.nan)

@@ -39,7 +39,7 @@ import time
 import warnings
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
@@ -56,9 +56,13 @@ from .field import FieldConfig
 from .model import MaskConfig, ModelConfig, SiteLayout, TrainData, TrainState, init_state, make_image_renderer, make_train_step, mean_radiance
 from .optim import OptimConfig
 from .presets import fit_to_images, preset
+from .proposal import ProposalConfig
 from .rays import Intrinsics
 from .render import RenderConfig, SceneSpace
 from .transient import TransientConfig
+
+
+Sampler = Literal["uniform", "proposal"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,6 +79,7 @@ class RunConfig:
     keep_checkpoints: int = 3
     eval_downscale: int = 2  # periodic evaluation renders at 1/N resolution
     rays_per_step: int | None = None  # None: the preset's
+    sampler: Sampler | None = None  # where samples go along rays: uniform, proposal (a grid learns it); None: the preset's
     devices: int = 0  # devices each step's rays are split over (0: all local ones)
     max_consecutive_skips: int = 20  # non-finite steps in a row before the last good state is restored
     lr_cut: float = 0.5  # learning-rate multiplier applied at each restore
@@ -182,7 +187,7 @@ def model_from_json(d: dict[str, Any]) -> ModelConfig:
     scalars = {f.name: d[f.name] for f in dataclasses.fields(ModelConfig) if f.name not in nested and f.name in d}
     return ModelConfig(
         field=FieldConfig(**field),
-        render=RenderConfig(**d["render"]),
+        render=render_config_from_json(d["render"]),
         optim=OptimConfig(**d["optim"]),
         sites=site_layout_from_json(d.get("sites")),
         transient=None if d.get("transient") is None else TransientConfig(**d["transient"]),
@@ -190,6 +195,12 @@ def model_from_json(d: dict[str, Any]) -> ModelConfig:
         mask=None if d.get("mask") is None else MaskConfig(**d["mask"]),
         **scalars,
     )
+
+
+def render_config_from_json(d: dict[str, Any]) -> RenderConfig:
+    """A saved :class:`RenderConfig`; configs saved before proposal sampling used uniform samples."""
+    proposal = d.get("proposal")
+    return RenderConfig(**{**d, "proposal": None if proposal is None else ProposalConfig(**proposal)})
 
 
 def site_layout_from_json(d: dict[str, Any] | None) -> SiteLayout:
@@ -236,10 +247,13 @@ def _steps_for_minutes(step_fn: Callable, state: TrainState, data: TrainData, ke
 
 
 def model_for_run(model: ModelConfig, run: RunConfig) -> ModelConfig:
-    """The preset's model with the run's overrides (rays per step)."""
-    if run.rays_per_step is None:
-        return model
-    return dataclasses.replace(model, rays_per_step=int(run.rays_per_step))
+    """The preset's model with the run's overrides (rays per step, sampler)."""
+    if run.rays_per_step is not None:
+        model = dataclasses.replace(model, rays_per_step=int(run.rays_per_step))
+    if run.sampler is not None:
+        proposal = ProposalConfig() if run.sampler == "proposal" else None
+        model = dataclasses.replace(model, render=dataclasses.replace(model.render, proposal=proposal))
+    return model
 
 
 def with_lr_scale(model: ModelConfig, scale: float) -> ModelConfig:
@@ -402,6 +416,13 @@ def _decide_parts(
     decisions = analyse_dataset(dataset, train_idx)
     decisions.append(Decision("model size", True, size_why))
     decisions.append(Decision("sensor sampling", sites[0].count > 1, sites[1]))
+    proposal = model.render.proposal
+    if proposal is not None:
+        why = (f"{run.sampler!r} asked: a {proposal.resolution}^3 density grid, read at {proposal.samples} points "
+               f"per ray, places the field's {model.render.samples} samples")
+    else:
+        why = f"{model.render.samples} stratified samples per ray (--sampler proposal draws them where surfaces are)"
+    decisions.append(Decision("proposal sampling", proposal is not None, why))
     if data.masks is not None:
         share = float(jnp.mean(data.masks.astype(jnp.float32)))
         decisions.append(Decision("masks", True, f"the dataset has object masks ({100 * share:.3g} % of training pixels): "

@@ -11,6 +11,22 @@ alone cannot say where a transient is). Both fields are composited together
 (densities add), so the transient one can occlude the static scene; the static
 field alone is what novel views show.
 
+Who learns from what. The head learns NeRF-W's loss below on the joint render with
+the static field held fixed (its density and radiance read without gradient). The
+static field learns the plain raw loss on its own render, with the pixels whose
+transient opacity A_t passes ``mask_threshold`` left out (:func:`masked_raw_loss`).
+The head can so only tell the static field where not to look; it never takes a
+residual off it, nor down-weights it. With NeRF-W's single joint loss it did both:
+the uncertainty down-weighted the static field's hardest pixels (the lamps, which
+carry most of the linear error) and the head's colour explained what the static field
+had not fitted yet. Forced on the room without transients, that cost 0.33 dB raw PSNR
+at 1000 steps whatever the regularisers (a head that never learned cost 0.0 dB,
+another seed 0.02 dB); a static field weighted by (beta_0 / beta)^2 on its own render
+still cost 0.36 dB; the hard mask costs 0.14 dB (measured with ``bench/transients.py``'s
+captures). The threshold trades the two scenes: at 0.5 the ``transients`` room gains
+0.29 dB sRGB PSNR over no head (raw: -0.20 dB) for the 0.14 dB; at 0.8 the head costs
+nothing and changes nothing (it seldom passes 0.8 over the bars).
+
 Names and shapes (R rays, S samples per ray, F feature width, E embedding width,
 N training images):
 
@@ -32,7 +48,7 @@ Compositing (NeRF-W eq. 9), with alpha = 1 - exp(-sigma delta) per field:
     A_t   = sum_i T_i alpha_t,i                         (the transient opacity: its mask)
     beta  = beta_0 + sum_i T_i alpha_t,i beta_i         (per-ray uncertainty)
 
-The loss is NeRF-W's (eq. 10) on RawNeRF's relative residual r = (C_hat - y) / (sg(C_hat) + eps)
+The head's loss is NeRF-W's (eq. 10) on RawNeRF's relative residual r = (C_hat - y) / (sg(C_hat) + eps)
 instead of the absolute one, so the uncertainty is relative too, times 2 beta_0^2 so
 that a ray with no transient (beta = beta_0) costs exactly the plain raw loss (its
 gradients, and so their clipping, keep the scale they have without the head):
@@ -53,11 +69,14 @@ so a ray's uncertainty above the floor is at most ``beta_max A_t``: being unsure
 transient opacity. With an unbounded ``beta_i`` a faint haze (A_t ~ 0.03) bought any
 uncertainty it liked wherever the static field was not yet exact, and the head stayed
 a haze: on ``transients`` its masks scored IoU 0.01 against the bars; bounded, 0.22
-(1000 steps, measured with ``bench/transients.py``'s captures).
+with the joint loss and 0.15 with the static field on its own render (1000 steps,
+measured with ``bench/transients.py``'s captures).
 
 The head learns only after a delay (:class:`rawnerf.nerf.optim.OptimConfig`
-``transient_delay``): learning from the first step, a head that starts grey at the
-scene's radiance swallowed the static room (13.8 dB instead of 28.3, measured).
+``transient_delay``, half the run): while the static field is still blurry, its
+residuals look transient everywhere, and what the head masks then the static field
+no longer learns. Learning from 0.2 of the run instead of 0.5 cost the room without
+transients 0.43 dB more, and the ``transients`` room 0.47 dB (1000 steps).
 
 The last term is the mask refinement: it pushes each ray's transient opacity to 0
 or 1, so the transient mask comes out binary and opaque without a segmentation
@@ -76,7 +95,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .field import interpolate_level
-from .rawloss import RAW_LOSS_EPS
+from .rawloss import RAW_LOSS_EPS, relative_residual
 from .render import transmittance
 
 Params = dict[str, Any]
@@ -95,6 +114,7 @@ class TransientConfig:
     grid: int = 48  # cells a side of the head's own dense feature grid
     grid_features: int = 4
     beta_max: float = 1.0  # a sample's uncertainty beta_i is at most this (relative)
+    mask_threshold: float = 0.5  # pixels with A_t above this are left out of the static field's loss
 
 
 def init_transient(key: jax.Array, cfg: TransientConfig, feature_width: int, num_frames: int) -> Params:
@@ -194,3 +214,15 @@ def transient_loss(
     data = jnp.mean(2.0 * jnp.square(floor) * per_ray)
     binary = jnp.mean(opacity_t * (1.0 - opacity_t))
     return data + 2.0 * cfg.beta_min**2 * (cfg.lambda_u * jnp.mean(density_t) + cfg.binary_weight * binary)
+
+
+def masked_raw_loss(prediction: jnp.ndarray, target: jnp.ndarray, opacity_t: jnp.ndarray, cfg: TransientConfig) -> jnp.ndarray:
+    """The static field's raw loss on its own (R, 3) render, without the pixels the head masks.
+
+    ``opacity_t``: (R,) each pixel's transient opacity A_t (read without gradient: the
+    mask tells the static field where not to look, it is not learnt from this loss).
+    A pixel counts fully while A_t <= ``mask_threshold`` and not at all above it; the
+    mean is over all R pixels, so with no transient this is exactly the plain raw loss.
+    """
+    keep = (jax.lax.stop_gradient(opacity_t) <= cfg.mask_threshold).astype(jnp.float32)
+    return jnp.mean(keep[:, None] * jnp.square(relative_residual(prediction, target)))

@@ -21,10 +21,20 @@ from rawnerf.nerf.analysis import (
     residual_statistics,
 )
 from rawnerf.nerf.appearance import AppearanceConfig, apply_appearance, gains, init_appearance
-from rawnerf.nerf.model import ModelConfig, SiteLayout, init_state, make_transient_renderer
-from rawnerf.nerf.render import composite
+from rawnerf.nerf.field import FieldConfig
+from rawnerf.nerf.model import ModelConfig, SiteLayout, TrainData, init_state, make_train_step, make_transient_renderer
+from rawnerf.nerf.optim import OptimConfig
+from rawnerf.nerf.rawloss import raw_loss
+from rawnerf.nerf.rays import Intrinsics
+from rawnerf.nerf.render import RenderConfig, SceneSpace, composite
 from rawnerf.nerf.train import RunConfig, model_from_json, model_to_json, noise_profiles, train
-from rawnerf.nerf.transient import TransientConfig, composite_transient, transient_loss, uncertainty_floor
+from rawnerf.nerf.transient import (
+    TransientConfig,
+    composite_transient,
+    masked_raw_loss,
+    transient_loss,
+    uncertainty_floor,
+)
 from rawnerf.synth.capture import make_capture, write_object_masks, write_true_poses
 from rawnerf.synth.presets import preset_by_name
 
@@ -331,3 +341,53 @@ def test_uncertainty_above_the_floor_needs_transient_opacity() -> None:
     out = composite_transient(jnp.ones((6, 8)), jnp.ones((6, 8, 3)), d_t, c_t, beta, _edges(6, 8), cfg)
     assert np.all(np.asarray(out["uncertainty"]) <= cfg.beta_max * np.asarray(out["transient_opacity"]) + 1e-7)
 
+
+
+def test_masked_raw_loss_leaves_out_the_masked_pixels() -> None:
+    """Plain raw loss where A_t <= mask_threshold, nothing above it, no gradient into the mask."""
+    cfg = TransientConfig(mask_threshold=0.5)
+    pred = jnp.asarray([[0.1, 0.2, 0.3], [0.5, 0.5, 0.5], [1e-8, 0.0, 1.0]], jnp.float32)
+    target = jnp.asarray([[0.12, 0.2, 0.27], [0.0, 1.0, 0.2], [0.01, 0.0, 1.0]], jnp.float32)
+    opacity = jnp.asarray([0.1, 0.9, 0.5], jnp.float32)
+    r = (np.asarray(pred, np.float64) - np.asarray(target)) / (np.asarray(pred, np.float64) + 1e-3)
+    want = (np.sum(r[0] ** 2) + np.sum(r[2] ** 2)) / 9.0  # the masked pixel still counts in the mean
+    assert float(masked_raw_loss(pred, target, opacity, cfg)) == pytest.approx(want, rel=1e-5)
+    assert float(masked_raw_loss(pred, target, jnp.zeros((3,)), cfg)) == pytest.approx(float(raw_loss(pred, target)), rel=1e-6)
+    g_pred, g_opacity = jax.grad(lambda p, a: masked_raw_loss(p, target, a, cfg), argnums=(0, 1))(pred, opacity)
+    np.testing.assert_array_equal(np.asarray(g_pred)[1], 0.0)
+    assert np.all(np.isfinite(np.asarray(g_pred))) and np.any(np.asarray(g_pred)[0] != 0.0)
+    np.testing.assert_array_equal(np.asarray(g_opacity), 0.0)
+
+
+@pytest.mark.parametrize("density_bias", [-30.0, 30.0])
+def test_static_field_learns_only_from_its_own_render(density_bias: float) -> None:
+    """A head that masks nothing leaves every field update as it is without a head; one that masks all stops them."""
+    rng = np.random.default_rng(0)
+    images = rng.uniform(0.05, 0.3, (3, 6, 8, 3)).astype(np.float32)
+    poses = np.tile(np.eye(4, dtype=np.float32)[None], (3, 1, 1))
+    data = TrainData(jnp.asarray(images), jnp.asarray(poses), jnp.ones((3,), jnp.float32), jnp.zeros((3,), jnp.int32))
+    space = SceneSpace("box", 0.1, 2.0, Intrinsics(8.0, 8.0, 4.0, 3.0, 8, 6))
+    plain = ModelConfig(
+        field=FieldConfig(resolution=(4, 4, 4), levels=1, features=4, hidden=8),
+        render=RenderConfig(samples=8),
+        optim=OptimConfig(warmup_steps=1, total_steps=10, transient_delay=0.0),
+        rays_per_step=32,
+    )
+    with_head = dataclasses.replace(plain, transient=TransientConfig(grid=4, density_bias=density_bias))
+    key = jax.random.PRNGKey(1)
+    fields = []
+    for cfg in (plain, with_head):
+        state = init_state(jax.random.PRNGKey(0), cfg, 1, num_frames=3)
+        start = state.params["field"]
+        step = make_train_step(cfg, space, reference_group=0)
+        for _ in range(3):
+            state, metrics = step(state, data, key)
+        assert not bool(metrics["skipped"])
+        fields.append(state.params["field"])
+    moved = [float(jnp.max(jnp.abs(a - b))) for a, b in zip(jax.tree_util.tree_leaves(fields[0]), jax.tree_util.tree_leaves(start))]
+    assert max(moved) > 1e-4  # the plain field did learn
+    for plain_leaf, head_leaf, start_leaf in zip(*(jax.tree_util.tree_leaves(f) for f in (*fields, start))):
+        if density_bias < 0:  # transparent head: A_t ~ 1e-13, nothing masked
+            np.testing.assert_allclose(np.asarray(head_leaf), np.asarray(plain_leaf), rtol=1e-5, atol=1e-7)
+        else:  # opaque head over every pixel: the static field gets no gradient at all
+            np.testing.assert_array_equal(np.asarray(head_leaf), np.asarray(start_leaf))

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from rawnerf.nerf.model import TrainData
+from rawnerf.nerf.proposal import resample_edges, stratified_edges
 from rawnerf.nerf.rays import Intrinsics, pixel_rays
 from rawnerf.nerf.reference import (
     PAPER_REFERENCE,
@@ -19,15 +20,10 @@ from rawnerf.nerf.reference import (
     make_reference_renderer,
     make_reference_step,
     positional_encoding,
-    parameter_range,
-    ray_points,
     reference_config,
     render_reference_rays,
-    resample_edges,
-    sample_edges,
-    stratified_edges,
 )
-from rawnerf.nerf.render import SceneSpace, sample_along_rays
+from rawnerf.nerf.render import SceneSpace, parameter_range, ray_points, sample_along_rays, sample_edges
 
 #: A small network with the reference's structure (skip, bottleneck, colour branch), for speed.
 TINY = ReferenceConfig(
