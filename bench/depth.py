@@ -65,7 +65,7 @@ from rawnerf.nerf.depth import (
     stereo_partner,
 )
 from rawnerf.nerf.report import rec709_from_raw
-from rawnerf.nerf.train import RunConfig, renderer_for, space_from_manifest, train
+from rawnerf.nerf.train import RunConfig, Sampler, renderer_for, space_from_manifest, train
 from rawnerf.rawio import read_exr
 from rawnerf.synth.presets import preset_by_name
 
@@ -87,7 +87,7 @@ class Settings:
     # frames a lower MAE and more coverage than 0.1 or 0.05 (orbit neighbours are farther anyway).
     baseline_ratio: float = 0.2
     quick: bool = False
-    sampler: str | None = None  # None: the fast preset's (uniform); "proposal": rawnerf-train --sampler proposal
+    sampler: Sampler | None = None  # None: the fast preset's (uniform); "proposal": rawnerf-train --sampler proposal
 
 
 def prepare(root: Path, name: str, s: Settings) -> tuple[Path, Path]:

@@ -55,6 +55,7 @@ from rawnerf.nerf.model import (  # noqa: E402
     make_guarded_step,
     make_train_step,
     mean_radiance,
+    optimiser_field_groups,
     sample_training_rays,
 )
 from rawnerf.nerf.optim import make_optimizer  # noqa: E402
@@ -235,7 +236,7 @@ def make_ldr_step(model: ModelConfig, space: SceneSpace) -> StepFn:
         loss = jnp.mean(jnp.square(srgb_encode(out["rgb"]) - target))
         return loss + proposal_penalty(model.render, out), {"mse": loss}
 
-    return make_guarded_step(loss_fn, make_optimizer(model.optim))
+    return make_guarded_step(loss_fn, make_optimizer(model.optim, optimiser_field_groups(model)))
 
 
 def ldr_method(job: Job, dataset: Dataset, space: SceneSpace, held: HeldOutSet, key: jax.Array) -> Method:

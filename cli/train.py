@@ -57,11 +57,11 @@ class TrainArgs:
     """Write a checkpoint every N steps (the last 3 are kept)."""
     rays_per_step: int | None = None
     """Rays per training step (default: the preset's)."""
-    sampler: Literal["uniform", "proposal"] | None = None
+    sampler: Literal["uniform", "proposal"] | None = None  # rawnerf.nerf.train.Sampler (JAX loads after parsing)
     """Where the samples go along each ray (default: the preset's, uniform): uniform
     (stratified), or proposal: a small density grid learns where the surfaces are and
-    the samples are drawn there (mip-NeRF 360's proposal sampling; about a third slower
-    per ray, see the README's benchmarks for what it buys)."""
+    the samples are drawn there (mip-NeRF 360's proposal sampling; about a third fewer
+    rays per second, see the README's known gaps for what it buys)."""
     devices: int = 0
     """Devices to split each step's rays over, parameters replicated (0: all local
     devices; 1: no sharding). The rays per step must be a multiple of it."""

@@ -150,6 +150,11 @@ class TrainState(NamedTuple):
     step: jnp.ndarray  # () int32
 
 
+def optimiser_field_groups(cfg: ModelConfig) -> tuple[str, ...]:
+    """The parts of ``params["field"]`` the optimiser clips on their own (:func:`.optim.make_optimizer`)."""
+    return ("proposal",) if cfg.render.proposal is not None else ()
+
+
 def init_state(
     key: jax.Array, cfg: ModelConfig, num_groups: int, radiance: np.ndarray | None = None, num_frames: int = 0
 ) -> TrainState:
@@ -170,7 +175,7 @@ def init_state(
         params["appearance"] = init_appearance(num_frames)
     if cfg.mask is not None:
         params["field"]["mask"] = init_mask_head(jax.random.fold_in(key, 2), feature_width(cfg.field), cfg.mask.mean_fraction)
-    opt_state = make_optimizer(cfg.optim).init(params)
+    opt_state = make_optimizer(cfg.optim, optimiser_field_groups(cfg)).init(params)
     return TrainState(params=params, opt_state=opt_state, step=jnp.zeros((), jnp.int32))
 
 
@@ -293,26 +298,27 @@ def make_train_step(
         out = render_rays(params["field"], cfg.field, space, cfg.render, origins, directions, k_samples)
         site_frame = jnp.repeat(frame, sites.count)
 
-        def predict(rgb: jnp.ndarray) -> jnp.ndarray:
-            """(R * K, 3) radiance -> (R, 3) the binned raw values the camera would have measured."""
+        def predict(rgb: jnp.ndarray, p: dict[str, Any] = params) -> jnp.ndarray:
+            """(R * K, 3) radiance -> (R, 3) the binned raw values the camera would have measured.
+
+            ``p``: the parameters holding the calibration (and appearance gains) to expose with.
+            """
             if cfg.appearance is not None:
-                rgb = apply_appearance(params["appearance"], rgb, site_frame)
-            exposed = expose(
-                rgb, data.relative_exposure[site_frame], params["calibration"], data.group[site_frame], reference_group, cfg.white
-            )
+                rgb = apply_appearance(p["appearance"], rgb, site_frame)
+            exposed = expose(rgb, data.relative_exposure[site_frame], p["calibration"], data.group[site_frame], reference_group, cfg.white)
             return sites.bin(exposed.reshape(pixels, sites.count, 3))
 
         if cfg.transient is None:
             pred = predict(out["rgb"])
             data_loss = raw_loss(pred, target)
         else:
-            # The head learns on the joint render over a fixed static scene; the static field
-            # learns the raw loss on its own render, without the pixels the head masks
-            # (see transient.py: "Who learns from what").
+            # The head learns on the joint render over a fixed static scene and fixed exposure
+            # corrections; the static field and the corrections learn the raw loss on the static
+            # render, without the pixels the head masks (see transient.py: "Who learns from what").
             sg = jax.lax.stop_gradient
             d_t, c_t, beta = query_transient(params["transient"], cfg.transient, out["points"], out["features"], site_frame)
             both = composite_transient(sg(out["density"]), sg(out["radiance"]), d_t, c_t, beta, out["edges"], cfg.transient)
-            joint = predict(both["rgb"])
+            joint = predict(both["rgb"], sg(params))
             noise = None if data.noise is None else data.noise[frame]
             floor = uncertainty_floor(joint, noise, sites.variance_weights(), cfg.transient)
             uncertainty = jnp.mean(both["uncertainty"].reshape(pixels, sites.count), axis=1)
@@ -339,7 +345,7 @@ def make_train_step(
         metrics["data_loss"] = data_loss
         return loss, metrics
 
-    return make_guarded_step(loss_fn, make_optimizer(cfg.optim))
+    return make_guarded_step(loss_fn, make_optimizer(cfg.optim, optimiser_field_groups(cfg)))
 
 
 ChunkRenderer = Callable[[Any, jnp.ndarray, jnp.ndarray, jnp.ndarray], dict[str, jnp.ndarray]]

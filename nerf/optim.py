@@ -2,7 +2,8 @@
 
 Parameter groups (the top-level keys of the parameter pytree):
 
-- ``field``: grid tables and MLP weights;
+- ``field``: grid tables and MLP weights (and the object-mask head); the proposal
+  grid inside it has a group of its own (``field_groups``);
 - ``transient``: the transient head (:mod:`.transient`), which starts after
   ``transient_delay`` of the run: the static field first explains what it can,
   so the head only masks what stays unexplained;
@@ -49,8 +50,13 @@ def log_linear_schedule(cfg: OptimConfig, scale: float = 1.0, delay: int = 0) ->
     return schedule
 
 
-def make_optimizer(cfg: OptimConfig) -> optax.GradientTransformation:
-    """Adam per group with clipping; labels come from the top-level parameter keys."""
+def make_optimizer(cfg: OptimConfig, field_groups: tuple[str, ...] = ()) -> optax.GradientTransformation:
+    """Adam per group with clipping; labels come from the top-level parameter keys.
+
+    ``field_groups``: keys of ``params["field"]`` that get a group of their own, with
+    the field's settings (the proposal grid: its gradients must not share the field's
+    norm clip, or a large proposal gradient would shrink the field's step).
+    """
 
     def group(scale: float, delay: int) -> optax.GradientTransformation:
         return optax.chain(
@@ -61,8 +67,11 @@ def make_optimizer(cfg: OptimConfig) -> optax.GradientTransformation:
         )
 
     def labels(params: dict) -> dict:
-        return {k: ("calibration" if k in ("calibration", "appearance") else "transient" if k == "transient" else "field")
-                for k in params}  # fmt: skip
+        out = {k: ("calibration" if k in ("calibration", "appearance") else "transient" if k == "transient" else "field")
+               for k in params}  # fmt: skip
+        if field_groups and "field" in params:
+            out["field"] = {k: (k if k in field_groups else "field") for k in params["field"]}
+        return out
 
     return optax.multi_transform(
         {
@@ -71,6 +80,7 @@ def make_optimizer(cfg: OptimConfig) -> optax.GradientTransformation:
             # is too dark and the corrections would run off to absorb it.
             "calibration": group(cfg.calibration_lr_scale, int(cfg.calibration_delay * cfg.total_steps)),
             "transient": group(1.0, int(cfg.transient_delay * cfg.total_steps)),
+            **{name: group(1.0, 0) for name in field_groups},
         },
         labels,
     )

@@ -6,7 +6,10 @@ span, so 32 stratified samples put at most one sample in it, at a random place. 
 field then cannot give it a sharp edge, and being 100-1000x brighter than the room,
 the lamps carry most of a render's linear error. mip-NeRF 360 (Barron et al. 2022)
 places samples with a proposal network instead; here the proposal is one dense grid
-of log-densities (no MLP, no features), which costs a few percent of a field query.
+of log-densities (no MLP, no features): one trilinear lookup per proposal sample.
+With the ``fast`` preset (64 proposal samples for its 32 field samples) a training
+step makes about a third fewer rays per second (30.5k -> 20.5k, measured on
+``dark-room``).
 
 Per ray (R rays, P proposal samples, S field samples, all edges in the space's ray
 parameter, :mod:`rawnerf.nerf.render`):
@@ -26,6 +29,11 @@ surfaces and never pulls on the field:
 
     bound_i = sum of weights_p over the proposal intervals that overlap field interval i
     L_prop  = mean_rays sum_i max(0, w_i - bound_i)^2 / (w_i + 1e-7)
+
+The proposal follows the static field only: with a transient head (:mod:`.transient`)
+on, a transient object standing in free space gets only the padding's share of the
+samples (``padding`` per proposal interval: 64 x 0.01 = 0.64 of the blurred weight mass,
+so about a quarter of the samples stay spread over the whole ray).
 """
 
 from __future__ import annotations
@@ -52,7 +60,11 @@ class ProposalConfig:
 
 
 def init_proposal(cfg: ProposalConfig) -> Params:
-    """A flat start: density 1 per unit ray parameter everywhere, so the first samples are near-uniform."""
+    """A flat start: density 1 per unit ray parameter everywhere.
+
+    Over a span of about 1 the first samples are then only mildly front-heavy
+    (transmittance falls to about 1/e at the far end).
+    """
     return {"log_density": jnp.zeros((cfg.resolution**3, 1), jnp.float32)}
 
 
@@ -94,7 +106,7 @@ def resample_edges(key: jax.Array | None, edges: jnp.ndarray, weights: jnp.ndarr
     w_pad = jnp.concatenate([w[:, :1], w, w[:, -1:]], axis=-1)
     w_max = jnp.maximum(w_pad[:, :-1], w_pad[:, 1:])
     w = 0.5 * (w_max[:, :-1] + w_max[:, 1:]) + padding
-    pdf = w / jnp.sum(w, axis=-1, keepdims=True)
+    pdf = w / jnp.maximum(jnp.sum(w, axis=-1, keepdims=True), 1e-12)
     cdf = jnp.concatenate([jnp.zeros_like(pdf[:, :1]), jnp.minimum(jnp.cumsum(pdf, axis=-1), 1.0)], axis=-1)
     cdf = cdf.at[:, -1].set(1.0)
     r = edges.shape[0]
@@ -106,7 +118,9 @@ def resample_edges(key: jax.Array | None, edges: jnp.ndarray, weights: jnp.ndarr
     lo_e = jnp.take_along_axis(edges, idx, axis=-1)
     hi_e = jnp.take_along_axis(edges, idx + 1, axis=-1)
     frac = jnp.clip((s - lo_c) / jnp.maximum(hi_c - lo_c, 1e-12), 0.0, 1.0)
-    return jax.lax.stop_gradient(lo_e + frac * (hi_e - lo_e))
+    # The ends are the span's own (exactly so even where trailing weights are 0 and padding is 0).
+    out = (lo_e + frac * (hi_e - lo_e)).at[:, 0].set(edges[:, 0]).at[:, -1].set(edges[:, -1])
+    return jax.lax.stop_gradient(out)
 
 
 def interlevel_loss(edges: jnp.ndarray, weights: jnp.ndarray, edges_p: jnp.ndarray, weights_p: jnp.ndarray) -> jnp.ndarray:

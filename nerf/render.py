@@ -68,7 +68,7 @@ def sample_edges(space: SceneSpace, num_rays: int, samples: int, key: jax.Array 
 def sample_along_rays(
     space: SceneSpace, origins: jnp.ndarray, directions: jnp.ndarray, s: int, key: jax.Array | None
 ) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
-    """Interval edges u in [0, 1] (R, S+1), field points (R, S, 3) and camera depth (R, S)."""
+    """Interval edges u (R, S+1) over :func:`parameter_range`, field points (R, S, 3) and camera depth (R, S)."""
     u = sample_edges(space, origins.shape[0], s, key)
     mid = 0.5 * (u[:, 1:] + u[:, :-1])
     pts, depth = ray_points(space, origins, directions, mid)

@@ -418,7 +418,8 @@ def _decide_parts(
     decisions.append(Decision("sensor sampling", sites[0].count > 1, sites[1]))
     proposal = model.render.proposal
     if proposal is not None:
-        why = (f"{run.sampler!r} asked: a {proposal.resolution}^3 density grid, read at {proposal.samples} points "
+        asked = "--sampler proposal" if run.sampler == "proposal" else "the preset's"
+        why = (f"{asked}: a {proposal.resolution}^3 density grid, read at {proposal.samples} points "
                f"per ray, places the field's {model.render.samples} samples")
     else:
         why = f"{model.render.samples} stratified samples per ray (--sampler proposal draws them where surfaces are)"

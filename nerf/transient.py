@@ -15,8 +15,9 @@ Who learns from what. The head learns NeRF-W's loss below on the joint render wi
 the static field held fixed (its density and radiance read without gradient). The
 static field learns the plain raw loss on its own render, with the pixels whose
 transient opacity A_t passes ``mask_threshold`` left out (:func:`masked_raw_loss`).
-The head can so only tell the static field where not to look; it never takes a
-residual off it, nor down-weights it. With NeRF-W's single joint loss it did both:
+So the head can only tell the static field where not to look; it never takes a
+residual off it, nor down-weights it. The exposure corrections (calibration,
+appearance gains) are fixed in the head's render too, and learn with the static field. With NeRF-W's single joint loss it did both:
 the uncertainty down-weighted the static field's hardest pixels (the lamps, which
 carry most of the linear error) and the head's colour explained what the static field
 had not fitted yet. Forced on the room without transients, that cost 0.33 dB raw PSNR
@@ -50,8 +51,8 @@ Compositing (NeRF-W eq. 9), with alpha = 1 - exp(-sigma delta) per field:
 
 The head's loss is NeRF-W's (eq. 10) on RawNeRF's relative residual r = (C_hat - y) / (sg(C_hat) + eps)
 instead of the absolute one, so the uncertainty is relative too, times 2 beta_0^2 so
-that a ray with no transient (beta = beta_0) costs exactly the plain raw loss (its
-gradients, and so their clipping, keep the scale they have without the head):
+that a ray with no transient (beta = beta_0) costs exactly the plain raw loss: the
+head's loss keeps the raw loss's scale, whatever the floor:
 
     L_t = mean(2 beta_0^2 [ r^2 / (2 beta^2) + log(beta / beta_0) ])
           + 2 beta_min^2 [ lambda_u mean(sigma_t) + binary_weight mean(A_t (1 - A_t)) ]

@@ -361,29 +361,31 @@ def test_masked_raw_loss_leaves_out_the_masked_pixels() -> None:
 
 @pytest.mark.parametrize("density_bias", [-30.0, 30.0])
 def test_static_field_learns_only_from_its_own_render(density_bias: float) -> None:
-    """A head that masks nothing leaves every field update as it is without a head; one that masks all stops them."""
+    """A head that masks nothing leaves every field and calibration update as it is without a head; one that masks all stops them."""
     rng = np.random.default_rng(0)
     images = rng.uniform(0.05, 0.3, (3, 6, 8, 3)).astype(np.float32)
     poses = np.tile(np.eye(4, dtype=np.float32)[None], (3, 1, 1))
-    data = TrainData(jnp.asarray(images), jnp.asarray(poses), jnp.ones((3,), jnp.float32), jnp.zeros((3,), jnp.int32))
+    # Two exposure groups, so group 1's calibration learns (from the first step).
+    data = TrainData(jnp.asarray(images), jnp.asarray(poses), jnp.ones((3,), jnp.float32), jnp.asarray([0, 1, 1], jnp.int32))
     space = SceneSpace("box", 0.1, 2.0, Intrinsics(8.0, 8.0, 4.0, 3.0, 8, 6))
     plain = ModelConfig(
         field=FieldConfig(resolution=(4, 4, 4), levels=1, features=4, hidden=8),
         render=RenderConfig(samples=8),
-        optim=OptimConfig(warmup_steps=1, total_steps=10, transient_delay=0.0),
+        optim=OptimConfig(warmup_steps=1, total_steps=10, transient_delay=0.0, calibration_delay=0.0),
         rays_per_step=32,
     )
     with_head = dataclasses.replace(plain, transient=TransientConfig(grid=4, density_bias=density_bias))
     key = jax.random.PRNGKey(1)
     fields = []
     for cfg in (plain, with_head):
-        state = init_state(jax.random.PRNGKey(0), cfg, 1, num_frames=3)
-        start = state.params["field"]
+        state = init_state(jax.random.PRNGKey(0), cfg, 2, num_frames=3)
+        start = {k: state.params[k] for k in ("field", "calibration")}
         step = make_train_step(cfg, space, reference_group=0)
         for _ in range(3):
             state, metrics = step(state, data, key)
-        assert not bool(metrics["skipped"])
-        fields.append(state.params["field"])
+            assert not bool(metrics["skipped"])
+        fields.append({k: state.params[k] for k in ("field", "calibration")})
+    assert float(jnp.max(jnp.abs(fields[0]["calibration"][1]))) > 0.0  # the plain model's calibration learnt
     moved = [float(jnp.max(jnp.abs(a - b))) for a, b in zip(jax.tree_util.tree_leaves(fields[0]), jax.tree_util.tree_leaves(start))]
     assert max(moved) > 1e-4  # the plain field did learn
     for plain_leaf, head_leaf, start_leaf in zip(*(jax.tree_util.tree_leaves(f) for f in (*fields, start))):

@@ -91,7 +91,7 @@ def test_proposal_learns_an_envelope_of_a_surface() -> None:
 
 
 def test_field_with_proposal_trains_and_saves() -> None:
-    """A model with a proposal grid trains without skipped steps, fits a flat scene and round-trips its config."""
+    """A model with a proposal grid trains, fits a flat scene, keeps its two losses apart and round-trips its config."""
     rng = np.random.default_rng(0)
     h, w = 6, 8
     intr = Intrinsics(8.0, 8.0, 4.0, 3.0, w, h)
@@ -106,16 +106,37 @@ def test_field_with_proposal_trains_and_saves() -> None:
         rays_per_step=64,
     )
     assert model_from_json(model_to_json(cfg)) == cfg
+    saved_before_proposals = model_to_json(cfg)
+    del saved_before_proposals["render"]["proposal"]
+    assert model_from_json(saved_before_proposals).render.proposal is None
     state = init_state(jax.random.PRNGKey(0), cfg, 1, np.full(3, 0.2, np.float32))
-    start = np.asarray(state.params["field"]["proposal"]["log_density"]).copy()
+    start = state.params
+    pose = jnp.broadcast_to(jnp.asarray(poses[0]), (w, 4, 4))
+    origins, directions = pixel_rays(intr, pose, jnp.arange(w, dtype=jnp.float32) + 0.5, jnp.full((w,), 3.5, jnp.float32))
+    # Each learns from its own loss only: the proposal from the interlevel loss, the field from the colour.
+    def losses(field: dict) -> tuple[jnp.ndarray, jnp.ndarray]:
+        out = render_rays(field, cfg.field, space, cfg.render, origins, directions, jax.random.PRNGKey(5))
+        return out["proposal_loss"], jnp.mean(jnp.square(out["rgb"] - 0.3))
+
+    # A denser field than the flat proposal expects, so the proposal's loss is not 0.
+    dense = {**start["field"], "bias": start["field"]["bias"].at[0].add(5.0)}
+    assert float(losses(dense)[0]) > 1e-4
+    g_prop = jax.grad(lambda f: losses(f)[0])(dense)
+    g_rgb = jax.grad(lambda f: losses(f)[1])(dense)
+    for k in g_prop:
+        leaves_p, leaves_c = jax.tree_util.tree_leaves(g_prop[k]), jax.tree_util.tree_leaves(g_rgb[k])
+        if k == "proposal":
+            assert all(np.all(np.asarray(g) == 0.0) for g in leaves_c)
+            assert any(np.any(np.asarray(g) != 0.0) for g in leaves_p)
+        else:
+            assert all(np.all(np.asarray(g) == 0.0) for g in leaves_p), k
+            assert any(np.any(np.asarray(g) != 0.0) for g in leaves_c), k
     step = make_train_step(cfg, space, reference_group=0)
     key = jax.random.PRNGKey(1)
     for _ in range(200):
         state, metrics = step(state, data, key)
     assert not bool(metrics["skipped"])
-    assert np.any(np.asarray(state.params["field"]["proposal"]["log_density"]) != start)  # the proposal learnt
-    pose = jnp.broadcast_to(jnp.asarray(poses[0]), (w, 4, 4))
-    origins, directions = pixel_rays(intr, pose, jnp.arange(w, dtype=jnp.float32) + 0.5, jnp.full((w,), 3.5, jnp.float32))
+
     out = render_rays(state.params["field"], cfg.field, space, cfg.render, origins, directions, None)
     assert float(jnp.max(jnp.abs(out["rgb"] - 0.2))) < 0.02
     assert np.isfinite(float(out["proposal_loss"]))
