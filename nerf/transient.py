@@ -16,11 +16,11 @@ the static field held fixed (its density and radiance read without gradient). Th
 static field learns the plain raw loss on its own render, with the pixels whose
 transient opacity A_t passes ``mask_threshold`` left out (:func:`masked_raw_loss`).
 So the head can only tell the static field where not to look; it never takes a
-residual off it, nor down-weights it. The exposure corrections (calibration,
-appearance gains) are fixed in the head's render too, and learn with the static field. With NeRF-W's single joint loss it did both:
-the uncertainty down-weighted the static field's hardest pixels (the lamps, which
-carry most of the linear error) and the head's colour explained what the static field
-had not fitted yet. Forced on the room without transients, that cost 0.33 dB raw PSNR
+residual off it, nor down-weights it. (The exposure corrections, calibration and
+appearance gains, are fixed in the head's render too: they learn with the static
+field.) With NeRF-W's single joint loss the head did both: the uncertainty
+down-weighted the static field's hardest pixels (the lamps, which carry most of the
+linear error) and the head's colour explained what the static field had not fitted yet. Forced on the room without transients, that cost 0.33 dB raw PSNR
 at 1000 steps whatever the regularisers (a head that never learned cost 0.0 dB,
 another seed 0.02 dB); a static field weighted by (beta_0 / beta)^2 on its own render
 still cost 0.36 dB; the hard mask costs 0.14 dB (measured with ``bench/transients.py``'s
