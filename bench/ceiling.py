@@ -10,7 +10,15 @@ the loop:
   is at best somewhat soft: the score of a sigma = 0.5 px blur is an upper bound
   for a reconstruction about that sharp;
 - **averaged noise**: the clean truth plus the noise of one view divided by
-  sqrt(N) (the ideal of N-view averaging with perfect geometry).
+  sqrt(N) (the ideal of N-view averaging with perfect geometry);
+- **NLM**: scikit-image non-local means of the noisy view, ``h`` tuned by an
+  oracle (as ``bench/train.py`` does);
+- **blur the targets allow**: the widest Gaussian blur of the clean truth that
+  still scores each of the issue's targets (noisy + 10 dB, NLM + 2 dB), found by
+  bisection: a reconstruction must be at least that sharp, and noise-free, to
+  meet it. Below about 0.5 px a Gaussian sampled on the pixel grid is mostly its
+  centre tap, so the table also gives the share of each pixel's light that such a
+  blur moves onto its neighbours.
 
 Each is scored as raw PSNR after the per-channel affine fit (white = 1), over all
 pixels and split into the dark pixels (every channel of the truth below 0.2,
@@ -39,6 +47,7 @@ from scipy.ndimage import gaussian_filter
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import print_table, write_json
+from scoring import denoise_nlm_oracle
 from rawnerf.dataset.format import load_dataset
 from rawnerf.dataset.ingest import IngestConfig, ingest
 from rawnerf.nerf.evaluate import synthetic_clean_loader
@@ -56,6 +65,8 @@ class Args:
     """A trained run to score too (held-out and training views)."""
     train_views: int = 3
     """How many of the run's training views to render."""
+    nlm_h: tuple[float, ...] = (0.3, 0.5, 0.7, 0.9, 1.1, 1.4, 1.8)
+    """NLM strengths tried, as multiples of the view's true RMS noise."""
 
 
 def scores(estimate: np.ndarray, clean: np.ndarray) -> dict[str, float]:
@@ -73,6 +84,34 @@ def scores(estimate: np.ndarray, clean: np.ndarray) -> dict[str, float]:
 
 def blur(img: np.ndarray, sigma: float) -> np.ndarray:
     return np.stack([gaussian_filter(img[..., c], sigma) for c in range(3)], axis=-1)
+
+
+def light_moved(sigma: float) -> float:
+    """Share of a pixel's light that :func:`blur` of ``sigma`` px moves off the pixel (0 to 1).
+
+    scipy samples the Gaussian at integer offsets out to ``int(4 sigma + 0.5)`` and
+    normalises the taps; in 2-D the centre keeps the square of the 1-D centre tap.
+    """
+    radius = int(4.0 * sigma + 0.5)
+    taps = np.exp(-0.5 * (np.arange(-radius, radius + 1) / max(sigma, 1e-12)) ** 2)
+    return float(1.0 - (taps[radius] / taps.sum()) ** 2)
+
+
+def widest_blur_scoring(cleans: list[np.ndarray], target_db: float, steps: int = 24) -> float:
+    """Largest sigma (px) whose blurred truths still score ``target_db`` on average (bisection).
+
+    The score falls monotonically as sigma grows, so bisection on [0, 2] px finds
+    where it crosses the target; 24 halvings leave an interval of about 1e-7 px.
+    """
+
+    def mean_score(sigma: float) -> float:
+        return float(np.mean([scores(blur(c, sigma), c)["all"] for c in cleans]))
+
+    lo, hi = 0.0, 2.0
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if mean_score(mid) >= target_db else (lo, mid)
+    return lo
 
 
 def run_scores(run_dir: Path, train_views: int) -> dict[str, dict[str, float]]:
@@ -113,9 +152,11 @@ def main(args: Args) -> None:
         held = held_out(dataset, synthetic_clean_loader(dataset))
         n_train = len(dataset.indices("train"))
         rows: dict[str, list[dict[str, float]]] = {}
+        cleans: list[np.ndarray] = []
         for noisy, clean in zip(held.noisy, held.clean):
             assert clean is not None
-            cases = {"noisy input": noisy}
+            cleans.append(np.array(clean))
+            cases = {"noisy input": noisy, "NLM (oracle h)": denoise_nlm_oracle(noisy, clean, args.nlm_h)[0]}
             for sigma in (0.5, 0.75, 1.0):
                 cases[f"oracle blur sigma {sigma} px"] = blur(clean, sigma)
             cases[f"noise / sqrt({n_train}) (ideal averaging)"] = clean + (noisy - clean) / np.sqrt(n_train)
@@ -125,13 +166,22 @@ def main(args: Args) -> None:
     if args.run is not None:
         table.update(run_scores(args.run, args.train_views))
     noisy = table["noisy input"]["all"]
+    targets = {"noisy + 10 dB": noisy + 10, "NLM + 2 dB": table["NLM (oracle h)"]["all"] + 2}
+    widest = {name: widest_blur_scoring(cleans, db) for name, db in targets.items()}
     print_table(
         "dark-room held-out views: raw PSNR (dB) against the clean truth",
         ["estimate", "raw PSNR", "dark px", "bright px", "bright share of error"],
         [[n, f"{t['all']:.2f}", f"{t['dark']:.2f}", f"{t['bright']:.2f}", f"{t['bright_share']:.2f}"] for n, t in table.items()],
     )
-    print(f"issue 6's target, noisy + 10 dB: {noisy + 10:.2f} dB raw PSNR")
+    print_table(
+        "issue 6's targets and the widest blur of the clean truth (no noise at all) that meets each",
+        ["target", "raw PSNR", "widest blur sigma px", "light moved off each pixel"],
+        [[name, f"{db:.2f}", f"{widest[name]:.3f}", f"{light_moved(widest[name]):.1%}"] for name, db in targets.items()],
+    )
     write_json("ceiling", {"views": len(held.indices), "train_views": n_train, "scores": table, "target_raw_psnr": noisy + 10,
+                           "targets_db": targets, "widest_blur_sigma_px": widest,
+                           "light_moved_by_widest_blur": {k: light_moved(v) for k, v in widest.items()},
+                           "light_moved_by_blur": {str(s): light_moved(s) for s in (0.5, 0.75, 1.0)},
                            "run": None if args.run is None else str(args.run)})  # fmt: skip
 
 

@@ -217,6 +217,19 @@ def _nlm(image: np.ndarray, h: float, sigma: float) -> np.ndarray:
     return out.astype(np.float32)
 
 
+def denoise_nlm_oracle(noisy: np.ndarray, clean: np.ndarray, h_grid: tuple[float, ...]) -> tuple[np.ndarray, float, float]:
+    """Non-local means of an (H, W, 3) linear raw with ``h`` picked by an oracle.
+
+    ``h`` runs over ``h_grid`` times the true RMS noise (noisy - clean) and the one
+    with the best raw PSNR against ``clean`` wins. Returns the denoised image, its
+    ``h`` as a multiple of that noise, and the noise.
+    """
+    sigma = float(np.std(noisy - clean))
+    tries = [(raw_psnr(d, clean), f, d) for f in h_grid for d in [_nlm(noisy, f * sigma, sigma)]]
+    _, factor, best = max(tries, key=lambda t: t[0])
+    return best, factor, sigma
+
+
 def _developed_view(img: np.ndarray, m: np.ndarray, gain: float) -> np.ndarray:
     lin = np.clip((img @ m.T) * np.float32(gain), 0.0, 1.0).astype(np.float32)
     return np.asarray(linear_to_srgb(lin))
@@ -239,14 +252,11 @@ def baselines(held: HeldOutSet, h_grid: tuple[float, ...]) -> dict[str, Any]:
         noisy, clean, m, gain = held.noisy[k], held.clean[k], held.rec709[k], float(held.gains[k])
         noisy_full["raw_psnr"].append(raw_psnr(noisy, clean))
         noisy_full["srgb_psnr"].append(srgb_protocol(noisy, clean, m)["psnr"])
-        # The oracle's noise level (RMS of noisy - clean), the scale of the h grid.
-        sigma = float(np.std(noisy - clean))
-        tries = [(raw_psnr(d, clean), f, d) for f in h_grid for d in [_nlm(noisy, f * sigma, sigma)]]
-        best = max(tries, key=lambda t: t[0])
-        raw_denoised.append(best[2])
-        nlm_raw["raw_psnr"].append(best[0])
-        nlm_raw["srgb_psnr"].append(srgb_protocol(best[2], clean, m)["psnr"])
-        nlm_raw["h_over_sigma"].append(best[1])
+        denoised, factor, sigma = denoise_nlm_oracle(noisy, clean, h_grid)
+        raw_denoised.append(denoised)
+        nlm_raw["raw_psnr"].append(raw_psnr(denoised, clean))
+        nlm_raw["srgb_psnr"].append(srgb_protocol(denoised, clean, m)["psnr"])
+        nlm_raw["h_over_sigma"].append(factor)
         nlm_raw["sigma"].append(sigma)
         dev_noisy, dev_clean = _developed_view(noisy, m, gain), _developed_view(clean, m, gain)
         s_sigma = float(np.std(dev_noisy - dev_clean))
