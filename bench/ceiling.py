@@ -47,7 +47,7 @@ from scipy.ndimage import gaussian_filter
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import print_table, write_json
-from scoring import denoise_nlm_oracle
+from scoring import NLM_H_GRID, denoise_nlm_oracle
 from rawnerf.dataset.format import load_dataset
 from rawnerf.dataset.ingest import IngestConfig, ingest
 from rawnerf.nerf.evaluate import synthetic_clean_loader
@@ -65,7 +65,7 @@ class Args:
     """A trained run to score too (held-out and training views)."""
     train_views: int = 3
     """How many of the run's training views to render."""
-    nlm_h: tuple[float, ...] = (0.3, 0.5, 0.7, 0.9, 1.1, 1.4, 1.8)
+    nlm_h: tuple[float, ...] = NLM_H_GRID
     """NLM strengths tried, as multiples of the view's true RMS noise."""
 
 

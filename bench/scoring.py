@@ -210,6 +210,10 @@ def make_sample_renderer(
 # --- baselines ----------------------------------------------------------------------------------
 
 
+NLM_H_GRID = (0.3, 0.5, 0.7, 0.9, 1.1, 1.4, 1.8)
+"""NLM strengths the baselines try, as multiples of the view's true RMS noise."""
+
+
 def _nlm(image: np.ndarray, h: float, sigma: float) -> np.ndarray:
     from skimage.restoration import denoise_nl_means
 

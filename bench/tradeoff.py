@@ -54,7 +54,7 @@ sys.path.insert(0, str(BENCH))
 import extremes as extremes_bench  # noqa: E402
 import scaling as scaling_bench  # noqa: E402
 from common import machine, print_table, write_json  # noqa: E402
-from scoring import baselines, held_out_set, log, make_dataset  # noqa: E402
+from scoring import NLM_H_GRID, baselines, held_out_set, log, make_dataset  # noqa: E402
 from trade_worker import Job, jpeg_input_scores  # noqa: E402
 
 from rawnerf.dataset.format import load_dataset  # noqa: E402
@@ -94,7 +94,7 @@ class TradeoffConfig:
     """Coarse and fine samples per ray of the reference (the paper: 128 128)."""
     eval_pixels: int | None = None
     """Held-out pixels sampled for the scores (default 2048; quick 1024)."""
-    nlm_h: tuple[float, ...] = (0.3, 0.5, 0.7, 0.9, 1.1, 1.4, 1.8)
+    nlm_h: tuple[float, ...] = NLM_H_GRID
     """NLM strengths tried by the oracle, as multiples of the view's true RMS noise."""
     extremes_views: int | None = None
     """Frames of each extreme capture (default 16; quick 8)."""

@@ -65,6 +65,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import RESULTS, print_table, write_json
 from scoring import (
     DARK,
+    NLM_H_GRID,
     HeldOutSet,
     baselines,
     held_out_set,
@@ -116,7 +117,7 @@ class BenchConfig:
     """Seconds of reference training between evaluations (default 60; quick 25)."""
     eval_pixels: int | None = None
     """Held-out pixels sampled for the curves (default 2048; quick 1024)."""
-    nlm_h: tuple[float, ...] = (0.3, 0.5, 0.7, 0.9, 1.1, 1.4, 1.8)
+    nlm_h: tuple[float, ...] = NLM_H_GRID
     """NLM strengths tried, as multiples of the view's true RMS noise."""
     sfm_steps: int | None = None
     """Also ingest with SfM poses and train fast for this many steps (default: as many as
