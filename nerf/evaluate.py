@@ -116,6 +116,10 @@ def evaluate_run(result: TrainResult, dataset_dir: str | Path, *, max_sheet_rows
         est = exposed_render(out["rgb"], frame, calibration, ref_group, site_rgb=out.get("site_rgb"),
                              site_weights=result.model.sites.weights)  # fmt: skip
         m = view_metrics(est, held.noisy[k], held.clean[k], frame)
+        # A field that stays a translucent haze fits each ray without the scene's geometry:
+        # the opacity of its surfaces (in front of the far end) is the first thing to check.
+        m["opacity"] = float(np.mean(out["acc"]))
+        m["scene_opacity"] = float(np.mean(out["scene_acc"]))
         if "mask" in out and dataset.masks is not None:
             # The held-out frame's own ingested mask (for a synthetic capture, the truth).
             m["mask_iou"] = float(mask_iou(out["mask"], np.asarray(dataset.masks[i], np.float32) >= 0.5))

@@ -317,7 +317,8 @@ def make_train_step(
             # render, without the pixels the head masks (see transient.py: "Who learns from what").
             sg = jax.lax.stop_gradient
             d_t, c_t, beta = query_transient(params["transient"], cfg.transient, out["points"], out["features"], site_frame)
-            both = composite_transient(sg(out["density"]), sg(out["radiance"]), d_t, c_t, beta, out["edges"], cfg.transient)
+            both = composite_transient(sg(out["density"]), sg(out["radiance"]), d_t, c_t, beta, out["edges"], cfg.transient,
+                                        out["render_edges"])
             joint = predict(both["rgb"], sg(params))
             noise = None if data.noise is None else data.noise[frame]
             floor = uncertainty_floor(joint, noise, sites.variance_weights(), cfg.transient)
@@ -396,7 +397,7 @@ def make_image_renderer(cfg: ModelConfig, space: SceneSpace, chunk: int = 8192):
         out = render_rays(field_params, cfg.field, space, cfg.render, o, d, None)
         site_rgb = out["rgb"].reshape(n, k, 3)
         # Depth and opacity are means over the site rays (a quarter pixel apart).
-        result = {key: jnp.mean(out[key].reshape(n, k), axis=1) for key in ("acc", "depth", "median_depth", "first_depth")}
+        result = {key: jnp.mean(out[key].reshape(n, k), axis=1) for key in ("acc", "scene_acc", "depth", "median_depth", "first_depth")}
         result["rgb"] = sites.bin(site_rgb)
         if k > 1:
             result["site_rgb"] = site_rgb
@@ -430,7 +431,7 @@ def make_transient_renderer(cfg: ModelConfig, space: SceneSpace, chunk: int = 81
         out = render_rays(params["field"], cfg.field, space, cfg.render, o, d, None)
         frames = jnp.broadcast_to(frame, (u.shape[0],))
         d_t, c_t, beta = query_transient(params["transient"], tcfg, out["points"], out["features"], frames)
-        both = composite_transient(out["density"], out["radiance"], d_t, c_t, beta, out["edges"], tcfg)
+        both = composite_transient(out["density"], out["radiance"], d_t, c_t, beta, out["edges"], tcfg, out["render_edges"])
         return {"rgb": both["rgb"], "transient_opacity": both["transient_opacity"]}
 
     def render(params: dict[str, Any], world_from_cam: np.ndarray, frame: int) -> dict[str, np.ndarray]:

@@ -8,6 +8,14 @@ measured by ``bench/train.py``; the numbers below only describe the intent.
   first look in a few minutes.
 - ``balanced``: three levels up to 192 cells, 48 samples per ray.
 - ``quality``: six hashed levels up to 512 cells, 64 samples per ray, longer.
+
+Every preset ends each ray in an opaque far interval (``RenderConfig.far``), so a
+translucent haze no longer fits each ray on its own; the dense-grid presets add
+total variation on their grids (weight 4), which carries depth from textured
+surfaces into the dark, flat ones. Measured on ``dark-room`` (noisy frames, true
+poses, fast, 1200 steps; ``bench/field.py``): opacity 0.24 -> 1.0 (0.80 of it in
+front of the far end), depth AbsRel 0.48 -> 0.23 (a constant scores 0.51), sRGB
++1.2 dB, raw +0.35 dB, for 18 % fewer rays per second.
 """
 
 from __future__ import annotations
@@ -28,12 +36,14 @@ PRESETS: dict[str, ModelConfig] = {
         render=RenderConfig(samples=32),
         optim=OptimConfig(lr_init=2e-2, lr_final=1e-3, warmup_steps=50, total_steps=1500),
         rays_per_step=4096,
+        tv_weight=4.0,
     ),
     "balanced": ModelConfig(
         field=FieldConfig(resolution=(192, 192, 192), levels=3, features=4, hidden=32),
         render=RenderConfig(samples=48),
         optim=OptimConfig(lr_init=2e-2, lr_final=5e-4, warmup_steps=100, total_steps=4000),
         rays_per_step=4096,
+        tv_weight=4.0,
     ),
     "quality": ModelConfig(
         field=FieldConfig(resolution=(512, 512, 512), levels=6, level_scale=1.6, features=2, hidden=64, hash_size=2**18),

@@ -7,6 +7,9 @@ Shapes for the whole module: R rays, S samples per ray.
 - ``points``: (R, S, 3) float32 sample midpoints in the field's cube [-1, 1]^3.
 - ``weights``: (R, S) float32, w_i = T_i (1 - exp(-sigma_i delta_i)), T_i the
   transmittance before sample i; they sum to the opacity ``acc`` (R,) <= 1.
+- ``scene_acc``: (R,) float32 the opacity of all but the last interval: with an
+  opaque far interval (``RenderConfig.far``) ``acc`` is 1 and this is the share of
+  each ray's light that surfaces in front of the far end hold.
 - ``rgb``: (R, 3) float32 linear camera RGB (unbounded: exposure and clipping are
   the loss's business, not the renderer's).
 - ``depth``: (R,) float32 expected camera-space depth (world units) of the
@@ -21,6 +24,7 @@ almost nothing next to the field queries.
 from __future__ import annotations
 
 import dataclasses
+from typing import Literal
 
 import jax
 import jax.numpy as jnp
@@ -57,6 +61,11 @@ class RenderConfig:
     samples: int = 48
     first_surface_density: float = 10.0  # density threshold for ``first_depth``
     proposal: ProposalConfig | None = None  # where the samples go: a proposal grid, or uniform (None)
+    # "opaque": the last interval reaches to infinity, so every ray ends on something and
+    # light the field does not place must be paid for by a background it can see from
+    # every view (without it a translucent haze of brighter radiance fits each ray alone);
+    # "open": rays may leave the scene (opacity < 1, as before).
+    far: Literal["opaque", "open"] = "opaque"
 
 
 def sample_edges(space: SceneSpace, num_rays: int, samples: int, key: jax.Array | None) -> jnp.ndarray:
@@ -117,6 +126,15 @@ def composite_weights(density: jnp.ndarray, u: jnp.ndarray) -> jnp.ndarray:
     return (1.0 - jnp.exp(-tau)) * transmittance(tau)
 
 
+#: Where an "opaque" far interval ends, in the ray parameter: any exp density times its width saturates.
+FAR_END = 1e10
+
+
+def terminated(u: jnp.ndarray) -> jnp.ndarray:
+    """(R, S+1) edges whose last interval reaches (numerically) infinity: every ray is opaque at its end."""
+    return u.at[:, -1].set(FAR_END)
+
+
 def composite(density: jnp.ndarray, radiance: jnp.ndarray, u: jnp.ndarray, depth: jnp.ndarray) -> dict[str, jnp.ndarray]:
     """Volume rendering of (R, S) densities and (R, S, 3) radiance on edges u (R, S+1)."""
     weights = composite_weights(density, u)
@@ -165,7 +183,10 @@ def render_rays(
 
     Besides the composited outputs, returns the per-sample ``density`` (R, S),
     ``radiance`` (R, S, 3), ``features`` (R, S, F) and field-cube ``points``
-    (R, S, 3) that extra heads (transient, mask) build on, and the interval ``edges`` (R, S + 1); what a caller does not
+    (R, S, 3) that extra heads (transient, mask) build on, the interval ``edges`` (R, S + 1)
+    the samples were drawn on, and ``render_edges`` (R, S + 1), the same with the far end
+    :func:`terminated` when ``cfg.far`` is "opaque" (what any other composite of these
+    samples, such as the transient one, must use); what a caller does not
     use is compiled away under jit. With ``cfg.proposal`` the samples are placed by the
     proposal grid ``params["proposal"]`` (:mod:`.proposal`), and ``proposal_loss`` ()
     is the loss that teaches it.
@@ -182,8 +203,12 @@ def render_rays(
     r, s, _ = pts.shape
     density, radiance, features = query_field_features(params, field, pts.reshape(r * s, 3))
     density, radiance = density.reshape(r, s), radiance.reshape(r, s, 3)
-    out = composite(density, radiance, u, depth)
-    out.update(edges=u, density=density, radiance=radiance, features=features.reshape(r, s, -1), points=pts)
+    render_edges = terminated(u) if cfg.far == "opaque" else u
+    out = composite(density, radiance, render_edges, depth)
+    # The opacity of the scene in front of the last interval: with an opaque far interval
+    # ``acc`` is 1 by construction, and this says whether the field found surfaces.
+    out["scene_acc"] = jnp.sum(out["weights"][:, :-1], axis=-1)
+    out.update(edges=u, render_edges=render_edges, density=density, radiance=radiance, features=features.reshape(r, s, -1), points=pts)
     if cfg.proposal is not None:
         out["proposal_loss"] = interlevel_loss(u, out["weights"], u_p, weights_p)
     dense = density > cfg.first_surface_density

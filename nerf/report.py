@@ -87,6 +87,9 @@ def describe_held_out(h: dict[str, float]) -> list[str]:
     if not h:
         return ["no held-out views to score"]
     lines = [f"held-out raw PSNR vs the noisy inputs: {h['raw_psnr_vs_input']:.2f} dB (sRGB {h['srgb_psnr_vs_input']:.2f} dB)"]
+    if "scene_opacity" in h:
+        lines.append(f"held-out opacity {h['opacity']:.3f}, of which surfaces in front of the far end "
+                     f"{h['scene_opacity']:.3f} (the rest is background)")  # fmt: skip
     if "mask_iou" in h:
         lines.append(f"held-out object mask IoU: {h['mask_iou']:.3f}")
     if "raw_psnr_vs_clean" in h:

@@ -198,9 +198,10 @@ def model_from_json(d: dict[str, Any]) -> ModelConfig:
 
 
 def render_config_from_json(d: dict[str, Any]) -> RenderConfig:
-    """A saved :class:`RenderConfig`; configs saved before proposal sampling used uniform samples."""
+    """A saved :class:`RenderConfig`; configs saved before proposal sampling used uniform samples,
+    and those saved before the opaque far interval let rays leave the scene."""
     proposal = d.get("proposal")
-    return RenderConfig(**{**d, "proposal": None if proposal is None else ProposalConfig(**proposal)})
+    return RenderConfig(**{"far": "open", **d, "proposal": None if proposal is None else ProposalConfig(**proposal)})
 
 
 def site_layout_from_json(d: dict[str, Any] | None) -> SiteLayout:

@@ -163,14 +163,23 @@ def composite_transient(
     beta: jnp.ndarray,
     u: jnp.ndarray,
     cfg: TransientConfig,
+    u_static: jnp.ndarray | None = None,
 ) -> dict[str, jnp.ndarray]:
     """Static and transient fields composited together (see the module docstring).
+
+    ``u`` (R, S + 1): the sample edges; ``u_static``: the static field's, where they
+    differ (its far end made opaque by :func:`rawnerf.nerf.render.terminated`): the
+    background is static, so the transient field takes no light in that last interval.
 
     Returns ``rgb`` (R, 3) the combined radiance, ``transient_opacity`` (R,) A_t and
     ``uncertainty`` (R,) sum_i T_i alpha_t,i beta_i, the uncertainty above the floor.
     """
     delta = u[:, 1:] - u[:, :-1]
     tau_s, tau_t = density_s * delta, density_t * delta
+    if u_static is not None:
+        # The static background at the far end takes all the light left there.
+        tau_s = density_s * (u_static[:, 1:] - u_static[:, :-1])
+        tau_t = tau_t.at[:, -1].set(0.0)
     trans = transmittance(tau_s + tau_t)
     w_s = trans * (1.0 - jnp.exp(-tau_s))
     w_t = trans * (1.0 - jnp.exp(-tau_t))

@@ -16,7 +16,7 @@ from rawnerf.nerf.model import ModelConfig, TrainData, init_state, make_train_st
 from rawnerf.nerf.optim import OptimConfig
 from rawnerf.nerf.rawloss import expose, raw_loss
 from rawnerf.nerf.rays import Intrinsics, contract, pixel_rays, rays_to_ndc
-from rawnerf.nerf.render import RenderConfig, SceneSpace, composite, distortion_loss
+from rawnerf.nerf.render import RenderConfig, SceneSpace, composite, distortion_loss, terminated
 
 
 def test_raw_loss_equals_formula_by_hand() -> None:
@@ -186,3 +186,21 @@ def test_metrics_against_known_values() -> None:
     z = np.clip(y + rng.normal(0, 0.1, y.shape), 0, 1).astype(np.float32)
     ref = structural_similarity(y, z, channel_axis=2, data_range=1.0, gaussian_weights=True, sigma=1.5, use_sample_covariance=False)
     assert ssim(y, z) == pytest.approx(ref, abs=0.01)
+
+
+def test_opaque_far_interval_ends_every_ray() -> None:
+    # A nearly empty ray: with an open end its light escapes; with the opaque end the
+    # last sample takes all the light the ones before it left.
+    density = jnp.asarray([[0.5, 0.5, 1e-6]], jnp.float32)
+    radiance = jnp.asarray([[[1.0, 1.0, 1.0], [1.0, 1.0, 1.0], [0.0, 0.5, 2.0]]], jnp.float32)
+    edges = jnp.asarray([[0.0, 0.1, 0.2, 0.3]], jnp.float32)
+    depth = jnp.asarray([[1.0, 2.0, 3.0]], jnp.float32)
+    open_ = composite(density, radiance, edges, depth)
+    closed = composite(density, radiance, terminated(edges), depth)
+    t_last = np.exp(-0.1)  # light left after the two samples of optical depth 0.05 each
+    assert float(open_["acc"][0]) == pytest.approx(1.0 - t_last, abs=1e-5)
+    assert float(closed["acc"][0]) == pytest.approx(1.0, abs=1e-6)
+    np.testing.assert_allclose(np.asarray(closed["rgb"][0]), (1.0 - t_last) + t_last * np.asarray([0.0, 0.5, 2.0]), rtol=1e-5)
+    grads = jax.grad(lambda d: composite(d, radiance, terminated(edges), depth)["rgb"].sum())(density)
+    assert bool(jnp.all(jnp.isfinite(grads)))
+

@@ -26,7 +26,7 @@ from rawnerf.nerf.model import ModelConfig, SiteLayout, TrainData, init_state, m
 from rawnerf.nerf.optim import OptimConfig
 from rawnerf.nerf.rawloss import raw_loss
 from rawnerf.nerf.rays import Intrinsics
-from rawnerf.nerf.render import RenderConfig, SceneSpace, composite
+from rawnerf.nerf.render import RenderConfig, SceneSpace, composite, terminated
 from rawnerf.nerf.train import RunConfig, model_from_json, model_to_json, noise_profiles, train
 from rawnerf.nerf.transient import (
     TransientConfig,
@@ -100,6 +100,24 @@ def test_transient_composite_by_hand() -> None:
     assert float(out["transient_opacity"][0]) == pytest.approx(0.5, rel=1e-6)
     assert float(out["uncertainty"][0]) == pytest.approx(0.3, rel=1e-6)
 
+
+
+def test_transient_composite_with_an_opaque_static_far_end() -> None:
+    """The far end is the static background: it takes the light both fields leave, and
+    none of it counts as transient opacity (nor would a transient at the far end)."""
+    cfg = TransientConfig()
+    density = jnp.asarray([[0.5, 1e-3]], jnp.float32)
+    radiance = jnp.asarray([[[1.0, 1.0, 1.0], [0.0, 0.5, 2.0]]], jnp.float32)
+    d_t = jnp.asarray([[0.5, 3.0]], jnp.float32)
+    u = _edges(1, 2)
+    both = composite_transient(density, radiance, d_t, jnp.full((1, 2, 3), 4.0), jnp.ones((1, 2)), u, cfg, terminated(u))
+    width = float(u[0, 1] - u[0, 0])
+    a = 1.0 - np.exp(-0.5 * width)  # each field's alpha in the first interval
+    t = np.exp(-1.0 * width)  # the light both leave for the far end
+    assert float(both["transient_opacity"][0]) == pytest.approx(a, rel=1e-5)
+    np.testing.assert_allclose(np.asarray(both["rgb"][0]), a * 1.0 + a * 4.0 + t * np.asarray([0.0, 0.5, 2.0]), rtol=1e-5)
+    static = composite(density, radiance, terminated(u), jnp.zeros((1, 2), jnp.float32))
+    assert float(static["acc"][0]) == pytest.approx(1.0, abs=1e-6)
 
 def test_transient_loss_formula_and_floor() -> None:
     cfg = TransientConfig(beta_min=0.1, lambda_u=0.01, binary_weight=0.05)
@@ -393,3 +411,11 @@ def test_static_field_learns_only_from_its_own_render(density_bias: float) -> No
             np.testing.assert_allclose(np.asarray(head_leaf), np.asarray(plain_leaf), rtol=1e-5, atol=1e-7)
         else:  # opaque head over every pixel: the static field gets no gradient at all
             np.testing.assert_array_equal(np.asarray(head_leaf), np.asarray(start_leaf))
+
+
+def test_saved_configs_keep_their_far_end() -> None:
+    """A run saved before the opaque far interval resumes with open rays; new ones keep theirs."""
+    saved = model_to_json(ModelConfig())
+    assert model_from_json(saved).render.far == "opaque"
+    del saved["render"]["far"]
+    assert model_from_json(saved).render.far == "open"

@@ -72,6 +72,11 @@ def test_train_cli_outputs_and_improves_on_noisy_input(tiny_dataset: Path, tmp_p
     h = metrics["held_out"]
     # Even a seconds-long fit averages the noise of the dark, ISO 12800 frames away.
     assert h["srgb_psnr_vs_clean"] > h["input_srgb_psnr_vs_clean"] + 1.0
+    # Rays end in the scene, not in a translucent haze: every ray is opaque (its far end is),
+    # and most of the light comes from surfaces in front of the far end (0.86 measured; the
+    # field as it was, with open rays and no grid TV, had an opacity of 0.3).
+    assert h["opacity"] > 0.99 and h["scene_opacity"] > 0.75
+    assert "held-out opacity 1.000, of which surfaces in front of the far end" in out
     assert np.isfinite(h["raw_psnr_vs_clean"]) and metrics["rays_per_s"] > 0
     assert metrics["steps"] == 300 and metrics["calibration"][0]["reference"]
     for name in ("config.json", "log.jsonl", "plots/loss.png", "plots/psnr.png", "plots/contact_sheet.png"):

@@ -1,0 +1,175 @@
+"""Benchmark: does the field find the scene? Opacity, depth and PSNR per scene and model variant (issue 17).
+
+Each scene is a synthetic capture ingested with its *true* poses (pose error does
+not confound the field), trained by the ``fast`` preset's step with one model
+change at a time, on the noisy frames and (``--clean``) on their clean, noise-free
+truth. Every variant is scored on full images of the held-out views, at several
+points of one run:
+
+- ``raw`` / ``srgb``: PSNR against the clean truth (raw: linear, white = 1, after a
+  per-channel affine fit; sRGB: the RawNeRF protocol); ``noisy`` is the noisy
+  input's own raw PSNR, the number a RawNeRF that denoises must beat;
+- ``acc``: mean opacity of the held-out renders (a closed scene should be ~1);
+  ``scene_acc``: the same without the last interval, which an opaque far end
+  (``RenderConfig.far``) makes opaque by construction: the light that surfaces in
+  front of the far end hold;
+- ``absrel`` / ``d125``: expected depth against the true z depth after one median
+  scale (AbsRel, and the share of pixels within 1.25x); ``const`` is what a
+  constant depth scores, the floor a field without geometry sits at;
+- ``train_raw``: raw PSNR on three training views at the end: far above ``raw``,
+  the field fits each view's noise instead of the scene.
+
+Run: ``.venv/bin/python bench/field.py [--steps N] [--scenes dark-room orbit]
+[--variants open opaque ...] [--clean] [--quick]`` (writes bench/results/field.json).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import tyro
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import machine, print_table, write_json  # noqa: E402
+from scoring import log, make_dataset  # noqa: E402
+
+from rawnerf.dataset.format import Dataset, load_dataset  # noqa: E402
+from rawnerf.nerf.evaluate import synthetic_clean_loader  # noqa: E402
+from rawnerf.nerf.metrics import raw_psnr, srgb_protocol  # noqa: E402
+from rawnerf.nerf.model import ModelConfig, SiteLayout, init_state, make_image_renderer, make_train_step  # noqa: E402
+from rawnerf.nerf.presets import fit_to_images, preset  # noqa: E402
+from rawnerf.nerf.report import exposed_render, rec709_from_raw  # noqa: E402
+from rawnerf.nerf.train import sensor_sites, space_from_manifest, starting_radiance, train_data  # noqa: E402
+from rawnerf.rawio import read_exr  # noqa: E402
+
+R = dataclasses.replace
+
+#: One model change each, applied to the ``fast`` preset (as fitted to the images).
+VARIANTS: dict[str, Callable[[ModelConfig], ModelConfig]] = {
+    "preset": lambda m: m,
+    # The field as shipped before issue 17: rays that may leave the scene, no grid TV.
+    "before": lambda m: R(m, render=R(m.render, far="open"), tv_weight=0.0),
+    "open": lambda m: R(m, render=R(m.render, far="open")),
+    "no-tv": lambda m: R(m, tv_weight=0.0),
+    "centre-rays": lambda m: R(m, sites=SiteLayout()),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Args:
+    steps: int = 1200
+    scenes: tuple[str, ...] = ("dark-room", "orbit")
+    variants: tuple[str, ...] = ("preset", "before")
+    clean: bool = False
+    """Train on the clean truth instead of the noisy frames (is geometry found without noise?)."""
+    views: int = 24
+    width: int = 512
+    seed: int = 0
+    quick: bool = False
+    """Tiny captures and few steps: checks the bench runs, not the numbers."""
+
+
+def depth_absrel(estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    """AbsRel and the share within 1.25x of an (H, W) depth after one median scale to the (H, W) truth."""
+    ok = np.isfinite(estimate) & (estimate > 0) & np.isfinite(truth) & (truth > 0)
+    e, t = estimate[ok], truth[ok]
+    e = e * np.median(t / e)
+    return float(np.mean(np.abs(e - t) / t)), float(np.mean(np.maximum(e / t, t / e) < 1.25))
+
+
+def _truth_depth(dataset: Dataset, frame: dict[str, Any]) -> np.ndarray:
+    root = Path(dataset.manifest["capture"]) / "ground_truth" / "train"
+    return read_exr(root / f"{frame['name']}_depth_z.exr")[0][..., 0]
+
+
+def score_views(dataset: Dataset, indices: list[int], model: ModelConfig, render: Any, params: Any) -> dict[str, float]:
+    """Means over the views ``indices`` of the scores the module docstring lists."""
+    loader = synthetic_clean_loader(dataset)
+    ref = int(dataset.manifest["exposure"]["reference_group"])
+    metres = 1.0 / float(dataset.manifest["scene"]["normalisation"]["scale"])
+    rows = []
+    for i in indices:
+        frame = dataset.frames[i]
+        out = render(params["field"], dataset.world_from_cam()[i])
+        est = exposed_render(out["rgb"], frame, np.asarray(params["calibration"]), ref,
+                             site_rgb=out.get("site_rgb"), site_weights=model.sites.weights)  # fmt: skip
+        clean, noisy = loader(frame), np.asarray(dataset.images[i], np.float32)
+        truth = _truth_depth(dataset, frame)
+        absrel, d125 = depth_absrel(out["depth"] * metres, truth)
+        m = rec709_from_raw(frame)
+        rows.append({
+            "raw": raw_psnr(est, clean), "srgb": srgb_protocol(est, clean, m)["psnr"],
+            "noisy": raw_psnr(noisy, clean), "noisy_srgb": srgb_protocol(noisy, clean, m)["psnr"],
+            "acc": float(np.mean(out["acc"])), "scene_acc": float(np.mean(out["scene_acc"])), "absrel": absrel, "d125": d125,
+            "const": depth_absrel(np.ones_like(truth), truth)[0],
+        })  # fmt: skip
+    return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
+
+
+def run_variant(dataset: Dataset, name: str, steps: int, clean: bool, seed: int) -> list[dict[str, float]]:
+    """Trains one variant for ``steps``; scores at a quarter, half and the end of the run."""
+    train_idx, test_idx = dataset.indices("train"), dataset.indices("test")
+    space = space_from_manifest(dataset.manifest)
+    data = train_data(dataset, train_idx)
+    if clean:
+        loader = synthetic_clean_loader(dataset)
+        data = data._replace(images=jnp.asarray(np.stack([loader(dataset.frames[i]) for i in train_idx]).astype(np.float16)))
+    base, _ = fit_to_images(preset("fast", steps), space.intrinsics.width)
+    model = VARIANTS[name](R(base, sites=sensor_sites(dataset, train_idx)[0]))
+    groups = len(dataset.manifest["exposure"]["groups"])
+    ref = int(dataset.manifest["exposure"]["reference_group"])
+    init_key, step_key = jax.random.split(jax.random.PRNGKey(seed))
+    state = init_state(init_key, model, groups, starting_radiance(dataset, train_idx, data, log), len(train_idx))
+    step = make_train_step(model, space, ref)
+    render = make_image_renderer(model, space)
+    marks = sorted({max(1, steps // 4), max(1, steps // 2), steps})
+    curve, train_s = [], 0.0
+    for k in range(1, steps + 1):
+        t0 = time.perf_counter()
+        state, metrics = step(state, data, step_key)
+        if k in marks:
+            jax.block_until_ready(metrics["loss"])
+        train_s += time.perf_counter() - t0
+        if k in marks:
+            point = {"step": k, "train_s": train_s, **score_views(dataset, test_idx, model, render, state.params)}
+            if k == steps:
+                point["train_raw"] = score_views(dataset, train_idx[:3], model, render, state.params)["raw"]
+                point["rays_per_s"] = model.rays_per_step * steps / train_s
+            log(f"{name} step {k}: " + ", ".join(f"{a} {b:.3g}" for a, b in point.items() if a != "step"))
+            curve.append(point)
+    return curve
+
+
+def main(args: Args) -> None:
+    t_all = time.perf_counter()
+    steps, views, width = (60, 10, 192) if args.quick else (args.steps, args.views, args.width)
+    records, rows = [], []
+    with tempfile.TemporaryDirectory(prefix="bench-field-") as tmp:
+        for scene in args.scenes:
+            ds_dir, _ = make_dataset(Path(tmp) / scene, views, width, args.seed, "file", scene=scene, jpeg=False)
+            dataset = load_dataset(ds_dir)
+            for name in args.variants:
+                curve = run_variant(dataset, name, steps, args.clean, args.seed)
+                end = curve[-1]
+                records.append({"scene": scene, "variant": name, "clean_inputs": args.clean, "steps": steps, "curve": curve})
+                rows.append([scene, name, steps, round(end["train_s"]), end["rays_per_s"], end["raw"], end["noisy"], end["train_raw"],
+                             end["srgb"], end["noisy_srgb"], end["acc"], end["scene_acc"], end["absrel"], end["d125"], end["const"]])  # fmt: skip
+    inputs = "clean truth" if args.clean else "noisy frames"
+    print_table(f"Field on held-out views, trained on the {inputs} (true poses)",
+                ["scene", "variant", "steps", "train s", "rays/s", "raw", "noisy raw", "train raw", "sRGB", "noisy sRGB",
+                 "opacity", "scene opacity", "AbsRel", "d<1.25", "const AbsRel"], rows)  # fmt: skip
+    write_json("field_clean" if args.clean else "field", {"args": dataclasses.asdict(args), "runs": records,
+                                                           "seconds": time.perf_counter() - t_all, "machine_at_end": machine()})  # fmt: skip
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
