@@ -177,9 +177,11 @@ def composite_transient(
     delta = u[:, 1:] - u[:, :-1]
     tau_s, tau_t = density_s * delta, density_t * delta
     if u_static is not None:
-        # The static background at the far end takes all the light left there.
-        tau_s = density_s * (u_static[:, 1:] - u_static[:, :-1])
-        tau_t = tau_t.at[:, -1].set(0.0)
+        delta_s = u_static[:, 1:] - u_static[:, :-1]
+        tau_s = density_s * delta_s
+        # Where the static interval reaches beyond the sample's (its opaque far end), the
+        # background is static: it takes all the light left there, the transient none.
+        tau_t = jnp.where(delta_s > delta, 0.0, tau_t)
     trans = transmittance(tau_s + tau_t)
     w_s = trans * (1.0 - jnp.exp(-tau_s))
     w_t = trans * (1.0 - jnp.exp(-tau_t))

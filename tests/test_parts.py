@@ -419,3 +419,14 @@ def test_saved_configs_keep_their_far_end() -> None:
     assert model_from_json(saved).render.far == "opaque"
     del saved["render"]["far"]
     assert model_from_json(saved).render.far == "open"
+
+
+def test_transient_composite_with_open_static_edges_is_unchanged() -> None:
+    key = jax.random.PRNGKey(3)
+    d_s, d_t = (jax.random.uniform(jax.random.fold_in(key, k), (4, 6), jnp.float32, 0.0, 5.0) for k in (0, 1))
+    c = jax.random.uniform(jax.random.fold_in(key, 2), (4, 6, 3), jnp.float32)
+    u = _edges(4, 6)
+    plain = composite_transient(d_s, c, d_t, c, jnp.ones((4, 6)), u, TransientConfig())
+    same = composite_transient(d_s, c, d_t, c, jnp.ones((4, 6)), u, TransientConfig(), u)
+    for k in plain:
+        np.testing.assert_array_equal(np.asarray(plain[k]), np.asarray(same[k]))
