@@ -20,7 +20,7 @@ points of one run:
   the field fits each view's noise instead of the scene.
 
 Run: ``.venv/bin/python bench/field.py [--steps N] [--scenes dark-room orbit]
-[--variants open opaque ...] [--clean] [--quick]`` (writes bench/results/field.json).
+[--variants preset before open no-tv centre-rays] [--clean] [--quick]`` (writes bench/results/field.json).
 """
 
 from __future__ import annotations
@@ -96,10 +96,11 @@ def score_views(dataset: Dataset, indices: list[int], model: ModelConfig, render
     loader = synthetic_clean_loader(dataset)
     ref = int(dataset.manifest["exposure"]["reference_group"])
     metres = 1.0 / float(dataset.manifest["scene"]["normalisation"]["scale"])
+    poses = dataset.world_from_cam()
     rows = []
     for i in indices:
         frame = dataset.frames[i]
-        out = render(params["field"], dataset.world_from_cam()[i])
+        out = render(params["field"], poses[i])
         est = exposed_render(out["rgb"], frame, np.asarray(params["calibration"]), ref,
                              site_rgb=out.get("site_rgb"), site_weights=model.sites.weights)  # fmt: skip
         clean, noisy = loader(frame), np.asarray(dataset.images[i], np.float32)

@@ -175,13 +175,11 @@ def composite_transient(
     ``uncertainty`` (R,) sum_i T_i alpha_t,i beta_i, the uncertainty above the floor.
     """
     delta = u[:, 1:] - u[:, :-1]
-    tau_s, tau_t = density_s * delta, density_t * delta
-    if u_static is not None:
-        delta_s = u_static[:, 1:] - u_static[:, :-1]
-        tau_s = density_s * delta_s
-        # Where the static interval reaches beyond the sample's (its opaque far end), the
-        # background is static: it takes all the light left there, the transient none.
-        tau_t = jnp.where(delta_s > delta, 0.0, tau_t)
+    delta_s = delta if u_static is None else u_static[:, 1:] - u_static[:, :-1]
+    tau_s = density_s * delta_s
+    # Where the static interval reaches beyond the sample's (its opaque far end), the
+    # background is static: it takes all the light left there, the transient none.
+    tau_t = jnp.where(delta_s > delta, 0.0, density_t * delta)
     trans = transmittance(tau_s + tau_t)
     w_s = trans * (1.0 - jnp.exp(-tau_s))
     w_t = trans * (1.0 - jnp.exp(-tau_t))
