@@ -1,8 +1,8 @@
 """Benchmark: how far raw PSNR on ``dark-room`` can go, measured on the clean truth itself.
 
-Issue 6 asks held-out renders to beat the noisy input by 10 dB raw PSNR. This bench
-measures what any reconstruction is up against on that capture, with no model in
-the loop:
+Issues 6 and 17 ask held-out renders to beat the noisy input by 10 dB raw PSNR,
+and the best classical denoiser. This bench measures what any reconstruction is
+up against on that capture, with no model in the loop:
 
 - **noisy**: the held-out noisy binned raw against its clean truth;
 - **oracle blur**: the clean truth itself, blurred by a Gaussian of sigma px. A
@@ -13,6 +13,10 @@ the loop:
   sqrt(N) (the ideal of N-view averaging with perfect geometry);
 - **NLM**: scikit-image non-local means of the noisy view, ``h`` tuned by an
   oracle (as ``bench/train.py`` does);
+- **BM3D**: the ``bm3d`` package on the noisy view through a variance-stabilising
+  (generalised Anscombe) transform of its oracle-fitted noise model, strength
+  tuned by an oracle: the strongest classical single-image anchor (needs the
+  ``bench`` extra);
 - **blur the targets allow**: the widest Gaussian blur of the clean truth that
   still scores each of the issue's targets (noisy + 10 dB, NLM + 2 dB), found by
   bisection: a reconstruction must be at least that sharp, and noise-free, to
@@ -47,7 +51,7 @@ from scipy.ndimage import gaussian_filter
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import print_table, write_json
-from scoring import NLM_H_GRID, denoise_nlm_oracle
+from scoring import BM3D_SIGMA_GRID, NLM_H_GRID, denoise_bm3d_oracle, denoise_nlm_oracle
 from rawnerf.dataset.format import load_dataset
 from rawnerf.dataset.ingest import IngestConfig, ingest
 from rawnerf.nerf.evaluate import synthetic_clean_loader
@@ -67,6 +71,8 @@ class Args:
     """How many of the run's training views to render."""
     nlm_h: tuple[float, ...] = NLM_H_GRID
     """NLM strengths tried, as multiples of the view's true RMS noise."""
+    bm3d_sigma: tuple[float, ...] = BM3D_SIGMA_GRID
+    """BM3D strengths tried, in units of the stabilised noise's std."""
 
 
 def scores(estimate: np.ndarray, clean: np.ndarray) -> dict[str, float]:
@@ -156,7 +162,8 @@ def main(args: Args) -> None:
         for noisy, clean in zip(held.noisy, held.clean):
             assert clean is not None
             cleans.append(np.array(clean))
-            cases = {"noisy input": noisy, "NLM (oracle h)": denoise_nlm_oracle(noisy, clean, args.nlm_h)[0]}
+            cases = {"noisy input": noisy, "NLM (oracle h)": denoise_nlm_oracle(noisy, clean, args.nlm_h)[0],
+                     "BM3D + Anscombe (oracle sigma)": denoise_bm3d_oracle(noisy, clean, args.bm3d_sigma)[0]}
             for sigma in (0.5, 0.75, 1.0):
                 cases[f"oracle blur sigma {sigma} px"] = blur(clean, sigma)
             cases[f"noise / sqrt({n_train}) (ideal averaging)"] = clean + (noisy - clean) / np.sqrt(n_train)
@@ -166,7 +173,8 @@ def main(args: Args) -> None:
     if args.run is not None:
         table.update(run_scores(args.run, args.train_views))
     noisy = table["noisy input"]["all"]
-    targets = {"noisy + 10 dB": noisy + 10, "NLM + 2 dB": table["NLM (oracle h)"]["all"] + 2}
+    targets = {"noisy + 10 dB": noisy + 10, "NLM + 2 dB": table["NLM (oracle h)"]["all"] + 2,
+               "BM3D": table["BM3D + Anscombe (oracle sigma)"]["all"]}
     widest = {name: widest_blur_scoring(cleans, db) for name, db in targets.items()}
     print_table(
         "dark-room held-out views: raw PSNR (dB) against the clean truth",
@@ -174,7 +182,7 @@ def main(args: Args) -> None:
         [[n, f"{t['all']:.2f}", f"{t['dark']:.2f}", f"{t['bright']:.2f}", f"{t['bright_share']:.2f}"] for n, t in table.items()],
     )
     print_table(
-        "issue 6's targets and the widest blur of the clean truth (no noise at all) that meets each",
+        "targets (issues 6 and 17) and the widest blur of the clean truth (no noise at all) that meets each",
         ["target", "raw PSNR", "widest blur sigma px", "light moved off each pixel"],
         [[name, f"{db:.2f}", f"{widest[name]:.3f}", f"{light_moved(widest[name]):.1%}"] for name, db in targets.items()],
     )

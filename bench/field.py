@@ -19,8 +19,12 @@ points of one run:
 - ``train_raw``: raw PSNR on three training views at the end: far above ``raw``,
   the field fits each view's noise instead of the scene.
 
-Run: ``.venv/bin/python bench/field.py [--steps N] [--scenes dark-room orbit]
-[--variants preset before open no-tv centre-rays] [--clean] [--quick]`` (writes bench/results/field.json).
+The seed alone moves a 1200-step run's raw PSNR on ``dark-room`` by up to 1 dB
+(the few lamp-edge pixels that dominate it), so ``--seeds`` averages several runs.
+
+Run: ``.venv/bin/python bench/field.py [--steps N] [--scenes dark-room dark-room-quarter hdr-bracket orbit transients]
+[--variants preset rawnerf-loss before open no-tv centre-rays] [--seeds 0 1] [--clean] [--quick]``
+(writes bench/results/field.json).
 """
 
 from __future__ import annotations
@@ -47,6 +51,7 @@ from rawnerf.nerf.evaluate import synthetic_clean_loader  # noqa: E402
 from rawnerf.nerf.metrics import raw_psnr, srgb_protocol  # noqa: E402
 from rawnerf.nerf.model import ModelConfig, SiteLayout, init_state, make_image_renderer, make_train_step  # noqa: E402
 from rawnerf.nerf.presets import fit_to_images, preset  # noqa: E402
+from rawnerf.nerf.rawloss import LossWeighting  # noqa: E402
 from rawnerf.nerf.report import exposed_render, rec709_from_raw  # noqa: E402
 from rawnerf.nerf.train import sensor_sites, space_from_manifest, starting_radiance, train_data  # noqa: E402
 from rawnerf.rawio import read_exr  # noqa: E402
@@ -56,24 +61,39 @@ R = dataclasses.replace
 #: One model change each, applied to the ``fast`` preset (as fitted to the images).
 VARIANTS: dict[str, Callable[[ModelConfig], ModelConfig]] = {
     "preset": lambda m: m,
-    # The field as shipped before issue 17: rays that may leave the scene, no grid TV.
-    "before": lambda m: R(m, render=R(m.render, far="open"), tv_weight=0.0),
+    # The field as shipped before issue 17: rays that may leave the scene, no grid TV, RawNeRF's loss.
+    "before": lambda m: R(m, render=R(m.render, far="open"), tv_weight=0.0, loss=LossWeighting()),
+    "rawnerf-loss": lambda m: R(m, loss=LossWeighting()),
     "open": lambda m: R(m, render=R(m.render, far="open")),
     "no-tv": lambda m: R(m, tv_weight=0.0),
     "centre-rays": lambda m: R(m, sites=SiteLayout()),
 }
 
 
+#: The captures ``--scenes`` names: a synth preset and the fields changed from it.
+CAPTURES: dict[str, tuple[str, dict[str, Any]]] = {
+    "dark-room": ("dark-room", {}),
+    # The issue's quarter-light case: the same room, a quarter of the shutter (noisy raw ~35 dB).
+    "dark-room-quarter": ("dark-room", {"shutter_s": 1 / 320}),
+    "hdr-bracket": ("hdr-bracket", {}),
+    "orbit": ("orbit", {}),
+    "transients": ("transients", {}),
+}
+
+
 @dataclasses.dataclass(frozen=True)
 class Args:
     steps: int = 1200
-    scenes: tuple[str, ...] = ("dark-room", "orbit")
-    variants: tuple[str, ...] = ("preset", "before")
+    scenes: tuple[str, ...] = ("dark-room", "hdr-bracket", "orbit")
+    variants: tuple[str, ...] = ("preset", "rawnerf-loss", "before")
     clean: bool = False
     """Train on the clean truth instead of the noisy frames (is geometry found without noise?)."""
     views: int = 24
     width: int = 512
     seed: int = 0
+    """Seed of the synthetic captures."""
+    seeds: tuple[int, ...] = (0,)
+    """Training seeds per variant; the table gives their mean, the JSON every run."""
     quick: bool = False
     """Tiny captures and few steps: checks the bench runs, not the numbers."""
 
@@ -152,21 +172,32 @@ def run_variant(dataset: Dataset, name: str, steps: int, clean: bool, seed: int)
 
 def main(args: Args) -> None:
     t_all = time.perf_counter()
+    unknown = [s for s in args.scenes if s not in CAPTURES] + [v for v in args.variants if v not in VARIANTS]
+    if unknown:
+        raise SystemExit(f"unknown scene or variant {', '.join(unknown)}; scenes: {', '.join(CAPTURES)}; "
+                         f"variants: {', '.join(VARIANTS)}")  # fmt: skip
     steps, views, width = (60, 10, 192) if args.quick else (args.steps, args.views, args.width)
     records, rows = [], []
     with tempfile.TemporaryDirectory(prefix="bench-field-") as tmp:
         for scene in args.scenes:
-            ds_dir, _ = make_dataset(Path(tmp) / scene, views, width, args.seed, "file", scene=scene, jpeg=False)
+            preset_name, changes = CAPTURES[scene]
+            ds_dir, _ = make_dataset(Path(tmp) / scene, views, width, args.seed, "file", scene=preset_name, jpeg=False,
+                                     **changes)  # fmt: skip
             dataset = load_dataset(ds_dir)
             for name in args.variants:
-                curve = run_variant(dataset, name, steps, args.clean, args.seed)
-                end = curve[-1]
-                records.append({"scene": scene, "variant": name, "clean_inputs": args.clean, "steps": steps, "curve": curve})
-                rows.append([scene, name, steps, round(end["train_s"]), end["rays_per_s"], end["raw"], end["noisy"], end["train_raw"],
-                             end["srgb"], end["noisy_srgb"], end["acc"], end["scene_acc"], end["absrel"], end["d125"], end["const"]])  # fmt: skip
+                ends = []
+                for seed in args.seeds:
+                    curve = run_variant(dataset, name, steps, args.clean, seed)
+                    ends.append(curve[-1])
+                    records.append({"scene": scene, "variant": name, "seed": seed, "clean_inputs": args.clean, "steps": steps,
+                                    "curve": curve})  # fmt: skip
+                end = {k: float(np.mean([e[k] for e in ends])) for k in ends[0]}
+                rows.append([scene, name, len(ends), steps, round(end["train_s"]), end["rays_per_s"], end["raw"], end["noisy"],
+                             end["train_raw"], end["srgb"], end["noisy_srgb"], end["acc"], end["scene_acc"], end["absrel"],
+                             end["d125"], end["const"]])  # fmt: skip
     inputs = "clean truth" if args.clean else "noisy frames"
     print_table(f"Field on held-out views, trained on the {inputs} (true poses)",
-                ["scene", "variant", "steps", "train s", "rays/s", "raw", "noisy raw", "train raw", "sRGB", "noisy sRGB",
+                ["scene", "variant", "seeds", "steps", "train s", "rays/s", "raw", "noisy raw", "train raw", "sRGB", "noisy sRGB",
                  "opacity", "scene opacity", "AbsRel", "d<1.25", "const AbsRel"], rows)  # fmt: skip
     write_json("field_clean" if args.clean else "field", {"args": dataclasses.asdict(args), "runs": records,
                                                            "seconds": time.perf_counter() - t_all, "machine_at_end": machine()})  # fmt: skip

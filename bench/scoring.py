@@ -234,6 +234,58 @@ def denoise_nlm_oracle(noisy: np.ndarray, clean: np.ndarray, h_grid: tuple[float
     return best, factor, sigma
 
 
+BM3D_SIGMA_GRID = (0.8, 1.0, 1.2, 1.5, 2.0)
+"""BM3D strengths the baseline tries, as multiples of the stabilised noise's unit std."""
+
+
+def fit_noise_model(noisy: np.ndarray, clean: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(3,) a and (3,) b of the per-channel noise variance a * clean + b, fitted to the true noise.
+
+    An oracle, as the NLM baseline's sigma is: least squares of (noisy - clean)^2
+    on clean over every pixel of the (H, W, 3) view.
+    """
+    a, b = np.empty(3), np.empty(3)
+    for c in range(3):
+        x = clean[..., c].ravel().astype(np.float64)
+        design = np.stack([x, np.ones_like(x)], axis=1)
+        a[c], b[c] = np.linalg.lstsq(design, np.square(noisy[..., c] - clean[..., c]).ravel().astype(np.float64), rcond=None)[0]
+    return np.maximum(a, 1e-9), np.maximum(b, 0.0)
+
+
+def anscombe_from_raw(raw: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Generalised Anscombe transform of (H, W, 3) raw with variance a x + b: noise of unit std."""
+    return (2.0 / a) * np.sqrt(np.maximum(a * raw + 0.375 * a * a + b, 0.0))
+
+
+def raw_from_anscombe(z: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The asymptotically unbiased inverse of :func:`anscombe_from_raw` (1/8 where the forward has 3/8)."""
+    return (np.square(0.5 * a * z) - 0.125 * a * a - b) / a
+
+
+def denoise_bm3d_oracle(noisy: np.ndarray, clean: np.ndarray, sigma_grid: tuple[float, ...] = BM3D_SIGMA_GRID) -> tuple[np.ndarray, float]:
+    """BM3D of an (H, W, 3) linear raw, through a variance-stabilising transform, strength by an oracle.
+
+    The shot-and-read noise of a raw grows with the signal, and BM3D assumes noise
+    of one std everywhere, so the view goes through the generalised Anscombe
+    transform of its (oracle-fitted) noise model, BM3D (``bm3d_rgb``, opponent
+    colour) at each strength of ``sigma_grid``, and back; the strength with the
+    best raw PSNR against ``clean`` wins. Returns the denoised image and that strength.
+    Needs the ``bm3d`` package (``pip install -e '.[bench]'``).
+    """
+    try:
+        import bm3d
+    except ImportError as err:
+        raise SystemExit("the BM3D baseline needs the bench extra: .venv/bin/pip install -e '.[bench]'") from err
+    a, b = fit_noise_model(noisy, clean)
+    z = anscombe_from_raw(noisy.astype(np.float64), a, b)
+    tries = []
+    for f in sigma_grid:
+        out = raw_from_anscombe(np.asarray(bm3d.bm3d_rgb(z, f, colorspace="opp"), np.float64), a, b).astype(np.float32)
+        tries.append((raw_psnr(out, clean), f, out))
+    _, factor, best = max(tries, key=lambda t: t[0])
+    return best, factor
+
+
 def _developed_view(img: np.ndarray, m: np.ndarray, gain: float) -> np.ndarray:
     lin = np.clip((img @ m.T) * np.float32(gain), 0.0, 1.0).astype(np.float32)
     return np.asarray(linear_to_srgb(lin))

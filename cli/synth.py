@@ -67,6 +67,10 @@ class SynthConfig:
     """Amplitude a of the hidden per-frame, per-channel exposure error, U(1-a, 1+a)."""
     transients: Annotated[int | None, _FROM_PRESET] = None
     """Frames that each show their own coloured occluder."""
+    site_samples: Annotated[int | None, _FROM_PRESET] = None
+    """Rays per site side that each site averages over its footprint (1 = point sampling)."""
+    psf_sigma: Annotated[float | None, _FROM_PRESET] = None
+    """Gaussian lens PSF, standard deviation in sites (0 = none)."""
     jpeg: bool = True
     """Write camera-processed JPEG previews to jpg/."""
     overwrite: bool = False
@@ -92,6 +96,8 @@ def preset_from_config(config: SynthConfig) -> Preset:
         "bracket_stops": config.bracket_stops,
         "miscalibration": config.miscalibration,
         "transients": config.transients,
+        "site_samples": config.site_samples,
+        "psf_sigma": config.psf_sigma,
     }
     changes = {k: v for k, v in fields.items() if v is not None}
     if config.transients is None and config.views is not None:

@@ -39,7 +39,7 @@ from .field import FieldConfig, feature_width, init_field, total_variation
 from .maskhead import init_mask_head, mask_logits, mask_loss, surface_mask
 from .optim import OptimConfig, make_optimizer
 from .proposal import init_proposal
-from .rawloss import expose, raw_loss, relative_residual
+from .rawloss import LossWeighting, expose, raw_loss, relative_residual
 from .transient import (
     TransientConfig,
     composite_transient,
@@ -126,6 +126,7 @@ class ModelConfig:
     tv_weight: float = 0.0  # total variation of the dense grid levels (0: off)
     sites: SiteLayout = SiteLayout()  # how a pixel's channels were sampled (from the dataset's CFA)
     white: float | None = 1.0  # predictions clip here before the loss, as saturated sites did (None: no clip)
+    loss: LossWeighting = LossWeighting()  # which pixels the raw loss weighs up (rawloss.py)
     transient: TransientConfig | None = None  # NeRF-W transient head (None: none)
     appearance: AppearanceConfig | None = None  # per-image colour gains (None: none)
     mask: MaskConfig | None = None  # object-mask head, when the dataset has masks (None: none)
@@ -310,7 +311,7 @@ def make_train_step(
 
         if cfg.transient is None:
             pred = predict(out["rgb"])
-            data_loss = raw_loss(pred, target)
+            data_loss = raw_loss(pred, target, cfg.loss)
         else:
             # The head learns on the joint render over a fixed static scene and fixed exposure
             # corrections; the static field and the corrections learn the raw loss on the static
@@ -327,7 +328,7 @@ def make_train_step(
             head_loss = transient_loss(relative_residual(joint, target), floor, uncertainty, d_t, opacity, cfg.transient)
             pred = predict(out["rgb"])
             pixel_opacity = jnp.mean(opacity.reshape(pixels, sites.count), axis=1)
-            data_loss = head_loss + masked_raw_loss(pred, target, pixel_opacity, cfg.transient)
+            data_loss = head_loss + masked_raw_loss(pred, target, pixel_opacity, cfg.transient, cfg.loss)
         metrics: dict[str, jnp.ndarray] = {"mse": jnp.mean(jnp.square(pred - target))}
         if cfg.transient is not None:
             metrics["transient_opacity"] = jnp.mean(opacity)

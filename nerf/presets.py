@@ -16,6 +16,13 @@ surfaces into the dark, flat ones. Measured on ``dark-room`` (noisy frames, true
 poses, fast, 1200 steps; ``bench/field.py``): opacity 0.24 -> 1.0 (0.80 of it in
 front of the far end), depth AbsRel 0.48 -> 0.23 (a constant scores 0.51), sRGB
 +1.2 dB, raw +0.35 dB, for 18 % fewer rays per second.
+
+Every preset weighs pixels by (y + eps)^-1.5 in the raw loss (``PRESET_WEIGHTING``),
+not RawNeRF's ^-2, which leaves the lamps, windows and lit walls that carry most of
+the linear error almost unfitted (see :mod:`.rawloss`). Fast, 1200 steps, noisy
+frames, true poses, mean of two seeds on ``dark-room`` (the seed alone moves raw PSNR
+by up to 1 dB there): power 2 (RawNeRF) 38.42 dB raw / 26.84 dB sRGB, power 1.5
+39.89 / 27.81, power 1 39.91 / 27.22, power 0.5 40.01 / 26.21 (one seed).
 """
 
 from __future__ import annotations
@@ -26,9 +33,14 @@ from typing import Literal
 from .field import FieldConfig
 from .model import ModelConfig
 from .optim import OptimConfig
+from .rawloss import LossWeighting
 from .render import RenderConfig
 
 PresetName = Literal["fast", "balanced", "quality"]
+
+#: The raw loss of every preset: pixels weigh (y + eps)^-1.5, between RawNeRF's log-like
+#: ^-2 and the sRGB curve's ~^-1 (see rawloss.py and the module docstring).
+PRESET_WEIGHTING = LossWeighting(power=1.5)
 
 PRESETS: dict[str, ModelConfig] = {
     "fast": ModelConfig(
@@ -37,6 +49,7 @@ PRESETS: dict[str, ModelConfig] = {
         optim=OptimConfig(lr_init=2e-2, lr_final=1e-3, warmup_steps=50, total_steps=1500),
         rays_per_step=4096,
         tv_weight=4.0,
+        loss=PRESET_WEIGHTING,
     ),
     "balanced": ModelConfig(
         field=FieldConfig(resolution=(192, 192, 192), levels=3, features=4, hidden=32),
@@ -44,12 +57,14 @@ PRESETS: dict[str, ModelConfig] = {
         optim=OptimConfig(lr_init=2e-2, lr_final=5e-4, warmup_steps=100, total_steps=4000),
         rays_per_step=4096,
         tv_weight=4.0,
+        loss=PRESET_WEIGHTING,
     ),
     "quality": ModelConfig(
         field=FieldConfig(resolution=(512, 512, 512), levels=6, level_scale=1.6, features=2, hidden=64, hash_size=2**18),
         render=RenderConfig(samples=64),
         optim=OptimConfig(lr_init=1e-2, lr_final=3e-4, warmup_steps=200, total_steps=10000),
         rays_per_step=4096,
+        loss=PRESET_WEIGHTING,
     ),
 }
 

@@ -53,6 +53,7 @@ from .devices import data_parallel_mesh, ray_sharding, replicate
 from .analysis import Choice, Decision, analyse_dataset, decide_appearance, decide_transients
 from .appearance import AppearanceConfig
 from .field import FieldConfig
+from .rawloss import LossWeighting
 from .model import MaskConfig, ModelConfig, SiteLayout, TrainData, TrainState, init_state, make_image_renderer, make_train_step, mean_radiance
 from .optim import OptimConfig
 from .presets import fit_to_images, preset
@@ -183,7 +184,7 @@ def model_from_json(d: dict[str, Any]) -> ModelConfig:
     field["resolution"] = tuple(field["resolution"])
     # Every other (scalar) field the saved config has, so a resumed run keeps settings added later;
     # ones an older config lacks keep their defaults.
-    nested = {"field", "render", "optim", "sites", "transient", "appearance", "mask"}
+    nested = {"field", "render", "optim", "sites", "transient", "appearance", "mask", "loss"}
     scalars = {f.name: d[f.name] for f in dataclasses.fields(ModelConfig) if f.name not in nested and f.name in d}
     return ModelConfig(
         field=FieldConfig(**field),
@@ -193,6 +194,8 @@ def model_from_json(d: dict[str, Any]) -> ModelConfig:
         transient=None if d.get("transient") is None else TransientConfig(**d["transient"]),
         appearance=None if d.get("appearance") is None else AppearanceConfig(**d["appearance"]),
         mask=None if d.get("mask") is None else MaskConfig(**d["mask"]),
+        # Configs saved before the loss weighting was a setting trained with RawNeRF's.
+        loss=LossWeighting(**d.get("loss", {})),
         **scalars,
     )
 
@@ -417,6 +420,9 @@ def _decide_parts(
     decisions = analyse_dataset(dataset, train_idx)
     decisions.append(Decision("model size", True, size_why))
     decisions.append(Decision("sensor sampling", sites[0].count > 1, sites[1]))
+    if model.loss.power != 2.0:
+        decisions.append(Decision("loss weighting", True, f"pixels weigh (y + {model.loss.eps:g})^-{model.loss.power:g}, "
+                                  "so the bright ones linear PSNR is made of are fitted too (RawNeRF's is ^-2)"))  # fmt: skip
     proposal = model.render.proposal
     if proposal is not None:
         asked = "--sampler proposal" if run.sampler == "proposal" else "the preset's"
@@ -453,11 +459,12 @@ def _decide_parts(
 
 
 def _with_parts(
-    model: ModelConfig, decisions: list[Decision], run: RunConfig, sites: SiteLayout, masks: jnp.ndarray | None
+    model: ModelConfig, decisions: list[Decision], run: RunConfig, sites: SiteLayout, data: TrainData
 ) -> ModelConfig:
-    """``model`` with the optional parts ``decisions`` switched on (the rest None); ``masks``:
-    the training frames' (N, H, W) masks (``TrainData.masks``), when the dataset has them."""
+    """``model`` with the optional parts ``decisions`` switched on (the rest None), its mask head
+    sized by the training frames' masks (``data.masks``), when the dataset has them."""
     on = {d.part: d.on for d in decisions}
+    masks = data.masks
     return dataclasses.replace(
         model,
         sites=sites if on.get("sensor sampling") else SiteLayout(),
@@ -545,7 +552,7 @@ def train(
         sites = site_choice[0]
         decisions = _decide_parts(dataset, train_idx, data, space, model, reference_group, radiance, run, total, size_why,
                                   site_choice)  # fmt: skip
-        model = _with_parts(model, decisions, run, sites, data.masks)
+        model = _with_parts(model, decisions, run, sites, data)
         for d in decisions:
             on_note(d.line())
     step_fn = make_step(model, space, reference_group)
@@ -553,7 +560,7 @@ def train(
     if not resume and run.minutes is not None and run.steps is None:
         total = _steps_for_minutes(step_fn, state, data, step_key, run.minutes)
         model, _ = fit_to_images(preset(run.preset, total), space.intrinsics.width)
-        model = _with_parts(model_for_run(model, run), decisions, run, sites, data.masks)
+        model = _with_parts(model_for_run(model, run), decisions, run, sites, data)
         step_fn = make_step(model, space, reference_group)
         state = _placed(init_state(init_key, model, num_groups, radiance, n_frames), mesh)
     run_dir.mkdir(parents=True, exist_ok=True)

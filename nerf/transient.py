@@ -96,7 +96,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .field import interpolate_level
-from .rawloss import RAW_LOSS_EPS, relative_residual
+from .rawloss import RAW_LOSS_EPS, RAWNERF_WEIGHTING, LossWeighting, weighted_residual
 from .render import transmittance
 
 Params = dict[str, Any]
@@ -226,7 +226,13 @@ def transient_loss(
     return data + 2.0 * cfg.beta_min**2 * (cfg.lambda_u * jnp.mean(density_t) + cfg.binary_weight * binary)
 
 
-def masked_raw_loss(prediction: jnp.ndarray, target: jnp.ndarray, opacity_t: jnp.ndarray, cfg: TransientConfig) -> jnp.ndarray:
+def masked_raw_loss(
+    prediction: jnp.ndarray,
+    target: jnp.ndarray,
+    opacity_t: jnp.ndarray,
+    cfg: TransientConfig,
+    weighting: LossWeighting = RAWNERF_WEIGHTING,
+) -> jnp.ndarray:
     """The static field's raw loss on its own (R, 3) render, without the pixels the head masks.
 
     ``opacity_t``: (R,) each pixel's transient opacity A_t (read without gradient: the
@@ -235,4 +241,4 @@ def masked_raw_loss(prediction: jnp.ndarray, target: jnp.ndarray, opacity_t: jnp
     mean is over all R pixels, so with no transient this is exactly the plain raw loss.
     """
     keep = (jax.lax.stop_gradient(opacity_t) <= cfg.mask_threshold).astype(jnp.float32)
-    return jnp.mean(keep[:, None] * jnp.square(relative_residual(prediction, target)))
+    return jnp.mean(keep[:, None] * jnp.square(weighted_residual(prediction, target, weighting)))

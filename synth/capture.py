@@ -40,10 +40,12 @@ resolution of ``bin_bayer(read_raw(dng))``:
 - ``*_transient_mask.png``: 8-bit 255 where the frame's transient bar is seen;
   only for frames that have one.
 
-How the radiance is sampled: each mosaic site is rendered at its own centre
-(full-resolution point sampling, one ray per site), so the R, G and B of one
-binned pixel come from slightly different points, as on a real sensor; depth and
-ids are cast through the binned pixel centres.
+How the radiance is sampled: each mosaic site integrates the light over its own
+footprint (the preset's ``site_samples`` x ``site_samples`` rays, then its lens
+PSF of ``psf_sigma`` sites; see :func:`~rawnerf.synth.render.render_sensor_radiance`),
+so the R, G and B of one binned pixel come from slightly different places, as on a
+real sensor, and edges are as soft as a camera's; depth and ids are point samples
+cast through the binned pixel centres.
 
 Determinism: everything follows from the seed through independent generators
 ``default_rng(SeedSequence(seed, spawn_key=(stream, frame)))``, so a frame's
@@ -84,7 +86,7 @@ from .camera import (
 from .geometry import PinholeCamera, binned_camera, camera_from_fov
 from .presets import Preset, check_preset
 from .preview import preview_from_dn, write_jpeg
-from .render import GeometryImages, render_geometry, render_radiance
+from .render import GeometryImages, render_geometry, render_sensor_radiance
 from .rigs import held_out_poses, train_poses
 from .scenes import FIRST_TRANSIENT_ID, Scene, SceneObject, make_scene, transient_bar, with_objects
 
@@ -217,7 +219,7 @@ def simulate_frame(plan: CapturePlan, frame: FramePlan) -> FrameImages:
     """Renders one view and, for a train view, exposes and digitises its raw mosaic."""
     sensor = plan.preset.sensor
     scene = with_objects(plan.scene, [frame.transient] if frame.transient is not None else [])
-    radiance = render_radiance(scene, frame.camera)
+    radiance = render_sensor_radiance(scene, frame.camera, plan.preset.site_samples, plan.preset.psf_sigma)
     scale = exposure_scale(sensor, frame.exposure)
     signal = mosaic_from_radiance(radiance, sensor, scale * np.asarray(frame.exposure.miscalibration))
     dn = None

@@ -16,6 +16,10 @@ half of it.
 - ``transients``: forward-facing, the room by day; four frames each show a
   coloured bar (a different one each) that no other frame shows.
 
+Every preset renders each site as a camera forms it (``site_samples`` rays over
+the site's footprint, a Gaussian lens PSF of ``psf_sigma`` sites); set both to
+1 and 0 for point-sampled truths.
+
 The presets deliberately differ in CFA phase and margins, so a pipeline that
 hard-codes RGGB or ignores the DNG ActiveArea fails on some of them.
 """
@@ -53,6 +57,11 @@ class Preset:
     miscalibration: float = 0.0  # amplitude a: true channel exposure x U(1 - a, 1 + a), frame 0 exact
     transients: int = 0  # frames that each show their own coloured bar
     jpeg: bool = True  # write camera-processed previews to jpg/
+    # How a site collects light (synth.render.render_sensor_radiance): s x s rays over
+    # its footprint, then a Gaussian lens PSF of psf_sigma sites (FWHM ~1.2 sites), so
+    # edges are as soft as a camera records them, not one-site steps.
+    site_samples: int = 2
+    psf_sigma: float = 0.5
     sensor: Sensor = dataclasses.field(default_factory=Sensor)
 
 
@@ -126,6 +135,10 @@ def check_preset(preset: Preset) -> None:
     for label, value in (("shutter", preset.shutter_s), ("ISO", preset.iso), ("f-number", preset.f_number)):
         if not value > 0:
             problems.append(f"{label} must be positive, got {value}")
+    if not 1 <= preset.site_samples <= 8:
+        problems.append(f"site samples must be in 1..8 rays per site side, got {preset.site_samples}")
+    if not 0 <= preset.psf_sigma <= 4:
+        problems.append(f"PSF sigma must be in [0, 4] sites, got {preset.psf_sigma}")
     if not preset.bracket_stops:
         problems.append("bracket stops must list at least one EV offset (0 for none)")
     if not 0 <= preset.miscalibration < 0.5:

@@ -3,6 +3,13 @@
 - :func:`render_radiance`: (H, W, 3) float32 linear Rec.709 scene radiance, one
   ray through each pixel centre (point sampling; textures are pre-filtered by
   their mip pyramids, so distant surfaces do not alias).
+- :func:`render_sensor_radiance`: the light a sensor site collects, as a camera
+  forms it: the radiance averaged over each site's square footprint (``s x s``
+  stratified rays per site, a 100 % fill factor) and blurred by a Gaussian lens
+  PSF of ``sigma`` sites (an anti-aliasing filter, aberrations and diffraction
+  together). Point sampling makes every edge a step one site wide, sharper than
+  any camera records, and a bright lamp's edge then costs any smooth
+  reconstruction far more than it would on a real capture.
 - :func:`render_geometry`: per pixel z depth and ray distance (m) and the id of
   the visible object, for the same rays.
 
@@ -115,6 +122,41 @@ def render_radiance(scene: Scene, camera: PinholeCamera) -> np.ndarray:
     origins, directions = camera_rays(camera)
     radiance = shade_rays(scene, origins, directions, 1.0 / camera.fx)
     return np.ascontiguousarray(radiance.T.reshape(camera.height, camera.width, 3))
+
+
+def render_sensor_radiance(scene: Scene, camera: PinholeCamera, site_samples: int = 1, psf_sigma: float = 0.0) -> np.ndarray:
+    """(H, W, 3) float32 linear Rec.709 radiance each site of ``camera`` integrates.
+
+    Args:
+        site_samples: s, the rays per site side: s x s rays on a regular grid
+            over the site's footprint, averaged (1 = the centre ray, point sampling).
+        psf_sigma: standard deviation (sites) of the Gaussian lens PSF applied to
+            the integrated image; 0 = none. The image is rendered with a margin of
+            ceil(3 sigma) sites so light from just outside the frame blurs in, as
+            it does on a sensor.
+    """
+    from scipy.ndimage import gaussian_filter
+
+    if site_samples < 1 or not psf_sigma >= 0:
+        raise ValueError(f"site_samples must be >= 1 and psf_sigma >= 0, got {site_samples}, {psf_sigma}")
+    m = int(np.ceil(3.0 * psf_sigma)) if psf_sigma > 0 else 0
+    total = np.zeros((3, (camera.height + 2 * m) * (camera.width + 2 * m)), dtype=np.float64)
+    s = int(site_samples)
+    for j in range(s):
+        for i in range(s):
+            # Shifting the principal point moves every ray by the same sub-site offset.
+            du, dv = (i + 0.5) / s - 0.5, (j + 0.5) / s - 0.5
+            sub = dataclasses.replace(
+                camera, cx=camera.cx + m - du, cy=camera.cy + m - dv, width=camera.width + 2 * m, height=camera.height + 2 * m
+            )
+            origins, directions = camera_rays(sub)
+            # Each ray stands for 1/s of a site, so textures are read that much finer.
+            total += shade_rays(scene, origins, directions, 1.0 / (camera.fx * s))
+    image = (total / (s * s)).T.reshape(camera.height + 2 * m, camera.width + 2 * m, 3)
+    if m:
+        image = gaussian_filter(image, sigma=(psf_sigma, psf_sigma, 0.0), mode="nearest", truncate=3.0)
+        image = image[m:-m, m:-m]
+    return np.ascontiguousarray(image, dtype=_F32)
 
 
 def render_geometry(scene: Scene, camera: PinholeCamera) -> GeometryImages:

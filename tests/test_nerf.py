@@ -14,7 +14,7 @@ from rawnerf.nerf.field import FieldConfig
 from rawnerf.nerf.metrics import affine_fit, psnr, raw_psnr, ssim
 from rawnerf.nerf.model import ModelConfig, TrainData, init_state, make_train_step, mean_radiance
 from rawnerf.nerf.optim import OptimConfig
-from rawnerf.nerf.rawloss import expose, raw_loss
+from rawnerf.nerf.rawloss import LossWeighting, expose, raw_loss, weighted_residual
 from rawnerf.nerf.rays import Intrinsics, contract, pixel_rays, rays_to_ndc
 from rawnerf.nerf.render import RenderConfig, SceneSpace, composite, distortion_loss, terminated
 
@@ -47,15 +47,50 @@ def test_raw_loss_minimiser_is_the_noisy_mean() -> None:
     assert float(grad(jnp.float32(mean - 0.001))) < 0 < float(grad(jnp.float32(mean + 0.001)))
 
 
+@pytest.mark.parametrize("power", [0.5, 1.0, 1.5])
+def test_weighted_loss_minimiser_is_the_noisy_mean_at_any_power(power: float) -> None:
+    rng = np.random.default_rng(1)
+    y = jnp.asarray(rng.normal(0.002, 0.01, size=(20000, 1)), jnp.float32)  # dark: the batch mean is near 0
+    mean, w = float(jnp.mean(y)), LossWeighting(power=power)
+    grad = jax.grad(lambda c: raw_loss(jnp.full((20000, 1), c), y, w))
+    assert abs(float(grad(jnp.float32(mean)))) < 1e-3 * abs(float(grad(jnp.float32(mean + 0.002))))
+    assert float(grad(jnp.float32(mean - 0.001))) < 0 < float(grad(jnp.float32(mean + 0.001)))
+
+
+def test_loss_weighting_by_hand() -> None:
+    # Two pixels, at 2 % and at half of white, each 10 % too bright; the batch's mean
+    # target is the level where every power weighs a pixel as RawNeRF's loss does.
+    truth = jnp.asarray([[0.02], [0.5]], jnp.float32)
+    pred, eps = truth * 1.1, 1e-3
+    level = float(jnp.mean(truth)) + eps
+    np.testing.assert_array_equal(weighted_residual(pred, truth, LossWeighting(power=2.0)),
+                                  (pred - truth) * (1.0 / (pred + eps)))  # fmt: skip
+    for power in (0.5, 1.0, 1.5):
+        r = np.asarray(weighted_residual(pred, truth, LossWeighting(power=power)))[:, 0].astype(np.float64)
+        want = (np.asarray(pred - truth)[:, 0] * level ** (power / 2 - 1) / (np.asarray(pred)[:, 0] + eps) ** (power / 2))
+        np.testing.assert_allclose(r, want, rtol=1e-5)
+        # The bright pixel's share of the squared error grows as the power falls:
+        # RawNeRF's weighs it ~600x less than the dark one, power 1 ~25x less.
+        ratio = (r[0] / r[1]) ** 2 * (0.05 / 0.002) ** 2  # the weights alone: the residuals divided out
+        assert ratio == pytest.approx(((0.55 + eps) / (0.022 + eps)) ** power, rel=1e-4)
+    # Predictions at the batch's mean target weigh the same at every power.
+    target = jnp.asarray([[0.2], [0.4]], jnp.float32)
+    at_level = jnp.full((2, 1), 0.3, jnp.float32)
+    for power in (0.5, 1.0, 1.5):
+        assert float(raw_loss(at_level, target, LossWeighting(power=power))) == pytest.approx(
+            float(raw_loss(at_level, target)), rel=1e-5)
+
+
+@pytest.mark.parametrize("power", [1.0, 2.0])
 @pytest.mark.parametrize("value", [0.0, 1e-8, 0.5, 1.0, 40.0])
 @pytest.mark.parametrize("exposure", [1e-4, 1.0, 1e4])
-def test_gradients_finite_at_extremes(value: float, exposure: float) -> None:
+def test_gradients_finite_at_extremes(value: float, exposure: float, power: float) -> None:
     rgb = jnp.full((4, 3), value, jnp.float32)
     calib = jnp.zeros((2, 3), jnp.float32)
 
     def loss(rgb: jnp.ndarray, calib: jnp.ndarray) -> jnp.ndarray:
         pred = expose(rgb, jnp.full((4,), exposure, jnp.float32), calib, jnp.asarray([0, 1, 1, 0], jnp.int32), 0)
-        return raw_loss(pred, jnp.full((4, 3), 0.3, jnp.float32))
+        return raw_loss(pred, jnp.full((4, 3), 0.3, jnp.float32), LossWeighting(power=power))
 
     l, grads = jax.value_and_grad(loss, argnums=(0, 1))(rgb, calib)
     assert bool(jnp.isfinite(l)) and all(bool(jnp.all(jnp.isfinite(g))) for g in grads)

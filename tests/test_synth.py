@@ -16,6 +16,7 @@ import colour_hdri
 import numpy as np
 import pytest
 from PIL import Image
+from scipy.ndimage import binary_dilation
 from rawnerf.cli.synth import main as synth_main
 from rawnerf.rawio import RawnerfError, bin_bayer, cfa_to_binned_rgb, read_exr, read_raw, write_dng
 from rawnerf.synth import (
@@ -45,7 +46,8 @@ from rawnerf.synth.camera import (
 )
 from rawnerf.synth.geometry import binned_camera, make_box, make_quad, make_sphere
 from rawnerf.synth.presets import Preset
-from rawnerf.synth.render import render_geometry, render_radiance
+from rawnerf.synth.geometry import PinholeCamera
+from rawnerf.synth.render import render_geometry, render_radiance, render_sensor_radiance
 from rawnerf.synth.rigs import ForwardFacingRig
 from rawnerf.synth.scenes import FIRST_TRANSIENT_ID, Material, PointLight, Scene, SceneObject
 from rawnerf.synth.textures import constant_texture
@@ -387,7 +389,8 @@ def test_rec709_ground_truth_is_the_camera_ground_truth_developed(captures, scen
         expected = 0.5 * obj.material.albedo.texels[0] * exposure_scale(preset.sensor, plan.test_frames[0].exposure)
         np.testing.assert_allclose(view.rec709, np.broadcast_to(expected, view.rec709.shape), rtol=1e-6)
     # On a textured capture they agree on average away from the tiny, 1000x brighter
-    # lamps; R and B are each read at one site of the 2x2 tile, so edges leave ~1 %.
+    # lamps (and the lens PSF's glow round them, a few pixels); R and B are each read
+    # at one site of the 2x2 tile, so edges leave ~1 %.
     root = captures["orbit"]
     m = _manifest(root)
     entry = m["test_frames"][0]
@@ -395,7 +398,7 @@ def test_rec709_ground_truth_is_the_camera_ground_truth_developed(captures, scen
     rec, _ = read_exr(root / entry["files"]["rec709"])
     ids = np.asarray(Image.open(root / entry["files"]["object_ids"]))
     lamps = np.isin(ids, [o["id"] for o in m["objects"] if o["name"].startswith("lamp")])
-    away = ~(lamps | np.roll(lamps, 1, 0) | np.roll(lamps, -1, 0) | np.roll(lamps, 1, 1) | np.roll(lamps, -1, 1))
+    away = ~binary_dilation(lamps, iterations=3)
     developed = cam @ np.linalg.inv(camera_from_rec709_matrix(Sensor())).T
     np.testing.assert_allclose(developed[away].mean(0), rec[away].mean(0), rtol=0.03)
 
@@ -603,3 +606,49 @@ def test_a_lamp_lights_a_wall_like_a_lambertian_emitter_of_its_radiance():
     camera = camera_from_fov(16, 16, 10.0, look_at((0, 0, 0.001), (0, 0, -1)))
     centre = render_radiance(scene, camera)[8, 8]
     np.testing.assert_allclose(centre, radiance * r**2 / d**2, rtol=2e-3)
+
+
+# --- how a site collects light ---------------------------------------------------------------
+
+
+def _edge_scene(edge_x: float, depth: float) -> Scene:
+    """A unit emitter filling x > edge_x at z = -depth, nothing elsewhere."""
+    half = 50.0
+    quad = make_quad((edge_x + half, 0.0, -depth), (1, 0, 0), (0, 1, 0), half, half)
+    glow = Material(albedo=None, emission=np.ones(3, dtype=np.float32))
+    return dataclasses.replace(_flat_scene([SceneObject("glow", 1, quad, glow)]), ambient=np.zeros(3, dtype=np.float32))
+
+
+_SQUARE_CAMERA = PinholeCamera(16.0, 16.0, 8.0, 8.0, 16, 16, np.eye(4))
+
+
+def test_a_site_integrates_the_light_over_its_footprint():
+    # The edge crosses column 8 at 0.4 of its width: a site averaging 5 x 5 rays over its
+    # footprint sees 3/5 of it lit (the rays at 0.5, 0.7, 0.9), where its centre ray says 1.
+    depth = 2.0
+    scene = _edge_scene((8 + 0.4 - 8.0) / 16.0 * depth, depth)
+    point = render_sensor_radiance(scene, _SQUARE_CAMERA, site_samples=1)
+    np.testing.assert_array_equal(point, render_radiance(scene, _SQUARE_CAMERA))
+    area = render_sensor_radiance(scene, _SQUARE_CAMERA, site_samples=5)
+    np.testing.assert_allclose(area[:, 8, 0], 0.6, atol=1e-6)
+    np.testing.assert_array_equal(point[:, 8, 0], 1.0)
+    np.testing.assert_array_equal(area[:, :8], 0.0)
+    np.testing.assert_array_equal(area[:, 9:], 1.0)
+
+
+def test_the_lens_psf_spreads_an_edge_and_keeps_the_light():
+    depth = 2.0
+    scene = _edge_scene(0.0, depth)  # the edge on the boundary between columns 7 and 8
+    sharp = render_sensor_radiance(scene, _SQUARE_CAMERA, site_samples=2)
+    widths, totals = [], []
+    for sigma in (0.5, 1.0, 2.0):
+        soft = render_sensor_radiance(scene, _SQUARE_CAMERA, site_samples=2, psf_sigma=sigma)
+        row = soft[8, :, 0].astype(np.float64)
+        assert np.all(np.diff(row) >= -1e-7) and 0 < row[7] < 0.5 < row[8] < 1
+        np.testing.assert_allclose(row[7] + row[8], 1.0, atol=1e-6)  # symmetric about the edge
+        widths.append(int(np.sum((row > 0.1) & (row < 0.9))))
+        totals.append(float(soft[:, 2:14].sum()))
+    assert widths[0] <= widths[1] < widths[2]
+    # The margin rendered round the frame lets light blur in from outside it: the
+    # columns away from the frame's border hold as much light as without a PSF.
+    np.testing.assert_allclose(totals, float(sharp[:, 2:14].sum()), rtol=1e-5)
