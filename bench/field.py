@@ -73,8 +73,10 @@ VARIANTS: dict[str, Callable[[ModelConfig], ModelConfig]] = {
 #: The captures ``--scenes`` names: a synth preset and the fields changed from it.
 CAPTURES: dict[str, tuple[str, dict[str, Any]]] = {
     "dark-room": ("dark-room", {}),
-    # The quarter-light case: the same room, a quarter of the shutter (noisy raw ~35 dB).
-    "dark-room-quarter": ("dark-room", {"shutter_s": 1 / 320}),
+    # The quarter-light case: a quarter of the shutter made up by 4x the ISO, so the
+    # frames are as bright and twice as noisy (a quarter of the shutter alone leaves them 4x
+    # darker, which scores *higher* in raw PSNR against white: less shot noise, fewer clipped lamps).
+    "dark-room-quarter": ("dark-room", {"shutter_s": 1 / 320, "iso": 51200.0}),
     "hdr-bracket": ("hdr-bracket", {}),
     "orbit": ("orbit", {}),
     "transients": ("transients", {}),
