@@ -53,10 +53,10 @@ from .devices import data_parallel_mesh, ray_sharding, replicate
 from .analysis import Choice, Decision, analyse_dataset, decide_appearance, decide_transients
 from .appearance import AppearanceConfig
 from .field import FieldConfig
-from .rawloss import LossWeighting
 from .model import MaskConfig, ModelConfig, SiteLayout, TrainData, TrainState, init_state, make_image_renderer, make_train_step, mean_radiance
 from .optim import OptimConfig
 from .presets import fit_to_images, preset
+from .rawloss import LossWeighting
 from .proposal import ProposalConfig
 from .rays import Intrinsics
 from .render import RenderConfig, SceneSpace
@@ -459,12 +459,11 @@ def _decide_parts(
 
 
 def _with_parts(
-    model: ModelConfig, decisions: list[Decision], run: RunConfig, sites: SiteLayout, data: TrainData
+    model: ModelConfig, decisions: list[Decision], run: RunConfig, sites: SiteLayout, masks: jnp.ndarray | None
 ) -> ModelConfig:
-    """``model`` with the optional parts ``decisions`` switched on (the rest None), its mask head
-    sized by the training frames' masks (``data.masks``), when the dataset has them."""
+    """``model`` with the optional parts ``decisions`` switched on (the rest None); ``masks``:
+    the training frames' (N, H, W) masks (``TrainData.masks``), when the dataset has them."""
     on = {d.part: d.on for d in decisions}
-    masks = data.masks
     return dataclasses.replace(
         model,
         sites=sites if on.get("sensor sampling") else SiteLayout(),
@@ -552,7 +551,7 @@ def train(
         sites = site_choice[0]
         decisions = _decide_parts(dataset, train_idx, data, space, model, reference_group, radiance, run, total, size_why,
                                   site_choice)  # fmt: skip
-        model = _with_parts(model, decisions, run, sites, data)
+        model = _with_parts(model, decisions, run, sites, data.masks)
         for d in decisions:
             on_note(d.line())
     step_fn = make_step(model, space, reference_group)
@@ -560,7 +559,7 @@ def train(
     if not resume and run.minutes is not None and run.steps is None:
         total = _steps_for_minutes(step_fn, state, data, step_key, run.minutes)
         model, _ = fit_to_images(preset(run.preset, total), space.intrinsics.width)
-        model = _with_parts(model_for_run(model, run), decisions, run, sites, data)
+        model = _with_parts(model_for_run(model, run), decisions, run, sites, data.masks)
         step_fn = make_step(model, space, reference_group)
         state = _placed(init_state(init_key, model, num_groups, radiance, n_frames), mesh)
     run_dir.mkdir(parents=True, exist_ok=True)

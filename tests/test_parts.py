@@ -24,7 +24,7 @@ from rawnerf.nerf.appearance import AppearanceConfig, apply_appearance, gains, i
 from rawnerf.nerf.field import FieldConfig
 from rawnerf.nerf.model import ModelConfig, SiteLayout, TrainData, init_state, make_train_step, make_transient_renderer
 from rawnerf.nerf.optim import OptimConfig
-from rawnerf.nerf.rawloss import raw_loss
+from rawnerf.nerf.rawloss import LossWeighting, raw_loss
 from rawnerf.nerf.rays import Intrinsics
 from rawnerf.nerf.render import RenderConfig, SceneSpace, composite, terminated
 from rawnerf.nerf.train import RunConfig, model_from_json, model_to_json, noise_profiles, train
@@ -419,6 +419,17 @@ def test_saved_configs_keep_their_far_end() -> None:
     assert model_from_json(saved).render.far == "opaque"
     del saved["render"]["far"]
     assert model_from_json(saved).render.far == "open"
+
+
+def test_saved_configs_keep_their_loss_weighting() -> None:
+    """A run saved before the weighting was a setting resumes with RawNeRF's loss; the presets' round-trip."""
+    from rawnerf.nerf.presets import preset
+
+    fast = preset("fast")
+    assert fast.loss.power == 1.5 and model_from_json(model_to_json(fast)).loss == fast.loss
+    saved = model_to_json(fast)
+    del saved["loss"]
+    assert model_from_json(saved).loss == LossWeighting()  # power 2: RawNeRF's
 
 
 def test_transient_composite_with_open_static_edges_is_unchanged() -> None:
