@@ -4,8 +4,8 @@
   ray through each pixel centre (point sampling; textures are pre-filtered by
   their mip pyramids, so distant surfaces do not alias).
 - :func:`render_sensor_radiance`: the light a sensor site collects, as a camera
-  forms it: the radiance averaged over each site's square footprint (``s x s``
-  stratified rays per site, a 100 % fill factor) and blurred by a Gaussian lens
+  forms it: the radiance averaged over each site's square footprint (an ``s x s``
+  grid of rays per site, a 100 % fill factor) and blurred by a Gaussian lens
   PSF of ``sigma`` sites (an anti-aliasing filter, aberrations and diffraction
   together). Point sampling makes every edge a step one site wide, sharper than
   any camera records, and a bright lamp's edge then costs any smooth
@@ -118,10 +118,8 @@ def _irradiance(scene: Scene, points: np.ndarray, normals: np.ndarray) -> np.nda
 
 
 def render_radiance(scene: Scene, camera: PinholeCamera) -> np.ndarray:
-    """(H, W, 3) float32 linear Rec.709 radiance through each pixel centre of ``camera``."""
-    origins, directions = camera_rays(camera)
-    radiance = shade_rays(scene, origins, directions, 1.0 / camera.fx)
-    return np.ascontiguousarray(radiance.T.reshape(camera.height, camera.width, 3))
+    """(H, W, 3) float32 linear Rec.709 radiance through each pixel centre of ``camera`` (point sampling)."""
+    return render_sensor_radiance(scene, camera)
 
 
 def render_sensor_radiance(scene: Scene, camera: PinholeCamera, site_samples: int = 1, psf_sigma: float = 0.0) -> np.ndarray:
