@@ -16,14 +16,19 @@ points of one run:
 - ``absrel`` / ``d125``: expected depth against the true z depth after one median
   scale (AbsRel, and the share of pixels within 1.25x); ``const`` is what a
   constant depth scores, the floor a field without geometry sits at;
-- ``train_raw``: raw PSNR on three training views at the end: far above ``raw``,
-  the field fits each view's noise instead of the scene.
+- ``medrel``: the same AbsRel for the median depth (where the accumulated weight
+  passes one half), which a little light left on the far end does not pull back;
+- ``train_raw``: raw PSNR on (up to) three training views at the end: far above ``raw``,
+  the field fits each view's noise instead of the scene. With ``--train-views 1
+  --clean`` it is what the field can fit of one clean view on its own: the
+  ceiling of its capacity, against which the many-view fit measures how well the
+  views are made to agree.
 
 The seed alone moves a 1200-step run's raw PSNR on ``dark-room`` by up to 1 dB
 (the few lamp-edge pixels that dominate it), so ``--seeds`` averages several runs.
 
 Run: ``.venv/bin/python bench/field.py [--steps N] [--scenes dark-room dark-room-quarter hdr-bracket orbit transients]
-[--variants preset rawnerf-loss before open no-tv centre-rays] [--seeds 0 1] [--clean] [--quick]``
+[--variants preset rawnerf-loss before open no-tv centre-rays two-levels] [--seeds 0 1] [--clean] [--train-views N] [--quick]``
 (writes bench/results/field.json).
 """
 
@@ -67,6 +72,8 @@ VARIANTS: dict[str, Callable[[ModelConfig], ModelConfig]] = {
     "open": lambda m: R(m, render=R(m.render, far="open")),
     "no-tv": lambda m: R(m, tv_weight=0.0),
     "centre-rays": lambda m: R(m, sites=SiteLayout()),
+    # The fast preset's grid before the coarse levels: 64 and 128 cells a side only.
+    "two-levels": lambda m: R(m, field=R(m.field, levels=2)),
 }
 
 
@@ -96,6 +103,8 @@ class Args:
     """Seed of the synthetic captures."""
     seeds: tuple[int, ...] = (0,)
     """Training seeds per variant; the table gives their mean, the JSON every run."""
+    train_views: int | None = None
+    """Train on only the first N training views (``train raw`` is then scored on them)."""
     quick: bool = False
     """Tiny captures and few steps: checks the bench runs, not the numbers."""
 
@@ -128,19 +137,23 @@ def score_views(dataset: Dataset, indices: list[int], model: ModelConfig, render
         clean, noisy = loader(frame), np.asarray(dataset.images[i], np.float32)
         truth = _truth_depth(dataset, frame)
         absrel, d125 = depth_absrel(out["depth"] * metres, truth)
+        medrel, _ = depth_absrel(out["median_depth"] * metres, truth)
         m = rec709_from_raw(frame)
         rows.append({
             "raw": raw_psnr(est, clean), "srgb": srgb_protocol(est, clean, m)["psnr"],
             "noisy": raw_psnr(noisy, clean), "noisy_srgb": srgb_protocol(noisy, clean, m)["psnr"],
             "acc": float(np.mean(out["acc"])), "scene_acc": float(np.mean(out["scene_acc"])), "absrel": absrel, "d125": d125,
+            "medrel": medrel,
             "const": depth_absrel(np.ones_like(truth), truth)[0],
         })  # fmt: skip
     return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
 
 
-def run_variant(dataset: Dataset, name: str, steps: int, clean: bool, seed: int) -> list[dict[str, float]]:
+def run_variant(
+    dataset: Dataset, name: str, steps: int, clean: bool, seed: int, train_views: int | None = None
+) -> list[dict[str, float]]:
     """Trains one variant for ``steps``; scores at a quarter, half and the end of the run."""
-    train_idx, test_idx = dataset.indices("train"), dataset.indices("test")
+    train_idx, test_idx = dataset.indices("train")[:train_views], dataset.indices("test")
     space = space_from_manifest(dataset.manifest)
     data = train_data(dataset, train_idx)
     if clean:
@@ -178,6 +191,8 @@ def main(args: Args) -> None:
     if unknown:
         raise SystemExit(f"unknown scene or variant {', '.join(unknown)}; scenes: {', '.join(CAPTURES)}; "
                          f"variants: {', '.join(VARIANTS)}")  # fmt: skip
+    if args.train_views is not None and args.train_views < 1:
+        raise SystemExit(f"--train-views must be at least 1, not {args.train_views}")
     steps, views, width = (60, 10, 192) if args.quick else (args.steps, args.views, args.width)
     records, rows = [], []
     with tempfile.TemporaryDirectory(prefix="bench-field-") as tmp:
@@ -189,19 +204,20 @@ def main(args: Args) -> None:
             for name in args.variants:
                 ends = []
                 for seed in args.seeds:
-                    curve = run_variant(dataset, name, steps, args.clean, seed)
+                    curve = run_variant(dataset, name, steps, args.clean, seed, args.train_views)
                     ends.append(curve[-1])
                     records.append({"scene": scene, "variant": name, "seed": seed, "clean_inputs": args.clean, "steps": steps,
                                     "curve": curve})  # fmt: skip
                 end = {k: float(np.mean([e[k] for e in ends])) for k in ends[0]}
                 rows.append([scene, name, len(ends), steps, round(end["train_s"]), end["rays_per_s"], end["raw"], end["noisy"],
                              end["train_raw"], end["srgb"], end["noisy_srgb"], end["acc"], end["scene_acc"], end["absrel"],
-                             end["d125"], end["const"]])  # fmt: skip
+                             end["medrel"], end["d125"], end["const"]])  # fmt: skip
     inputs = "clean truth" if args.clean else "noisy frames"
     print_table(f"Field on held-out views, trained on the {inputs} (true poses)",
                 ["scene", "variant", "seeds", "steps", "train s", "rays/s", "raw", "noisy raw", "train raw", "sRGB", "noisy sRGB",
-                 "opacity", "scene opacity", "AbsRel", "d<1.25", "const AbsRel"], rows)  # fmt: skip
-    write_json("field_clean" if args.clean else "field", {"args": dataclasses.asdict(args), "runs": records,
+                 "opacity", "scene opacity", "AbsRel", "median AbsRel", "d<1.25", "const AbsRel"], rows)  # fmt: skip
+    stem = ("field_clean" if args.clean else "field") + ("" if args.train_views is None else f"_{args.train_views}views")
+    write_json(stem, {"args": dataclasses.asdict(args), "runs": records,
                                                            "seconds": time.perf_counter() - t_all, "machine_at_end": machine()})  # fmt: skip
 
 

@@ -3,8 +3,8 @@
 Throughputs are for this project's reference machine (2 CPU cores) and are
 measured by ``bench/train.py``; the numbers below only describe the intent.
 
-- ``fast``: two dense grid levels (64 and 128 cells a side), 4 features each, a
-  32-wide MLP, 32 samples per ray: tens of thousands of rays/s on 2 cores, for a
+- ``fast``: three dense grid levels (32, 64 and 128 cells a side), 4 features each,
+  a 32-wide MLP, 32 samples per ray: tens of thousands of rays/s on 2 cores, for a
   first look in a few minutes.
 - ``balanced``: three levels up to 192 cells, 48 samples per ray.
 - ``quality``: six hashed levels up to 512 cells, 64 samples per ray, longer.
@@ -44,7 +44,7 @@ PRESET_WEIGHTING = LossWeighting(power=1.5)
 
 PRESETS: dict[str, ModelConfig] = {
     "fast": ModelConfig(
-        field=FieldConfig(resolution=(128, 128, 128), levels=2, features=4, hidden=32),
+        field=FieldConfig(resolution=(128, 128, 128), levels=3, features=4, hidden=32),
         render=RenderConfig(samples=32),
         optim=OptimConfig(lr_init=2e-2, lr_final=1e-3, warmup_steps=50, total_steps=1500),
         rays_per_step=4096,

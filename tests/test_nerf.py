@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from rawnerf.nerf.checkpoint import list_checkpoints, load_latest_checkpoint, save_checkpoint
-from rawnerf.nerf.field import FieldConfig
+from rawnerf.nerf.field import FieldConfig, level_resolutions, total_variation
 from rawnerf.nerf.metrics import affine_fit, psnr, raw_psnr, ssim
 from rawnerf.nerf.model import ModelConfig, TrainData, init_state, make_train_step, mean_radiance
-from rawnerf.nerf.optim import OptimConfig
+from rawnerf.nerf.optim import OptimConfig, log_linear_schedule
 from rawnerf.nerf.rawloss import LossWeighting, expose, raw_loss, weighted_residual
 from rawnerf.nerf.rays import Intrinsics, contract, pixel_rays, rays_to_ndc
 from rawnerf.nerf.render import RenderConfig, SceneSpace, composite, distortion_loss, terminated
@@ -239,3 +239,35 @@ def test_opaque_far_interval_ends_every_ray() -> None:
     grads = jax.grad(lambda d: composite(d, radiance, terminated(edges), depth)["rgb"].sum())(density)
     assert bool(jnp.all(jnp.isfinite(grads)))
 
+
+
+def test_grid_pyramid_halves_from_the_finest_level() -> None:
+    cfg = FieldConfig(resolution=(128, 96, 64), levels=3)
+    assert level_resolutions(cfg) == [(32, 24, 16), (64, 48, 32), (128, 96, 64)]
+
+
+def test_total_variation_of_a_ramp_by_hand() -> None:
+    # One dense 8x6x4 level whose 2 features rise by 0.5 a cell along x (and are flat along
+    # y and z): every +x neighbour differs by 0.5 in each feature, the others by 0, so the
+    # mean squared difference is 0.25 along x and the sum over x, y and z is 0.25.
+    res = (8, 6, 4)
+    cfg = FieldConfig(resolution=res, levels=1, features=2)
+    ix = np.arange(res[0], dtype=np.float32)[:, None, None] * np.ones(res, np.float32)
+    table = jnp.asarray(np.stack([0.5 * ix, -0.5 * ix + 3.0], axis=-1).reshape(-1, 2))
+    key = jax.random.PRNGKey(0)
+    assert float(total_variation({"tables": [table]}, cfg, key)) == pytest.approx(0.25, rel=1e-6)
+    assert float(total_variation({"tables": [jnp.full_like(table, 2.0)]}, cfg, key)) == 0.0
+    # A hashed level has no grid neighbourhood: it adds nothing.
+    hashed = FieldConfig(resolution=res, levels=1, features=2, hash_size=64)
+    assert float(total_variation({"tables": [table[:64]]}, hashed, key)) == 0.0
+
+
+def test_learning_rate_schedule_warms_up_then_decays_log_linearly() -> None:
+    cfg = OptimConfig(lr_init=1e-2, lr_final=1e-4, warmup_steps=10, total_steps=100)
+    lr = log_linear_schedule(cfg)
+    assert float(lr(jnp.asarray(0.0))) == pytest.approx(1e-3, rel=1e-5)  # a tenth of the way up the warm-up
+    assert float(lr(jnp.asarray(50.0))) == pytest.approx(1e-3, rel=1e-5)  # halfway in log between 1e-2 and 1e-4
+    assert float(lr(jnp.asarray(100.0))) == pytest.approx(1e-4, rel=1e-5)
+    late = log_linear_schedule(cfg, scale=0.5, delay=20)
+    assert float(late(jnp.asarray(10.0))) == 0.0  # not started
+    assert float(late(jnp.asarray(29.0))) == pytest.approx(0.5 * 1e-2 * (1e-2) ** (29 / 100), rel=1e-5)
