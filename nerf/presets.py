@@ -17,6 +17,16 @@ poses, fast, 1200 steps; ``bench/field.py``): opacity 0.24 -> 1.0 (0.80 of it in
 front of the far end), depth AbsRel 0.48 -> 0.23 (a constant scores 0.51), sRGB
 +1.2 dB, raw +0.35 dB, for 18 % fewer rays per second.
 
+``fast`` has a third, coarse level (32 cells a side) under its 64 and 128: each of its
+cells sums the rays of many pixels and views, so it settles the geometry early, which
+the finer levels then refine (a single 128-cell level alone loses 4 dB). Fast, 1200
+steps, noisy frames, true poses, mean of two seeds (``bench/field.py --scenes dark-room
+hdr-bracket --variants preset two-levels --seeds 0 1``): ``dark-room`` median-depth
+AbsRel 0.21 -> 0.12, expected-depth AbsRel 0.31 -> 0.27, raw 39.89 -> 40.43 dB, sRGB
+27.81 -> 28.36; ``hdr-bracket`` AbsRel 0.26 -> 0.23, raw 35.70 -> 35.89, sRGB 24.87 ->
+25.63; 17 % fewer rays per second (41k -> 35k). A fourth level (16 cells) gave the same
+PSNR on ``dark-room`` (one seed) for another 15 % of the time.
+
 Every preset weighs pixels by (y + eps)^-1.5 in the raw loss (``PRESET_WEIGHTING``),
 not RawNeRF's ^-2, which leaves the lamps, windows and lit walls that carry most of
 the linear error almost unfitted (see :mod:`.rawloss`). Fast, 1200 steps, noisy
