@@ -28,7 +28,7 @@ The seed alone moves a 1200-step run's raw PSNR on ``dark-room`` by up to 1 dB
 (the few lamp-edge pixels that dominate it), so ``--seeds`` averages several runs.
 
 Run: ``.venv/bin/python bench/field.py [--steps N] [--scenes dark-room dark-room-quarter hdr-bracket orbit transients]
-[--variants preset rawnerf-loss before open no-tv centre-rays two-levels] [--seeds 0 1] [--clean] [--train-views N] [--quick]``
+[--variants preset rawnerf-loss before open no-tv centre-rays two-levels free-far] [--seeds 0 1] [--clean] [--train-views N] [--quick]``
 (writes bench/results/field.json).
 """
 
@@ -66,10 +66,13 @@ R = dataclasses.replace
 #: One model change each, applied to the ``fast`` preset (as fitted to the images).
 VARIANTS: dict[str, Callable[[ModelConfig], ModelConfig]] = {
     "preset": lambda m: m,
-    # The field as shipped before issue 17: rays that may leave the scene, no grid TV, RawNeRF's loss.
-    "before": lambda m: R(m, render=R(m.render, far="open"), tv_weight=0.0, loss=LossWeighting()),
+    # The field as shipped before issue 17: rays that may leave the scene, no grid TV, RawNeRF's loss, two grid levels.
+    "before": lambda m: R(m, render=R(m.render, far="open"), tv_weight=0.0, loss=LossWeighting(), far_end_weight=0.0,
+                          field=R(m.field, levels=2)),
     "rawnerf-loss": lambda m: R(m, loss=LossWeighting()),
-    "open": lambda m: R(m, render=R(m.render, far="open")),
+    "open": lambda m: R(m, render=R(m.render, far="open"), far_end_weight=0.0),
+    # The far end's light for free, as before the far-end price.
+    "free-far": lambda m: R(m, far_end_weight=0.0),
     "no-tv": lambda m: R(m, tv_weight=0.0),
     "centre-rays": lambda m: R(m, sites=SiteLayout()),
     # The fast preset's grid before the coarse levels: 64 and 128 cells a side only.

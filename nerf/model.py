@@ -50,7 +50,7 @@ from .transient import (
     uncertainty_floor,
 )
 from .rays import pixel_rays
-from .render import RenderConfig, SceneSpace, distortion_loss, proposal_penalty, render_rays
+from .render import RenderConfig, SceneSpace, distortion_loss, far_end_share, proposal_penalty, render_rays
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,6 +123,7 @@ class ModelConfig:
     optim: OptimConfig = OptimConfig()
     rays_per_step: int = 4096
     distortion_weight: float = 0.0  # mip-NeRF 360 distortion regulariser (0: off)
+    far_end_weight: float = 0.0  # price of the light the opaque far end holds (render.far_end_share; 0: free)
     tv_weight: float = 0.0  # total variation of the dense grid levels (0: off)
     sites: SiteLayout = SiteLayout()  # how a pixel's channels were sampled (from the dataset's CFA)
     white: float | None = 1.0  # predictions clip here before the loss, as saturated sites did (None: no clip)
@@ -290,6 +291,9 @@ def make_train_step(
     the state and data should then be replicated over the same mesh.
     """
 
+    if cfg.far_end_weight and cfg.render.far != "opaque":
+        raise ValueError("far_end_weight prices the light on an opaque far end; with rays that may leave the scene there is none")
+
     def loss_fn(params: dict[str, Any], data: TrainData, key: jax.Array) -> tuple[jnp.ndarray, dict[str, jnp.ndarray]]:
         k_rays, k_samples, k_tv = jax.random.split(key, 3)
         sites = cfg.sites
@@ -342,6 +346,8 @@ def make_train_step(
         loss = loss + proposal_penalty(cfg.render, out)
         if cfg.distortion_weight:
             loss = loss + cfg.distortion_weight * distortion_loss(out["weights"], out["edges"])
+        if cfg.far_end_weight:
+            loss = loss + cfg.far_end_weight * far_end_share(out["weights"])
         if cfg.tv_weight:
             loss = loss + cfg.tv_weight * total_variation(params["field"], cfg.field, k_tv)
         metrics["data_loss"] = data_loss

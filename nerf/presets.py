@@ -17,6 +17,15 @@ poses, fast, 1200 steps; ``bench/field.py``): opacity 0.24 -> 1.0 (0.80 of it in
 front of the far end), depth AbsRel 0.48 -> 0.23 (a constant scores 0.51), sRGB
 +1.2 dB, raw +0.35 dB, for 18 % fewer rays per second.
 
+The far end is not free (``PRESET_FAR_END_WEIGHT``, :func:`.render.far_end_share`): each
+unit of light a ray leaves on it costs 0.1 in the loss. Free, it held ~15 % of
+``dark-room``'s light: the dark walls, explained by a dark background at no depth,
+which pulled their expected depth back to the far bound. Priced, the surfaces in
+front of it hold 99.9 % and the expected depth follows the median (fast, 3 levels,
+1200 steps, seed 0: AbsRel 0.248 -> 0.106, share within 1.25x 0.52 -> 0.92, raw and
+sRGB PSNR unchanged, 40.54 / 28.70 -> 40.45 / 28.77); see the module's last paragraph
+and ``bench/field.py --variants preset free-far``.
+
 ``fast`` has a third, coarse level (32 cells a side) under its 64 and 128: each of its
 cells sums the rays of many pixels and views, so it settles the geometry early, which
 the finer levels then refine (a single 128-cell level alone loses 4 dB). Fast, 1200
@@ -52,6 +61,9 @@ PresetName = Literal["fast", "balanced", "quality"]
 #: ^-2 and the sRGB curve's ~^-1 (see rawloss.py and the module docstring).
 PRESET_WEIGHTING = LossWeighting(power=1.5)
 
+#: What every preset charges per unit of light left on the opaque far end (render.far_end_share).
+PRESET_FAR_END_WEIGHT = 0.1
+
 PRESETS: dict[str, ModelConfig] = {
     "fast": ModelConfig(
         field=FieldConfig(resolution=(128, 128, 128), levels=3, features=4, hidden=32),
@@ -60,6 +72,7 @@ PRESETS: dict[str, ModelConfig] = {
         rays_per_step=4096,
         tv_weight=4.0,
         loss=PRESET_WEIGHTING,
+        far_end_weight=PRESET_FAR_END_WEIGHT,
     ),
     "balanced": ModelConfig(
         field=FieldConfig(resolution=(192, 192, 192), levels=3, features=4, hidden=32),
@@ -68,6 +81,7 @@ PRESETS: dict[str, ModelConfig] = {
         rays_per_step=4096,
         tv_weight=4.0,
         loss=PRESET_WEIGHTING,
+        far_end_weight=PRESET_FAR_END_WEIGHT,
     ),
     "quality": ModelConfig(
         field=FieldConfig(resolution=(512, 512, 512), levels=6, level_scale=1.6, features=2, hidden=64, hash_size=2**18),
@@ -75,6 +89,7 @@ PRESETS: dict[str, ModelConfig] = {
         optim=OptimConfig(lr_init=1e-2, lr_final=3e-4, warmup_steps=200, total_steps=10000),
         rays_per_step=4096,
         loss=PRESET_WEIGHTING,
+        far_end_weight=PRESET_FAR_END_WEIGHT,
     ),
 }
 

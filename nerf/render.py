@@ -163,6 +163,17 @@ def distortion_loss(weights: jnp.ndarray, edges: jnp.ndarray) -> jnp.ndarray:
     return jnp.mean(cross + own)
 
 
+def far_end_share(weights: jnp.ndarray) -> jnp.ndarray:
+    """The mean over rays of the weight on the last interval, a scalar: (R, S) weights.
+
+    With an opaque far end (``RenderConfig.far``) this is the share of the light the
+    background holds (1 - ``scene_acc``). As a loss term it makes the background cost
+    something: a dark wall is otherwise explained for free by a dark far end, at no
+    depth at all, and its expected depth is pulled back to the far bound.
+    """
+    return jnp.mean(weights[:, -1])
+
+
 def proposal_penalty(cfg: RenderConfig, out: dict[str, jnp.ndarray]) -> jnp.ndarray | float:
     """The weighted proposal loss of a :func:`render_rays` output, 0 when samples are uniform."""
     if cfg.proposal is None:

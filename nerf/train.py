@@ -423,6 +423,9 @@ def _decide_parts(
     if model.loss.power != 2.0:
         decisions.append(Decision("loss weighting", True, f"pixels weigh (y + {model.loss.eps:g})^-{model.loss.power:g}, "
                                   "so the bright ones linear PSNR is made of are fitted too (RawNeRF's is ^-2)"))  # fmt: skip
+    if model.far_end_weight:
+        decisions.append(Decision("background", True, f"light left on the opaque far end costs {model.far_end_weight:g} a unit "
+                                  "in the loss, so the field places dark surfaces instead of leaving them to the background"))  # fmt: skip
     proposal = model.render.proposal
     if proposal is not None:
         asked = "--sampler proposal" if run.sampler == "proposal" else "the preset's"

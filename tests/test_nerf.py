@@ -16,7 +16,7 @@ from rawnerf.nerf.model import ModelConfig, TrainData, init_state, make_train_st
 from rawnerf.nerf.optim import OptimConfig, log_linear_schedule
 from rawnerf.nerf.rawloss import LossWeighting, expose, raw_loss, weighted_residual
 from rawnerf.nerf.rays import Intrinsics, contract, pixel_rays, rays_to_ndc
-from rawnerf.nerf.render import RenderConfig, SceneSpace, composite, distortion_loss, terminated
+from rawnerf.nerf.render import RenderConfig, SceneSpace, composite, distortion_loss, far_end_share, terminated
 
 
 def test_raw_loss_equals_formula_by_hand() -> None:
@@ -271,3 +271,25 @@ def test_learning_rate_schedule_warms_up_then_decays_log_linearly() -> None:
     late = log_linear_schedule(cfg, scale=0.5, delay=20)
     assert float(late(jnp.asarray(10.0))) == 0.0  # not started
     assert float(late(jnp.asarray(29.0))) == pytest.approx(0.5 * 1e-2 * (1e-2) ** (29 / 100), rel=1e-5)
+
+
+def test_far_end_price_moves_light_from_the_background_onto_the_surface() -> None:
+    # Two rays whose first sample is a half-transparent surface: the opaque far end takes
+    # the light left behind it, and far_end_share is that share, 1 - scene opacity.
+    density = jnp.asarray([[np.log(2.0) / 0.1, 1e-6, 1e-6], [np.log(4.0) / 0.1, 1e-6, 1e-6]], jnp.float32)
+    edges = terminated(jnp.asarray([[0.0, 0.1, 0.2, 0.3]] * 2, jnp.float32))
+    radiance = jnp.ones((2, 3, 3), jnp.float32)
+    depth = jnp.asarray([[1.0, 2.0, 3.0]] * 2, jnp.float32)
+    out = composite(density, radiance, edges, depth)
+    assert float(far_end_share(out["weights"])) == pytest.approx((0.5 + 0.25) / 2, rel=1e-4)
+    # Its gradient raises the surface's density: paying for the background makes the field place it.
+    grad = jax.grad(lambda d: far_end_share(composite(d, radiance, edges, depth)["weights"]))(density)
+    assert float(grad[0, 0]) < 0.0 and float(grad[1, 0]) < 0.0
+
+
+def test_far_end_price_needs_an_opaque_far_end() -> None:
+    space = SceneSpace("ndc", 1.0, 10.0, Intrinsics(fx=8.0, fy=8.0, cx=4.0, cy=4.0, width=8, height=8), start=1.0)
+    cfg = ModelConfig(field=FieldConfig(resolution=(4, 4, 4), hidden=8), render=RenderConfig(samples=4, far="open"),
+                      rays_per_step=16, far_end_weight=0.1)
+    with pytest.raises(ValueError, match="opaque far end"):
+        make_train_step(cfg, space, 0)

@@ -65,7 +65,7 @@ def test_train_cli_outputs_and_improves_on_noisy_input(tiny_dataset: Path, tmp_p
     out = capsys.readouterr().out
     assert "step    100/300" in out and "model: model size: on (grid" in out and "rays/s" in out and "eta" in out
     # Every optional part is printed with its reason; this capture needs none of the per-image ones.
-    for part in ("exposure calibration: off", "saturation: on", "sensor sampling: on", "masks: off", "transients: off"):
+    for part in ("exposure calibration: off", "saturation: on", "sensor sampling: on", "background: on", "masks: off", "transients: off"):
         assert f"model: {part}" in out, part
     metrics = json.loads((run_dir / "metrics.json").read_text())
     assert {d["part"] for d in metrics["analysis"]} >= {"transients", "appearance", "masks", "saturation"}
@@ -73,9 +73,10 @@ def test_train_cli_outputs_and_improves_on_noisy_input(tiny_dataset: Path, tmp_p
     # Even a seconds-long fit averages the noise of the dark, ISO 12800 frames away.
     assert h["srgb_psnr_vs_clean"] > h["input_srgb_psnr_vs_clean"] + 1.0
     # Rays end in the scene, not in a translucent haze: every ray is opaque (its far end is),
-    # and most of the light comes from surfaces in front of the far end (0.86 measured; the
-    # field as it was, with open rays and no grid TV, had an opacity of 0.3).
-    assert h["opacity"] > 0.99 and h["scene_opacity"] > 0.75
+    # and, the far end's light being priced, the surfaces in front of it hold nearly all of
+    # the light (0.99 measured; 0.86 with the far end free; the field as it was, with open
+    # rays and no grid TV, had an opacity of 0.3).
+    assert h["opacity"] > 0.99 and h["scene_opacity"] > 0.9
     assert "held-out opacity 1.000, of which surfaces in front of the far end" in out
     assert np.isfinite(h["raw_psnr_vs_clean"]) and metrics["rays_per_s"] > 0
     assert metrics["steps"] == 300 and metrics["calibration"][0]["reference"]
