@@ -21,10 +21,11 @@ The far end is not free (``PRESET_FAR_END_WEIGHT``, :func:`.render.far_end_share
 unit of light a ray leaves on it costs 0.1 in the loss. Free, it held ~15 % of
 ``dark-room``'s light: the dark walls, explained by a dark background at no depth,
 which pulled their expected depth back to the far bound. Priced, the surfaces in
-front of it hold 99.9 % and the expected depth follows the median (fast, 3 levels,
-1200 steps, seed 0: AbsRel 0.248 -> 0.106, share within 1.25x 0.52 -> 0.92, raw and
-sRGB PSNR unchanged, 40.54 / 28.70 -> 40.45 / 28.77); see the module's last paragraph
-and ``bench/field.py --variants preset free-far``.
+front of it hold 99.9 %. Fast, 1200 steps, mean of two seeds (``bench/field.py
+--scenes dark-room hdr-bracket --variants preset free-far --seeds 0 1``): ``dark-room``
+scene opacity 0.85 -> 1.00, expected-depth AbsRel 0.27 -> 0.10, share within 1.25x
+0.55 -> 0.92, raw 40.43 -> 40.60 dB, sRGB 28.36 -> 28.63; ``hdr-bracket`` 0.82 -> 1.00,
+AbsRel 0.23 -> 0.15, raw 35.89 -> 36.58, sRGB 25.63 -> 25.83; no cost in speed.
 
 ``fast`` has a third, coarse level (32 cells a side) under its 64 and 128: each of its
 cells sums the rays of many pixels and views, so it settles the geometry early, which
