@@ -221,7 +221,7 @@ def main(args: Args) -> None:
                  "opacity", "scene opacity", "AbsRel", "median AbsRel", "d<1.25", "const AbsRel"], rows)  # fmt: skip
     stem = ("field_clean" if args.clean else "field") + ("" if args.train_views is None else f"_{args.train_views}views")
     write_json(stem, {"args": dataclasses.asdict(args), "runs": records,
-                                                           "seconds": time.perf_counter() - t_all, "machine_at_end": machine()})  # fmt: skip
+                      "seconds": time.perf_counter() - t_all, "machine_at_end": machine()})  # fmt: skip
 
 
 if __name__ == "__main__":
