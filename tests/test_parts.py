@@ -421,6 +421,17 @@ def test_saved_configs_keep_their_far_end() -> None:
     assert model_from_json(saved).render.far == "open"
 
 
+def test_saved_configs_keep_their_far_end_price() -> None:
+    """Presets round-trip their far-end price; a run saved before it resumes with the far end free."""
+    from rawnerf.nerf.presets import PRESET_FAR_END_WEIGHT, preset
+
+    saved = model_to_json(preset("fast"))
+    assert model_from_json(saved).far_end_weight == PRESET_FAR_END_WEIGHT
+    del saved["far_end_weight"], saved["render"]["far"]
+    old = model_from_json(saved)
+    assert old.far_end_weight == 0.0 and old.render.far == "open"
+
+
 def test_saved_configs_keep_their_loss_weighting() -> None:
     """A run saved before the weighting was a setting resumes with RawNeRF's loss; the presets' round-trip."""
     from rawnerf.nerf.presets import preset
