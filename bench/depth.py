@@ -32,7 +32,7 @@ surface for its depths to find.
 
 Run: ``.venv/bin/python bench/depth.py`` (both presets at their own size and
 view count, 800 steps: about 9 minutes on 2 cores); ``--quick`` for a tiny run
-(about a minute and a half); ``--sampler proposal`` trains with proposal sampling.
+(about a minute and a half); ``--sampler uniform`` trains with stratified samples instead of the preset's proposal grid.
 Writes ``bench/results/depth.json`` (``depth_quick.json`` with ``--quick``; the
 sampler's name appended with ``--sampler``).
 """
@@ -87,7 +87,7 @@ class Settings:
     # frames a lower MAE and more coverage than 0.1 or 0.05 (orbit neighbours are farther anyway).
     baseline_ratio: float = 0.2
     quick: bool = False
-    sampler: Sampler | None = None  # None: the fast preset's (uniform); "proposal": rawnerf-train --sampler proposal
+    sampler: Sampler | None = None  # None: the fast preset's (proposal); "uniform": rawnerf-train --sampler uniform
 
 
 def prepare(root: Path, name: str, s: Settings) -> tuple[Path, Path]:
@@ -223,7 +223,7 @@ def main(argv: list[str] | None = None) -> None:
         baselines = [v["baseline_m"] for v in r["per_view"]]
         print(
             f"{r['preset']}: {r['train_views']} train / {r['held_out_views']} held-out views of {r['image_size'][0]}x"
-            f"{r['image_size'][1]} binned px, {r['parameterisation']}; fast preset, {s.sampler or 'uniform'} sampler, "
+            f"{r['image_size'][1]} binned px, {r['parameterisation']}; fast preset, {s.sampler or 'its own (proposal)'} sampler, "
             f"{r['steps']} steps "
             f"({r['times']['train_s']:.0f} s, {r['rays_per_s']:.0f} rays/s); stereo baselines "
             f"{min(baselines):.3f}-{max(baselines):.3f} m; SGM {r['times']['sgm_s'] / max(len(baselines), 1) / 2:.2f} s a pair; "

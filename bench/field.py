@@ -28,7 +28,7 @@ The seed alone moves a 1200-step run's raw PSNR on ``dark-room`` by up to 1 dB
 (the few lamp-edge pixels that dominate it), so ``--seeds`` averages several runs.
 
 Run: ``.venv/bin/python bench/field.py [--steps N] [--scenes dark-room dark-room-quarter hdr-bracket orbit transients]
-[--variants preset rawnerf-loss before open no-tv centre-rays two-levels free-far] [--seeds 0 1] [--clean] [--train-views N] [--quick]``
+[--variants preset rawnerf-loss before open no-tv centre-rays two-levels free-far uniform] [--seeds 0 1] [--clean] [--train-views N] [--quick]``
 (writes bench/results/field.json).
 """
 
@@ -66,8 +66,9 @@ R = dataclasses.replace
 #: One model change each, applied to the ``fast`` preset (as fitted to the images).
 VARIANTS: dict[str, Callable[[ModelConfig], ModelConfig]] = {
     "preset": lambda m: m,
-    # The field as shipped before issue 17: rays that may leave the scene, no grid TV, RawNeRF's loss, two grid levels.
-    "before": lambda m: R(m, render=R(m.render, far="open"), tv_weight=0.0, loss=LossWeighting(), far_end_weight=0.0,
+    # The field as shipped before issue 17: rays that may leave the scene, no grid TV, RawNeRF's loss, two grid levels,
+    # stratified samples.
+    "before": lambda m: R(m, render=R(m.render, far="open", proposal=None), tv_weight=0.0, loss=LossWeighting(), far_end_weight=0.0,
                           field=R(m.field, levels=2)),
     "rawnerf-loss": lambda m: R(m, loss=LossWeighting()),
     "open": lambda m: R(m, render=R(m.render, far="open"), far_end_weight=0.0),
@@ -77,6 +78,8 @@ VARIANTS: dict[str, Callable[[ModelConfig], ModelConfig]] = {
     "centre-rays": lambda m: R(m, sites=SiteLayout()),
     # The fast preset's grid before the coarse levels: 64 and 128 cells a side only.
     "two-levels": lambda m: R(m, field=R(m.field, levels=2)),
+    # Stratified samples only, as every preset had before the proposal grid.
+    "uniform": lambda m: R(m, render=R(m.render, proposal=None)),
 }
 
 

@@ -58,10 +58,10 @@ class TrainArgs:
     rays_per_step: int | None = None
     """Rays per training step (default: the preset's)."""
     sampler: Literal["uniform", "proposal"] | None = None  # rawnerf.nerf.train.Sampler (JAX loads after parsing)
-    """Where the samples go along each ray (default: the preset's, uniform): uniform
-    (stratified), or proposal: a small density grid learns where the surfaces are and
-    the samples are drawn there (mip-NeRF 360's proposal sampling; about a third fewer
-    rays per second, see the README's known gaps for what it buys)."""
+    """Where the samples go along each ray (default: the preset's; every preset uses
+    proposal): uniform (stratified), or proposal: a small density grid learns where the
+    surfaces are and the samples are drawn there (mip-NeRF 360's proposal sampling;
+    fewer rays per second, more quality per minute: see the README's bench/field.py row)."""
     devices: int = 0
     """Devices to split each step's rays over, parameters replicated (0: all local
     devices; 1: no sharding). The rays per step must be a multiple of it."""

@@ -8,7 +8,8 @@ will use:
 
 - forward-facing -> ``ndc`` with near = 1 (the normalisation puts every near bound
   beyond it);
-- 360 -> ``contract`` (cameras inside the unit sphere, background contracted).
+- 360 -> ``contract`` (the content the cameras look at inside the unit sphere, the
+  background contracted; ``inner`` is the depth where linear sampling ends).
 """
 
 from __future__ import annotations
@@ -60,7 +61,10 @@ def _space(rig: str, poses: CameraPoses) -> dict[str, Any]:
     near = 0.05
     if poses.bounds is not None:
         near = max(0.02, float(np.percentile(poses.bounds[:, 0], 5)) * 0.5)
-    return {"parameterisation": "contract", "near": near, "far": 1000.0}
+    # Linear sampling reaches through the unit sphere from the farthest camera (1 + 1
+    # when the cameras are inside it); disparity sampling takes over beyond.
+    inner = float(np.linalg.norm(poses.camera_centres, axis=1).max()) + 1.0
+    return {"parameterisation": "contract", "near": near, "inner": max(inner, 2.0), "far": 1000.0}
 
 
 def pose_frames(

@@ -4,8 +4,8 @@ Throughputs are for this project's reference machine (2 CPU cores) and are
 measured by ``bench/train.py``; the numbers below only describe the intent.
 
 - ``fast``: three dense grid levels (32, 64 and 128 cells a side), 4 features each,
-  a 32-wide MLP, 32 samples per ray: tens of thousands of rays/s on 2 cores, for a
-  first look in a few minutes.
+  a 32-wide MLP, 32 samples per ray placed by a proposal grid: ~20k rays/s on 2
+  cores, for a first look in a few minutes.
 - ``balanced``: three levels up to 192 cells, 48 samples per ray.
 - ``quality``: six hashed levels up to 512 cells, 64 samples per ray, longer.
 
@@ -37,6 +37,22 @@ AbsRel 0.21 -> 0.12, expected-depth AbsRel 0.31 -> 0.27, raw 39.89 -> 40.43 dB, 
 25.63; 17 % fewer rays per second (41k -> 35k). A fourth level (16 cells) gave the same
 PSNR on ``dark-room`` (one seed) for another 15 % of the time.
 
+Every preset places its field samples with a proposal grid (``PRESET_PROPOSAL``: a
+64^3 log-density grid read at 64 points a ray, :mod:`.proposal`). Once the opaque,
+priced far end and the grid TV make surfaces exist early, the proposal puts the 32
+field samples on them instead of spreading them over the whole ray. Fast, 1200 steps,
+noisy frames, true poses, mean of two seeds (``bench/field.py --scenes dark-room
+hdr-bracket orbit --variants preset --seeds 0 1``, against the same preset with
+stratified samples): ``dark-room`` raw 40.60 -> 42.70 dB (now above the noisy input's
+41.46), sRGB 28.63 -> 29.45, expected-depth AbsRel 0.101 -> 0.084; ``hdr-bracket`` raw
+36.58 -> 37.80, sRGB 25.83 -> 28.25, AbsRel 0.147 -> 0.154; ``orbit`` (one seed, with its scene sized by
+its content as well) raw 22.0 -> 29.8, sRGB 18.6 -> 25.5, AbsRel 0.46 -> 0.18. It costs rays
+per second (fast on ``dark-room``: 34.7k -> 23.0k in quiet lab runs) and still wins at
+equal time: stratified for 1700 steps (201 s) scores 40.85 / 29.09 dB against the
+proposal's 42.76 / 29.42 after 1200 (214 s, seed 0). Before the far end and the TV it
+gained 0.3 dB at equal steps and nothing at equal time: a proposal has nothing to
+place samples on while the field is a haze.
+
 Every preset weighs pixels by (y + eps)^-1.5 in the raw loss (``PRESET_WEIGHTING``),
 not RawNeRF's ^-2, which leaves the lamps, windows and lit walls that carry most of
 the linear error almost unfitted (see :mod:`.rawloss`). Fast, 1200 steps, noisy
@@ -53,6 +69,7 @@ from typing import Literal
 from .field import FieldConfig
 from .model import ModelConfig
 from .optim import OptimConfig
+from .proposal import ProposalConfig
 from .rawloss import LossWeighting
 from .render import RenderConfig
 
@@ -65,10 +82,14 @@ PRESET_WEIGHTING = LossWeighting(power=1.5)
 #: What every preset charges per unit of light left on the opaque far end (render.far_end_share).
 PRESET_FAR_END_WEIGHT = 0.1
 
+#: Where every preset puts its field samples: where a 64^3 proposal grid, read at 64 points a
+#: ray, says the surfaces are (see the module docstring for what it buys).
+PRESET_PROPOSAL = ProposalConfig()
+
 PRESETS: dict[str, ModelConfig] = {
     "fast": ModelConfig(
         field=FieldConfig(resolution=(128, 128, 128), levels=3, features=4, hidden=32),
-        render=RenderConfig(samples=32),
+        render=RenderConfig(samples=32, proposal=PRESET_PROPOSAL),
         optim=OptimConfig(lr_init=2e-2, lr_final=1e-3, warmup_steps=50, total_steps=1500),
         rays_per_step=4096,
         tv_weight=4.0,
@@ -77,7 +98,7 @@ PRESETS: dict[str, ModelConfig] = {
     ),
     "balanced": ModelConfig(
         field=FieldConfig(resolution=(192, 192, 192), levels=3, features=4, hidden=32),
-        render=RenderConfig(samples=48),
+        render=RenderConfig(samples=48, proposal=PRESET_PROPOSAL),
         optim=OptimConfig(lr_init=2e-2, lr_final=5e-4, warmup_steps=100, total_steps=4000),
         rays_per_step=4096,
         tv_weight=4.0,
@@ -86,7 +107,7 @@ PRESETS: dict[str, ModelConfig] = {
     ),
     "quality": ModelConfig(
         field=FieldConfig(resolution=(512, 512, 512), levels=6, level_scale=1.6, features=2, hidden=64, hash_size=2**18),
-        render=RenderConfig(samples=64),
+        render=RenderConfig(samples=64, proposal=PRESET_PROPOSAL),
         optim=OptimConfig(lr_init=1e-2, lr_final=3e-4, warmup_steps=200, total_steps=10000),
         rays_per_step=4096,
         loss=PRESET_WEIGHTING,

@@ -34,7 +34,8 @@ from .proposal import ProposalConfig, interlevel_loss, query_proposal_density, r
 from .rays import Intrinsics, Parameterisation, contract, rays_to_ndc
 
 
-#: Distance (world units, cameras within the unit sphere) where 360 sampling turns from linear to disparity.
+#: Camera depth (world units) where 360 sampling turns from linear to disparity when the
+#: dataset does not say (``SceneSpace.inner``): through the unit sphere from a camera on it.
 CONTRACT_RADIUS = 2.0
 
 
@@ -46,7 +47,10 @@ class SceneSpace:
     ``far``: where sampling ends (camera depth). ``start``: for "ndc", the depth where
     sampling starts (the scene's nearest content, from its bounds), at or beyond the
     near plane: NDC spreads its samples uniformly in disparity from there, so a tight
-    start puts them on the scene instead of in the empty space before it.
+    start puts them on the scene instead of in the empty space before it. ``inner``:
+    for "contract", the depth where the linear half of the samples ends and the
+    disparity half begins (the far side of the unit sphere seen from the farthest
+    camera: the content of a 360 scene fills the sphere, its cameras may sit outside).
     """
 
     parameterisation: Parameterisation
@@ -54,6 +58,7 @@ class SceneSpace:
     far: float
     intrinsics: Intrinsics
     start: float = 0.0
+    inner: float = CONTRACT_RADIUS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,12 +108,12 @@ def ray_points(space: SceneSpace, origins: jnp.ndarray, directions: jnp.ndarray,
         # NDC z back to camera depth: z_ndc = 1 + 2 near / z  =>  depth = -z = 2 near / (1 - z_ndc).
         return pts, 2.0 * space.near / jnp.maximum(1.0 - pts[..., 2], 1e-6)
     if space.parameterisation == "contract":
-        # Half the samples linear in distance out to the contraction radius (where a
-        # 360 capture's object is), half uniform in disparity beyond, out to far.
+        # Half the samples linear in depth out to ``inner`` (through the unit sphere, where a
+        # 360 capture's content is), half uniform in disparity beyond, out to far.
         inner = jnp.minimum(mid * 2.0, 1.0)
         outer = jnp.maximum(mid * 2.0 - 1.0, 0.0)
-        t_inner = space.near + inner * (CONTRACT_RADIUS - space.near)
-        t_outer = 1.0 / (1.0 / CONTRACT_RADIUS + outer * (1.0 / space.far - 1.0 / CONTRACT_RADIUS))
+        t_inner = space.near + inner * (space.inner - space.near)
+        t_outer = 1.0 / (1.0 / space.inner + outer * (1.0 / space.far - 1.0 / space.inner))
         t = jnp.where(mid < 0.5, t_inner, t_outer)
         return contract(origins[:, None, :] + t[..., None] * directions[:, None, :]), t
     t = space.near + mid * (space.far - space.near)

@@ -59,7 +59,7 @@ from .presets import fit_to_images, preset
 from .rawloss import LossWeighting
 from .proposal import ProposalConfig
 from .rays import Intrinsics
-from .render import RenderConfig, SceneSpace
+from .render import CONTRACT_RADIUS, RenderConfig, SceneSpace
 from .transient import TransientConfig
 
 
@@ -144,6 +144,8 @@ def space_from_manifest(manifest: dict[str, Any], downscale: int = 1) -> SceneSp
         far=float(scene["far"]),
         intrinsics=intr,
         start=float(scene.get("start", 0.0)),
+        # Datasets ingested before 360 scenes were sized by their content have no "inner".
+        inner=float(scene.get("inner", CONTRACT_RADIUS)),
     )
 
 
@@ -430,9 +432,10 @@ def _decide_parts(
     if proposal is not None:
         asked = "--sampler proposal" if run.sampler == "proposal" else "the preset's"
         why = (f"{asked}: a {proposal.resolution}^3 density grid, read at {proposal.samples} points "
-               f"per ray, places the field's {model.render.samples} samples")
+               f"per ray, places the field's {model.render.samples} samples on the surfaces")
     else:
-        why = f"{model.render.samples} stratified samples per ray (--sampler proposal draws them where surfaces are)"
+        asked = "--sampler uniform" if run.sampler == "uniform" else "the preset's"
+        why = f"{asked}: {model.render.samples} stratified samples per ray (--sampler proposal draws them where surfaces are)"
     decisions.append(Decision("proposal sampling", proposal is not None, why))
     if data.masks is not None:
         share = float(jnp.mean(data.masks.astype(jnp.float32)))

@@ -14,7 +14,8 @@ optical axis, positive in front of the camera.
 - :func:`classify_rig`: "forward-facing" when every optical axis is within
   ``max_angle_deg`` of their mean direction, else "360".
 - :func:`normalize_scene`: centres, rotates and scales a scene; the similarity is
-  recorded in the result so it can be undone (rules in its docstring).
+  recorded in the result so it can be undone (rules in its docstring);
+  :func:`content_radius` sizes a 360 scene by what its cameras look at.
 - :func:`fit_similarity`: least-squares similarity between corresponding point
   sets (Umeyama's closed form), used to compare poses with ground truth.
 """
@@ -181,6 +182,34 @@ def _rotation_taking(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.eye(3) + vx + vx @ vx / (1.0 + c)
 
 
+#: The unit sphere of a 360 scene is this much larger than the content radius its bounds give.
+CONTENT_MARGIN = 1.1
+#: ... and at least this share of the farthest camera's distance (a bound cut short by
+#: a stray near point would otherwise shrink the scene to a speck).
+MIN_CONTENT_SHARE = 0.25
+
+
+def content_radius(poses: CameraPoses, centre: np.ndarray) -> float:
+    """Radius (world units) about ``centre`` of the content a 360 capture looks at.
+
+    Each camera's nearest content (its near bound, a depth along its axis) lies at
+    least ``distance - near`` from the centre towards it; the 90th percentile over
+    cameras (the nearest content is off the axis in most views, a plinth's corner
+    or the floor at the frame's foot, so most views under-reach; a stray point in a
+    tenth of them does not move it), times :data:`CONTENT_MARGIN`, is the radius. It is capped at the farthest
+    camera's distance (cameras among the content, as in a room shot outwards, keep
+    them all inside the unit sphere) and kept above :data:`MIN_CONTENT_SHARE` of it.
+    Without bounds it is the farthest camera's distance.
+    """
+    distances = np.linalg.norm(poses.camera_centres - centre, axis=1)
+    farthest = float(distances.max())
+    if poses.bounds is None:
+        return farthest
+    reach = distances - np.asarray(poses.bounds, dtype=np.float64)[:, 0]
+    radius = CONTENT_MARGIN * float(np.percentile(reach, 90))
+    return float(np.clip(radius, MIN_CONTENT_SHARE * farthest, farthest))
+
+
 def normalization_for(poses: CameraPoses, rig: RigKind) -> Similarity:
     """The similarity :func:`normalize_scene` applies (new world from current world).
 
@@ -191,8 +220,12 @@ def normalization_for(poses: CameraPoses, rig: RigKind) -> Similarity:
       Without bounds, the farthest camera is put at distance 1 instead.
     - "360": the point the optical axes converge on (least squares; the mean
       camera centre when the axes are parallel) goes to the origin, the mean
-      camera up vector is rotated onto +y, and the farthest camera is put at
-      distance 1 (cameras inside the unit sphere).
+      camera up vector is rotated onto +y, and the scene is scaled so the unit
+      sphere holds the content the cameras look at (:func:`content_radius`): the
+      cameras of an orbit round an object then sit outside it, and the field's
+      finest cells (which the contraction keeps for the unit sphere) go to the
+      object instead of to the air between it and the cameras. Without bounds
+      the farthest camera is put at distance 1 instead.
     """
     poses_m = poses.world_from_cam
     centres = poses.camera_centres
@@ -217,7 +250,7 @@ def normalization_for(poses: CameraPoses, rig: RigKind) -> Similarity:
         up = poses_m[:, :3, 1].mean(axis=0)
         norm = np.linalg.norm(up)
         rotation = np.eye(3) if norm < 1e-6 else _rotation_taking(up / norm, np.array([0.0, 1.0, 0.0]))
-        scale = 1.0 / max(float(np.linalg.norm(centres - centre, axis=1).max()), 1e-12)
+        scale = 1.0 / max(content_radius(poses, centre), 1e-12)
     else:
         raise ValueError(f"unknown rig kind {rig!r}")
     return Similarity(scale, rotation, -scale * (rotation @ centre))

@@ -224,12 +224,33 @@ def test_developed_8bit_by_hand() -> None:
     assert exposure_for(2 * ramp, np.eye(3, dtype=np.float32), relative_exposure=2.0) == pytest.approx(1 / 0.97, rel=1e-5)
 
 
+def _ingested_with_true_poses(root: Path, scene: str, views: int) -> dict:
+    """The manifest of a tiny ``scene`` capture (64x48 mosaics) under ``root``, ingested with its true poses."""
+    preset = dataclasses.replace(preset_by_name(scene), views=views, test_views=0, width=64, height=48, jpeg=False)
+    make_capture(root / "capture", preset, seed=1)
+    write_true_poses(root / "capture")
+    ingest(root / "capture", root / "dataset", IngestConfig(workers=1, poses="file"))
+    return json.loads((root / "dataset" / "manifest.json").read_text())
+
+
+def test_an_ingested_orbit_fills_the_unit_sphere_with_its_objects(tmp_path: Path) -> None:
+    manifest = _ingested_with_true_poses(tmp_path, "orbit", 8)
+    scene = manifest["scene"]
+    n = scene["normalisation"]
+    centres = np.asarray([f["world_from_cam"] for f in manifest["images"]])[:, :3, 3]
+    # The tabletop's objects (metres: the cube, the ball, the tower's top, the plinth's corner)
+    # lie inside the unit sphere; the cameras, 3.2 m out, outside it.
+    objects = np.array([[0.45, 0.5, 0.3], [-0.45, 0.55, 0.35], [-0.15, 1.4, -0.5], [0.9, 0.2, 0.9]])
+    moved = n["scale"] * objects @ np.asarray(n["rotation"]).T + np.asarray(n["translation"])
+    assert np.linalg.norm(moved, axis=1).max() < 1.0
+    distances = np.linalg.norm(centres, axis=1)
+    assert distances.min() > 1.5
+    # Linear sampling reaches through the sphere from the farthest camera.
+    assert scene["parameterisation"] == "contract" and scene["inner"] == pytest.approx(distances.max() + 1.0, rel=1e-6)
+
+
 def test_scene_scale_turns_ingested_bounds_back_into_metres(tmp_path: Path) -> None:
-    preset = dataclasses.replace(preset_by_name("dark-room"), views=6, test_views=0, width=64, height=48, jpeg=False)
-    make_capture(tmp_path / "capture", preset, seed=1)
-    write_true_poses(tmp_path / "capture")
-    ingest(tmp_path / "capture", tmp_path / "dataset", IngestConfig(workers=1, poses="file"))
-    manifest = json.loads((tmp_path / "dataset" / "manifest.json").read_text())
+    manifest = _ingested_with_true_poses(tmp_path, "dark-room", 6)
     scale = scene_scale(manifest)
     for frame in manifest["images"]:
         truth, _ = read_exr(tmp_path / "capture" / "ground_truth" / "train" / f"{frame['name']}_depth_z.exr")

@@ -16,7 +16,7 @@ from rawnerf.nerf.model import ModelConfig, TrainData, init_state, make_train_st
 from rawnerf.nerf.optim import OptimConfig, log_linear_schedule
 from rawnerf.nerf.rawloss import LossWeighting, expose, raw_loss, weighted_residual
 from rawnerf.nerf.rays import Intrinsics, contract, pixel_rays, rays_to_ndc
-from rawnerf.nerf.render import RenderConfig, SceneSpace, composite, distortion_loss, far_end_share, terminated
+from rawnerf.nerf.render import RenderConfig, SceneSpace, composite, distortion_loss, far_end_share, ray_points, terminated
 
 
 def test_raw_loss_equals_formula_by_hand() -> None:
@@ -140,6 +140,21 @@ def test_contract_keeps_unit_ball_and_bounds_infinity() -> None:
     y = np.asarray(contract(x))
     np.testing.assert_allclose(y[0], [0.15, -0.1, 0.05], rtol=1e-6)
     assert np.linalg.norm(y[1]) == pytest.approx(1.0, abs=1e-5) and np.linalg.norm(y[2]) == pytest.approx((2 - 1 / 3) / 2, rel=1e-6)
+
+
+def test_contract_samples_are_linear_to_inner_then_uniform_in_disparity() -> None:
+    # Cameras 2.25 from the centre of a content-sized unit sphere: the linear half reaches 3.25.
+    space = SceneSpace("contract", 0.5, 1000.0, Intrinsics(8.0, 8.0, 4.0, 3.0, 8, 6), inner=3.25)
+    origins = jnp.asarray([[0.0, 0.0, 2.25]], jnp.float32)
+    directions = jnp.asarray([[0.0, 0.0, -1.0]], jnp.float32)
+    mid = jnp.asarray([[0.0, 0.25, 0.5, 0.75, 1.0]], jnp.float32)
+    pts, depth = ray_points(space, origins, directions, mid)
+    # 1 / (1/3.25 + 0.5 (1/1000 - 1/3.25)) at three quarters: the midpoint in disparity.
+    np.testing.assert_allclose(np.asarray(depth)[0], [0.5, 1.875, 3.25, 1.0 / (0.5 / 3.25 + 0.5 / 1000.0), 1000.0], rtol=1e-4)  # float32 disparity
+    # The sample at the centre of the sphere (depth 2.25 lies between the 2nd and 3rd) stays uncontracted.
+    _, centre = ray_points(space, origins, directions, jnp.asarray([[(2.25 - 0.5) / (2 * (3.25 - 0.5))]], jnp.float32))
+    assert float(centre[0, 0]) == pytest.approx(2.25, rel=1e-5)
+    np.testing.assert_allclose(np.asarray(pts)[0, 2], [0.0, 0.0, -0.5], atol=1e-6)  # depth 3.25: on the unit sphere
 
 
 def _constant_scene(groups: np.ndarray, truth_scale: np.ndarray, relative: np.ndarray, value: np.ndarray) -> TrainData:

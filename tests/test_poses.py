@@ -24,6 +24,7 @@ from rawnerf.poses import (
     bounds_from_points,
     classify_rig,
     compare_poses,
+    content_radius,
     fit_similarity,
     focus_point,
     invert_rigid,
@@ -253,7 +254,8 @@ def test_normalize_forward_facing_puts_near_bound_at_4_3_and_undoes():
 
 def test_normalize_360_centres_the_orbit_in_the_unit_sphere_with_y_up():
     rng = np.random.default_rng(4)
-    scene = make_scene(orbit_rig(), rng)
+    # No bounds: nothing says where the content is, so the cameras go inside the unit sphere.
+    scene = dataclasses.replace(make_scene(orbit_rig(), rng), bounds=None)
     tilted = Similarity(0.3, rotation_about([1, 0, 0.3], 35), [5.0, 5.0, -2.0])
     normal = normalize_scene(scene.transformed(tilted), "360")
     distances = np.linalg.norm(normal.camera_centres, axis=1)
@@ -263,6 +265,40 @@ def test_normalize_360_centres_the_orbit_in_the_unit_sphere_with_y_up():
     np.testing.assert_allclose(up / np.linalg.norm(up), [0, 1, 0], atol=1e-12)
     # Normalising the tilted and the original scene gives the same result.
     np.testing.assert_allclose(normal.world_from_cam, normalize_scene(scene, "360").world_from_cam, atol=1e-9)
+
+
+def test_normalize_360_fills_the_unit_sphere_with_the_content_not_the_cameras():
+    # An object of radius 0.8 at the centre of an orbit of radius sqrt(10) ~ 3.16.
+    rng = np.random.default_rng(5)
+    direction = rng.normal(size=(2000, 3))
+    points = 0.8 * direction / np.linalg.norm(direction, axis=1, keepdims=True)
+    poses_gl = orbit_rig()
+    k = Intrinsics(180.0, 180.0, 100.0, 75.0, 200, 150)
+    scene = CameraPoses(tuple(f"v{i}" for i in range(len(poses_gl))), poses_gl, shared(len(poses_gl), k), points)
+    scene = dataclasses.replace(scene, bounds=bounds_from_points(poses_gl, points))
+    # Each near bound is ~ distance - 0.8, so the content radius is ~ 1.1 x 0.8.
+    radius = content_radius(scene, np.zeros(3))
+    assert 0.8 * 1.1 * 0.97 < radius < 0.8 * 1.1 * 1.01
+    normal = normalize_scene(scene, "360")
+    moved = normal.world_from_source.apply_to_points(points)
+    assert np.linalg.norm(moved, axis=1).max() < 1.0  # the whole object inside the unit sphere
+    assert np.linalg.norm(moved, axis=1).max() > 0.85  # and filling it
+    np.testing.assert_allclose(np.linalg.norm(normal.camera_centres, axis=1), np.sqrt(10.0) / radius, rtol=1e-9)
+
+
+def test_content_radius_stays_between_a_quarter_and_all_of_the_camera_distance():
+    poses_gl = orbit_rig(radius=4.0)
+    distance = float(np.linalg.norm(poses_gl[0, :3, 3]))
+    k = Intrinsics(180.0, 180.0, 100.0, 75.0, 200, 150)
+    scene = CameraPoses(tuple(f"v{i}" for i in range(len(poses_gl))), poses_gl, shared(len(poses_gl), k), None)
+    n = len(poses_gl)
+    # Content right at the cameras (a room shot from inside): every camera inside the unit sphere.
+    close = dataclasses.replace(scene, bounds=np.tile([0.01, 5.0], (n, 1)))
+    assert content_radius(close, np.zeros(3)) == pytest.approx(distance)
+    # A near bound at the centre (a stray point): not a speck, a quarter of the distance.
+    far = dataclasses.replace(scene, bounds=np.tile([distance, 9.0], (n, 1)))
+    assert content_radius(far, np.zeros(3)) == pytest.approx(0.25 * distance)
+    assert content_radius(scene, np.zeros(3)) == pytest.approx(distance)  # no bounds
 
 
 def test_similarity_algebra():

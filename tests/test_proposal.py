@@ -144,10 +144,14 @@ def test_field_with_proposal_trains_and_saves() -> None:
     assert "proposal_loss" not in render_rays(state.params["field"], cfg.field, space, uniform, origins, directions, None)
 
 
-def test_sampler_choice_overrides_the_preset() -> None:
+def test_every_preset_samples_by_its_proposal_grid_unless_told_otherwise() -> None:
+    for name in ("fast", "balanced", "quality"):
+        assert preset(name).render.proposal == ProposalConfig()
     fast = preset("fast")
-    assert fast.render.proposal is None
-    assert model_for_run(fast, RunConfig(sampler="proposal")).render.proposal == ProposalConfig()
-    with_proposal = dataclasses.replace(fast, render=dataclasses.replace(fast.render, proposal=ProposalConfig()))
-    assert model_for_run(with_proposal, RunConfig(sampler="uniform")).render.proposal is None
-    assert model_for_run(with_proposal, RunConfig()).render.proposal == ProposalConfig()
+    uniform = model_for_run(fast, RunConfig(sampler="uniform"))
+    assert uniform.render.proposal is None
+    assert model_for_run(uniform, RunConfig(sampler="proposal")).render.proposal == ProposalConfig()
+    assert model_for_run(fast, RunConfig()).render.proposal == ProposalConfig()
+    # The choice survives a saved config, so a resumed run samples as it trained.
+    assert model_from_json(model_to_json(uniform)).render.proposal is None
+    assert model_from_json(model_to_json(fast)).render.proposal == ProposalConfig()
