@@ -8,8 +8,10 @@ the lamps carry most of a render's linear error. mip-NeRF 360 (Barron et al. 202
 places samples with a proposal network instead; here the proposal is one dense grid
 of log-densities (no MLP, no features): one trilinear lookup per proposal sample.
 With the ``fast`` preset (64 proposal samples for its 32 field samples) a training
-step makes about a third fewer rays per second (30.5k -> 20.5k, measured on
-``dark-room``).
+step makes about a third fewer rays per second (34.7k -> 23.0k, measured on
+``dark-room``), and every preset uses it: once the field has surfaces (an opaque,
+priced far end and grid TV) it gains more per minute than the rays it costs
+(:mod:`.presets` has the numbers).
 
 Per ray (R rays, P proposal samples, S field samples, all edges in the space's ray
 parameter, :mod:`rawnerf.nerf.render`):

@@ -280,7 +280,8 @@ def test_forced_parts_train_resume_and_render(tiny_transients: Path, tmp_path: P
     from rawnerf.nerf.views import load_run
 
     notes: list[str] = []
-    run = RunConfig(steps=20, log_every=10, checkpoint_every=10, rays_per_step=1024, transients="on", appearance="on", eval_every=0)
+    run = RunConfig(steps=20, log_every=10, checkpoint_every=10, rays_per_step=1024, transients="on", appearance="on", eval_every=0,
+                    sampler="uniform")  # the sampler is not what this tests; stratified samples compile faster
     result = train(tiny_transients, tmp_path / "run", run, on_note=notes.append)
     model = result.model
     assert model.transient is not None and model.appearance is not None and model.mask is not None

@@ -157,7 +157,8 @@ def _all_finite(tree) -> bool:  # noqa: ANN001
 
 
 def test_consecutive_non_finite_steps_restore_the_last_good_state_at_half_the_rate(nano_dataset: Path, tmp_path: Path) -> None:
-    run = RunConfig(steps=80, log_every=10, checkpoint_every=20, rays_per_step=256, seed=1, max_consecutive_skips=10)
+    # Stratified samples (the sampler is not what this tests) compile in less time.
+    run = RunConfig(steps=80, log_every=10, checkpoint_every=20, rays_per_step=256, seed=1, max_consecutive_skips=10, sampler="uniform")
     built: list[float] = []
     warnings: list[str] = []
     result = train(nano_dataset, tmp_path / "run", run, make_step=_poisoned(30, built), on_warning=warnings.append)
@@ -190,7 +191,8 @@ def test_consecutive_non_finite_steps_restore_the_last_good_state_at_half_the_ra
 
 
 def test_non_finite_parameters_are_never_checkpointed_and_a_hopeless_run_gives_up(nano_dataset: Path, tmp_path: Path) -> None:
-    run = RunConfig(steps=60, log_every=5, checkpoint_every=10, rays_per_step=256, seed=1, max_consecutive_skips=5, max_restores=1)
+    run = RunConfig(steps=60, log_every=5, checkpoint_every=10, rays_per_step=256, seed=1, max_consecutive_skips=5, max_restores=1,
+                    sampler="uniform")  # the sampler is not what this tests
     built: list[float] = []
     # A step that silently returns NaN parameters from its 13th call on, at every rate: the check after
     # step 15 catches it (nothing was checkpointed since step 10) and goes back to step 10 at half the
@@ -221,7 +223,7 @@ def test_nan_pixels_in_the_dataset_skip_only_the_steps_that_sample_them(nano_dat
     del images
     warnings: list[str] = []
     # 1024 rays = 256 pixels a step (one ray per CFA site of each).
-    run = RunConfig(steps=40, log_every=10, checkpoint_every=40, rays_per_step=1024, seed=2)
+    run = RunConfig(steps=40, log_every=10, checkpoint_every=40, rays_per_step=1024, seed=2, sampler="uniform")  # not what this tests
     result = train(copy, tmp_path / "run", run, on_warning=warnings.append)
     assert result.model.sites.count == 4
     name = load_dataset(copy).frames[frame]["name"]
