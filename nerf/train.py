@@ -577,7 +577,7 @@ def train(
                 "model": model_to_json(model),
                 "total_steps": total,
                 "dataset": str(Path(dataset_dir).resolve()),
-                "space": {"parameterisation": space.parameterisation, "near": space.near, "far": space.far},
+                "space": {"parameterisation": space.parameterisation, "near": space.near, "far": space.far, "inner": space.inner},
                 "devices": [str(d) for d in jax.devices()],
                 "analysis": [d.to_json() for d in decisions],
             },
