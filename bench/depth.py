@@ -32,7 +32,8 @@ surface for its depths to find.
 
 Run: ``.venv/bin/python bench/depth.py`` (both presets at their own size and
 view count, 800 steps: about 9 minutes on 2 cores); ``--quick`` for a tiny run
-(about a minute and a half); ``--sampler uniform`` trains with stratified samples instead of the preset's proposal grid.
+(about a minute and a half); ``--sampler uniform`` trains with stratified samples
+instead of the preset's proposal grid.
 Writes ``bench/results/depth.json`` (``depth_quick.json`` with ``--quick``; the
 sampler's name appended with ``--sampler``).
 """

@@ -61,8 +61,9 @@ def _space(rig: str, poses: CameraPoses) -> dict[str, Any]:
     near = 0.05
     if poses.bounds is not None:
         near = max(0.02, float(np.percentile(poses.bounds[:, 0], 5)) * 0.5)
-    # Linear sampling reaches through the unit sphere from the farthest camera (1 + 1
-    # when the cameras are inside it); disparity sampling takes over beyond.
+    # Linear sampling reaches through the unit sphere from the farthest camera; disparity
+    # sampling takes over beyond. Never less than 2, nerf's default for datasets without it
+    # (a camera on the sphere), so cameras inside it keep the samples they had.
     inner = float(np.linalg.norm(poses.camera_centres, axis=1).max()) + 1.0
     return {"parameterisation": "contract", "near": near, "inner": max(inner, 2.0), "far": 1000.0}
 

@@ -193,13 +193,13 @@ def content_radius(poses: CameraPoses, centre: np.ndarray) -> float:
     """Radius (world units) about ``centre`` of the content a 360 capture looks at.
 
     Each camera's nearest content (its near bound, a depth along its axis) lies at
-    least ``distance - near`` from the centre towards it; the 90th percentile over
-    cameras (the nearest content is off the axis in most views, a plinth's corner
-    or the floor at the frame's foot, so most views under-reach; a stray point in a
-    tenth of them does not move it), times :data:`CONTENT_MARGIN`, is the radius. It is capped at the farthest
-    camera's distance (cameras among the content, as in a room shot outwards, keep
-    them all inside the unit sphere) and kept above :data:`MIN_CONTENT_SHARE` of it.
-    Without bounds it is the farthest camera's distance.
+    least ``distance - near`` from the centre towards it. The radius is the 90th
+    percentile of that over the cameras, times :data:`CONTENT_MARGIN`: in most views
+    the nearest content is off the axis (a plinth's corner, the floor at the frame's
+    foot), so most views under-reach, and a stray point in a tenth of them does not
+    move it. It is capped at the farthest camera's distance (cameras among the
+    content, as in a room shot outwards, all stay inside the unit sphere) and kept
+    above :data:`MIN_CONTENT_SHARE` of it. Without bounds it is that distance.
     """
     distances = np.linalg.norm(poses.camera_centres - centre, axis=1)
     farthest = float(distances.max())
