@@ -82,7 +82,8 @@ def simulate(preset: Any, dark_stops: float) -> tuple[list[Any], CameraPoses, se
 
     def one(frame: Any) -> Any:
         dn = simulate_frame(plan, frame).dn
-        meta = frame_metadata(sensor, frame.exposure, focal_length_mm(sensor, frame.camera.fx, frame.camera.width))
+        meta = frame_metadata(sensor, frame.exposure, focal_length_mm(sensor, frame.camera.fx, frame.camera.width),
+                              (frame.camera.width, frame.camera.height))
         return raw_image_from_dn(dn, sensor, meta)
 
     with ThreadPoolExecutor(2) as pool:

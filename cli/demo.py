@@ -105,7 +105,8 @@ def run(args: DemoArgs) -> int:
     for label, p in (("capture", "capture"), ("developed raw", "develop"), ("dataset", "dataset"), ("run", "run"),
                      ("plots", "run/plots"), ("held-out renders", "renders/test"), ("path renders", "renders/path")):  # fmt: skip
         print(f"  {label:17s} {out / p}")
-    for line in describe_held_out(h):
+    lines = ([metrics["held_out_poses"]["note"]] if "held_out_poses" in metrics else []) + describe_held_out(h)
+    for line in lines:
         print(line[0].upper() + line[1:])
     print(f"Total {time.perf_counter() - t0:.0f} s")
     return 0

@@ -28,10 +28,11 @@ class TrainArgs:
 
     The model has only the parts the data calls for: exposure calibration with
     several exposure groups, clipping at white where pixels saturated, a NeRF-W
-    transient head when a short static probe finds objects that come and go, and
-    per-image colour gains when brightness varies beyond the exposure. Each decision
-    is printed with its reason (lines starting "model:") and saved in config.json;
-    --transients and --appearance force a part on or off.
+    transient head when a short static probe finds objects that come and go,
+    and per-image colour gains when brightness varies beyond the exposure. Each
+    decision is printed with its reason (lines starting "model:") and saved in
+    config.json; --transients, --appearance and --pose-refinement (a learned
+    correction of each camera) force a part on or off.
     """
 
     dataset_dir: Annotated[Path, tyro.conf.Positional]
@@ -71,6 +72,10 @@ class TrainArgs:
     rawnerf-develop --views train writes each image's transient mask."""
     appearance: Literal["auto", "on", "off"] = "auto"
     """Per-image colour gains: auto = on when frame brightness varies beyond the exposure."""
+    pose_refinement: Literal["auto", "on", "off"] = "auto"
+    """Learned correction of each training camera (auto: off; it has not paid for its
+    30 % cost on the captures measured). Held-out cameras with SfM poses are aligned
+    to their frames before scoring either way."""
     lambda_u: float = 0.01
     """Transient density regulariser (NeRF-W's lambda_u), with the transient head on."""
     probe_steps: int = 200
@@ -107,6 +112,7 @@ def run(args: TrainArgs) -> int:
         devices=args.devices,
         transients=args.transients,
         appearance=args.appearance,
+        pose_refinement=args.pose_refinement,
         lambda_u=args.lambda_u,
         probe_steps=args.probe_steps,
     )
@@ -133,6 +139,8 @@ def run(args: TrainArgs) -> int:
     h = metrics["held_out"]
     print(f"trained {result.steps} steps in {_fmt_time(result.train_seconds)} ({result.rays_per_s / 1000:.1f}k rays/s), "
           f"peak memory {metrics['peak_memory_mib']:.0f} MiB, total {_fmt_time(time.perf_counter() - t0)}")  # fmt: skip
+    if "held_out_poses" in metrics:
+        print(metrics["held_out_poses"]["note"])
     for line in describe_held_out(h):
         print(line)
     for c in metrics["calibration"]:

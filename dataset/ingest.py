@@ -58,6 +58,7 @@ import numpy as np
 from .. import __version__
 from ..rawio import Limits, Metadata, RawnerfError, atomic_directory, sha256_of
 from .decode import MASK_SUFFIXES, DecodedFrame, DecodeJob, decode_frame, probe_shape, read_mask
+from ..poses.cameras import focal_from_metadata
 from .discover import Capture, find_capture
 from .exposure import ExposureSettings, plan_exposures
 from .format import FORMAT_NAME, FORMAT_VERSION, IMAGES, MANIFEST, MASKS, SATURATED, TRANSFORMS, write_manifest
@@ -398,7 +399,9 @@ def _ingest_into(
 
     names = [Path(f.source).stem for f in good]
     sfm_images = {n: capture.jpegs[n] if use_jpegs else proxy_dir / f"{n}.png" for n in names}
-    posed = pose_frames(capture, names, sfm_images, shape, tmp / "sfm", config, progress, proxies=not use_jpegs)
+    # Binned frames are half the mosaic; the focal length's factor holds for any image of the frame.
+    focal = focal_from_metadata([f.metadata for f in good], 2 * shape[1], 2 * shape[0])
+    posed = pose_frames(capture, names, sfm_images, shape, tmp / "sfm", config, progress, proxies=not use_jpegs, focal=focal)
     timings["poses_s"] = time.perf_counter() - t2
     for name, reason in posed.dropped:
         dropped.append((name, reason))

@@ -24,7 +24,7 @@ import numpy as np
 from ..rawio import RawnerfError
 
 if TYPE_CHECKING:
-    from ..poses.cameras import CameraPoses
+    from ..poses.cameras import CameraPoses, KnownFocal
     from .discover import Capture
     from .ingest import IngestConfig
 
@@ -78,12 +78,14 @@ def pose_frames(
     progress: Callable[[str, int, int], None],
     *,
     proxies: bool,
+    focal: KnownFocal | None = None,
 ) -> PosedFrames:
     """Poses the frames ``names`` (see the module docstring).
 
     ``proxies``: the SfM images are proxies made from the binned frames (integer
     block means, remainder cropped), not camera JPEGs of the whole frame; this
-    decides how their intrinsics map to the binned resolution.
+    decides how their intrinsics map to the binned resolution. ``focal``: the focal
+    length the metadata states, held fixed by SfM (None: SfM finds it).
     """
     from ..poses.conventions import bounds_from_points, classify_rig, normalize_scene
     from ..poses.formats import match_by_stem, read_poses
@@ -103,14 +105,20 @@ def pose_frames(
         report = f"poses imported from {capture.pose_file} ({len(poses)} of {len(names)} frames)"
         progress("poses", 1, 1)
     else:
-        sfm = SfmConfig(min_registered_fraction=config.min_registered, num_threads=config.sfm_threads)
+        sfm = SfmConfig(min_registered_fraction=config.min_registered, num_threads=config.sfm_threads,
+                        known_focal_factor=None if focal is None else focal.factor)  # fmt: skip
         progress("poses", 0, 1)
         result = solve_poses([(n, Path(sfm_images[n])) for n in names], work_dir, sfm)
         progress("poses", 1, 1)
         poses = result.poses
         dropped += list(result.dropped.items())
         source = "sfm"
-        report = result.report()
+        h, w = binned_shape
+        if focal is not None:
+            held = f"{focal.describe(w, h)} at the binned size"
+        else:
+            held = "focal length solved by SfM (the metadata has no focal-plane resolution or 35 mm equivalent)"
+        report = result.report() + "\n" + held
     if len(poses) == 0:
         raise RawnerfError(capture.root, "no frame could be posed")
     h, w = binned_shape

@@ -15,7 +15,9 @@ Decided from the dataset alone (:func:`analyse_dataset`):
 - **sensor sampling**: one ray per CFA site when the frames share a Bayer
   pattern (:func:`rawnerf.nerf.train.sensor_sites`);
 - **parameterisation** and **model size** are reported from the manifest and the
-  preset fit (:func:`rawnerf.nerf.presets.fit_to_images`).
+  preset fit (:func:`rawnerf.nerf.presets.fit_to_images`);
+- **pose refinement** (:func:`decide_pose_refinement`): only when asked for; it
+  has not paid for its cost on the captures measured (its docstring).
 
 Decided from a short probe (:func:`residual_statistics` on renders of the training
 views by a static model trained for a few hundred steps), where the user left
@@ -119,6 +121,27 @@ def analyse_dataset(dataset: Any, indices: Sequence[int]) -> list[Decision]:
     param = Decision("parameterisation", True, f"{kinds.get(scene['parameterisation'], scene['parameterisation'])}: "
                      f"the ingest found a {rig} rig")  # fmt: skip
     return [calib, sat, param]
+
+
+#: Pose sources that are SfM estimates (good to about a pixel): their held-out cameras are
+#: aligned to their frames before scoring (:func:`rawnerf.nerf.train.view_poses`).
+SFM_POSE_SOURCES = ("sfm", "colmap")
+
+
+def decide_pose_refinement(choice: Choice) -> Decision:
+    """Learned camera corrections (:mod:`.poserefine`): only when asked for.
+
+    Measured on the demo capture (SfM poses, 0.77 px reprojection error, fast preset,
+    1500 steps): refining cost 30 % of the step and gained 0.4 dB sRGB and nothing in
+    raw PSNR over the same run without it (both scored at aligned held-out cameras),
+    so at equal time it loses; "auto" leaves it off until a capture shows otherwise.
+    """
+    if choice == "on":
+        return Decision("pose refinement", True, "--pose-refinement on: each training camera is corrected with the field")
+    why = "--pose-refinement off" if choice == "off" else (
+        "poses used as given (--pose-refinement on corrects each camera with the field: on the demo's SfM poses it "
+        "cost 30 % of the step for +0.4 dB sRGB and nothing in raw)")  # fmt: skip
+    return Decision("pose refinement", False, why)
 
 
 def _box_mean(images: np.ndarray, factor: int) -> np.ndarray:

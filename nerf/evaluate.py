@@ -24,7 +24,7 @@ from .report import (
     depth_to_colour,
 )
 from .maskhead import mask_iou
-from .train import TrainResult, renderer_for
+from .train import TrainResult, renderer_for, view_poses
 
 
 def read_clean_truth(folder: Path, name: str) -> np.ndarray | None:
@@ -84,7 +84,7 @@ def transient_mask_scores(result: TrainResult, dataset: Dataset) -> list[dict[st
     root = Path(dataset.manifest.get("capture", "")) / "ground_truth" / "train"
     render = make_transient_renderer(result.model, result.space)
     train_idx = dataset.indices("train")
-    poses = dataset.world_from_cam()
+    poses, _ = view_poses(result.model, result.space, result.state.params, dataset, train_idx)
     scores = []
     for k, i in enumerate(train_idx):
         name = dataset.frames[i]["name"]
@@ -92,7 +92,7 @@ def transient_mask_scores(result: TrainResult, dataset: Dataset) -> list[dict[st
         if not path.is_file():
             continue
         truth = np.asarray(Image.open(path)) > 127
-        opacity = render(result.state.params, poses[i], k)["transient_opacity"]
+        opacity = render(result.state.params, poses[k], k)["transient_opacity"]
         if opacity.shape != truth.shape:
             continue
         binary = float(np.mean((opacity < 0.1) | (opacity > 0.9)))
@@ -107,12 +107,13 @@ def evaluate_run(result: TrainResult, dataset_dir: str | Path, *, max_sheet_rows
     calibration = np.asarray(jax.device_get(result.state.params["calibration"]))
     render = renderer_for(result)
     held = held_out(dataset, synthetic_clean_loader(dataset))
+    poses, pose_note = view_poses(result.model, result.space, result.state.params, dataset, list(held.indices))
     per_view = []
     sheet = []
     t0 = time.perf_counter()
     for k, i in enumerate(held.indices):
         frame = dataset.frames[i]
-        out = render(result.state.params["field"], dataset.world_from_cam()[i])
+        out = render(result.state.params["field"], poses[k])
         est = exposed_render(out["rgb"], frame, calibration, ref_group, site_rgb=out.get("site_rgb"),
                              site_weights=result.model.sites.weights)  # fmt: skip
         m = view_metrics(est, held.noisy[k], held.clean[k], frame)
@@ -158,6 +159,10 @@ def evaluate_run(result: TrainResult, dataset_dir: str | Path, *, max_sheet_rows
         "devices": [str(d) for d in jax.devices()],
         "analysis": _saved_analysis(result.run_dir),
     }
+    if pose_note is not None:
+        # rawnerf-develop renders the held-out views at these poses too, without aligning again.
+        names = [dataset.frames[i]["name"] for i in held.indices]
+        payload["held_out_poses"] = {"note": pose_note, "world_from_cam": {n: poses[k].tolist() for k, n in enumerate(names)}}
     if result.model.transient is not None:
         payload["transient_masks"] = transient_mask_scores(result, dataset)
     write_metrics(result.run_dir, payload)

@@ -7,7 +7,8 @@ Names and shapes:
   ``relative_exposure`` (N,) float32; ``group`` (N,) int32 exposure group.
 - ``TrainState``: ``params`` (``{"field": ..., "calibration": (G, 3)}`` and one
   subtree per optional part the config switches on: ``"transient"``
-  (:mod:`.transient`), ``"appearance"`` (:mod:`.appearance`); the object-mask
+  (:mod:`.transient`), ``"appearance"`` (:mod:`.appearance`), ``"pose"``
+  (:mod:`.poserefine`, the training cameras' corrections); the object-mask
   head, :mod:`.maskhead`, lives in ``params["field"]["mask"]`` and the proposal grid,
   :mod:`.proposal`, in ``params["field"]["proposal"]``, so every renderer of the
   field has them), the optimiser state and the step counter. It is a pytree: checkpoints are its leaves.
@@ -38,6 +39,7 @@ from .appearance import AppearanceConfig, appearance_penalty, apply_appearance, 
 from .field import FieldConfig, feature_width, init_field, total_variation
 from .maskhead import init_mask_head, mask_logits, mask_loss, surface_mask
 from .optim import OptimConfig, make_optimizer
+from .poserefine import AlignConfig, PoseRefineConfig, align_poses, init_pose_refinement, pose_penalty, refine_poses
 from .proposal import init_proposal
 from .rawloss import LossWeighting, expose, raw_loss, relative_residual
 from .transient import (
@@ -131,6 +133,7 @@ class ModelConfig:
     transient: TransientConfig | None = None  # NeRF-W transient head (None: none)
     appearance: AppearanceConfig | None = None  # per-image colour gains (None: none)
     mask: MaskConfig | None = None  # object-mask head, when the dataset has masks (None: none)
+    poses: PoseRefineConfig | None = None  # a learned correction of each training camera (None: poses as given)
 
 
 class TrainData(NamedTuple):
@@ -157,6 +160,11 @@ def optimiser_field_groups(cfg: ModelConfig) -> tuple[str, ...]:
     return ("proposal",) if cfg.render.proposal is not None else ()
 
 
+def make_model_optimizer(cfg: ModelConfig) -> optax.GradientTransformation:
+    """:func:`.optim.make_optimizer` with the groups of the parts ``cfg`` has."""
+    return make_optimizer(cfg.optim, optimiser_field_groups(cfg), ("pose",) if cfg.poses is not None else ())
+
+
 def init_state(
     key: jax.Array, cfg: ModelConfig, num_groups: int, radiance: np.ndarray | None = None, num_frames: int = 0
 ) -> TrainState:
@@ -169,15 +177,17 @@ def init_state(
     if cfg.render.proposal is not None:
         params["field"]["proposal"] = init_proposal(cfg.render.proposal)
     k_transient = jax.random.fold_in(key, 1)
-    if (cfg.transient is not None or cfg.appearance is not None) and num_frames < 1:
-        raise ValueError("per-image parts (transient, appearance) need num_frames")
+    if (cfg.transient is not None or cfg.appearance is not None or cfg.poses is not None) and num_frames < 1:
+        raise ValueError("per-image parts (transient, appearance, pose refinement) need num_frames")
     if cfg.transient is not None:
         params["transient"] = init_transient(k_transient, cfg.transient, feature_width(cfg.field), num_frames)
     if cfg.appearance is not None:
         params["appearance"] = init_appearance(num_frames)
+    if cfg.poses is not None:
+        params["pose"] = init_pose_refinement(num_frames)
     if cfg.mask is not None:
         params["field"]["mask"] = init_mask_head(jax.random.fold_in(key, 2), feature_width(cfg.field), cfg.mask.mean_fraction)
-    opt_state = make_optimizer(cfg.optim, optimiser_field_groups(cfg)).init(params)
+    opt_state = make_model_optimizer(cfg).init(params)
     return TrainState(params=params, opt_state=opt_state, step=jnp.zeros((), jnp.int32))
 
 
@@ -215,15 +225,20 @@ def pixel_rays_and_targets(
     v: jnp.ndarray,
     u: jnp.ndarray,
     sites: SiteLayout = SiteLayout(),
+    pose_delta: jnp.ndarray | None = None,
 ) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
     """Rays through (n,) pixels and their (n, 3) targets.
 
     ``sites``: one ray per site (:class:`SiteLayout`): origins and directions are
     (n * K, 3), pixel-major; the default is one ray through each pixel centre.
+    ``pose_delta``: (N, 6) corrections of the frames' poses (:mod:`.poserefine`), or None.
     """
     target = data.images[frame, v, u].astype(jnp.float32)
     uf, vf = sites.site_coordinates(u.astype(jnp.float32), v.astype(jnp.float32))
-    poses = jnp.repeat(data.world_from_cam[frame], sites.count, axis=0)
+    poses = data.world_from_cam[frame]
+    if pose_delta is not None:
+        poses = refine_poses(poses, pose_delta[frame])
+    poses = jnp.repeat(poses, sites.count, axis=0)
     origins, directions = pixel_rays(space.intrinsics, poses, uf, vf)
     return origins, directions, target
 
@@ -290,28 +305,38 @@ def make_train_step(
     ``ray_sharding``: split each step's rays over devices (:func:`.devices.ray_sharding`);
     the state and data should then be replicated over the same mesh.
     """
+    loss_fn = make_loss_fn(cfg, space, reference_group, ray_sharding)
+    return make_guarded_step(loss_fn, make_model_optimizer(cfg))
 
+
+def make_loss_fn(
+    cfg: ModelConfig, space: SceneSpace, reference_group: int, ray_sharding: jax.sharding.Sharding | None = None
+) -> LossFn:
+    """``loss_fn(params, data, key) -> (loss, metrics)``: the training loss of one random batch of rays."""
     if cfg.far_end_weight and cfg.render.far != "opaque":
         raise ValueError("far_end_weight prices the light on an opaque far end; with rays that may leave the scene there is none")
 
     def loss_fn(params: dict[str, Any], data: TrainData, key: jax.Array) -> tuple[jnp.ndarray, dict[str, jnp.ndarray]]:
         k_rays, k_samples, k_tv = jax.random.split(key, 3)
+        sg = jax.lax.stop_gradient
         sites = cfg.sites
         pixels = max(1, cfg.rays_per_step // sites.count)
         frame, v, u = sample_pixels(data, k_rays, pixels, ray_sharding)
-        origins, directions, target = pixel_rays_and_targets(data, space, frame, v, u, sites)
+        pose_delta = params["pose"]["delta"] if cfg.poses is not None else None
+        origins, directions, target = pixel_rays_and_targets(data, space, frame, v, u, sites, pose_delta)
         out = render_rays(params["field"], cfg.field, space, cfg.render, origins, directions, k_samples)
         site_frame = jnp.repeat(frame, sites.count)
 
-        def predict(rgb: jnp.ndarray, p: dict[str, Any] = params) -> jnp.ndarray:
+        def predict(rgb: jnp.ndarray, p: dict[str, Any] = params, frames: jnp.ndarray = site_frame) -> jnp.ndarray:
             """(R * K, 3) radiance -> (R, 3) the binned raw values the camera would have measured.
 
-            ``p``: the parameters holding the calibration (and appearance gains) to expose with.
+            ``p``: the parameters holding the calibration (and appearance gains) to expose with;
+            ``frames``: (R * K,) the frame of each site ray.
             """
             if cfg.appearance is not None:
-                rgb = apply_appearance(p["appearance"], rgb, site_frame)
-            exposed = expose(rgb, data.relative_exposure[site_frame], p["calibration"], data.group[site_frame], reference_group, cfg.white)
-            return sites.bin(exposed.reshape(pixels, sites.count, 3))
+                rgb = apply_appearance(p["appearance"], rgb, frames)
+            exposed = expose(rgb, data.relative_exposure[frames], p["calibration"], data.group[frames], reference_group, cfg.white)
+            return sites.bin(exposed.reshape(-1, sites.count, 3))
 
         if cfg.transient is None:
             pred = predict(out["rgb"])
@@ -320,7 +345,6 @@ def make_train_step(
             # The head learns on the joint render over a fixed static scene and fixed exposure
             # corrections; the static field and the corrections learn the raw loss on the static
             # render, without the pixels the head masks (see transient.py: "Who learns from what").
-            sg = jax.lax.stop_gradient
             d_t, c_t, beta = query_transient(params["transient"], cfg.transient, out["points"], out["features"], site_frame)
             both = composite_transient(sg(out["density"]), sg(out["radiance"]), d_t, c_t, beta, out["edges"], cfg.transient,
                                         out["render_edges"])
@@ -339,6 +363,8 @@ def make_train_step(
         loss = data_loss
         if cfg.appearance is not None:
             loss = loss + appearance_penalty(params["appearance"], cfg.appearance)
+        if cfg.poses is not None:
+            loss = loss + pose_penalty(params["pose"], cfg.poses)
         if cfg.mask is not None:
             assert data.masks is not None, "a model with a mask head needs TrainData.masks"
             prob = pixel_mask(params["field"]["mask"], out, sites.count)
@@ -353,7 +379,35 @@ def make_train_step(
         metrics["data_loss"] = data_loss
         return loss, metrics
 
-    return make_guarded_step(loss_fn, make_optimizer(cfg.optim, optimiser_field_groups(cfg)))
+    return loss_fn
+
+
+def align_frames(
+    cfg: ModelConfig,
+    space: SceneSpace,
+    params: dict[str, Any],
+    data: TrainData,
+    reference_group: int,
+    key: jax.Array,
+    align: AlignConfig = AlignConfig(),
+) -> np.ndarray:
+    """(K, 4, 4) float32: the poses of ``data``'s K frames aligned to their images, the field fixed.
+
+    For held-out views of a run that refined its cameras (:mod:`.poserefine`): the
+    raw loss of the frames (noisy, as captured) at corrected poses is minimised over
+    the 6 numbers of each frame's correction. The per-image parts (transients,
+    appearance) belong to training frames and are left out.
+    """
+    plain = dataclasses.replace(cfg, transient=None, appearance=None, mask=None, poses=PoseRefineConfig(weight=0.0),
+                                rays_per_step=align.rays, distortion_weight=0.0, far_end_weight=0.0, tv_weight=0.0)  # fmt: skip
+    loss_fn = make_loss_fn(plain, space, reference_group)
+    fixed = {"field": params["field"], "calibration": params["calibration"]}
+
+    def loss_of_delta(delta: jnp.ndarray, fixed: dict[str, Any], key: jax.Array) -> jnp.ndarray:
+        return loss_fn({**fixed, "pose": {"delta": delta}}, data, key)[0]
+
+    delta = align_poses(loss_of_delta, fixed, data.num_frames, key, align)
+    return np.asarray(refine_poses(data.world_from_cam, delta))
 
 
 ChunkRenderer = Callable[[Any, jnp.ndarray, jnp.ndarray, jnp.ndarray], dict[str, jnp.ndarray]]

@@ -8,7 +8,10 @@ Parameter groups (the top-level keys of the parameter pytree):
   ``transient_delay`` of the run: the static field first explains what it can,
   so the head only masks what stays unexplained;
 - ``calibration``: the (G, 3) per-group shutter corrections, and the per-image
-  colour gains (``appearance``): both explain brightness the field should not.
+  colour gains (``appearance``): both explain brightness the field should not;
+- ``pose``: the training cameras' corrections (:mod:`.poserefine`), at a small
+  learning rate (radians and world units) after ``pose_delay`` of the run: early
+  on the field is a blur whose gradients would only shake the cameras.
 
 Each group has its gradients clipped by value and then by global norm on its own
 (as RawNeRF does), so a burst of large field gradients cannot throw the
@@ -35,6 +38,8 @@ class OptimConfig:
     calibration_lr_scale: float = 0.1
     calibration_delay: float = 0.2  # fraction of the steps before calibration starts to learn
     transient_delay: float = 0.5  # fraction of the steps before the transient head starts to learn
+    pose_lr_scale: float = 0.05  # camera corrections: lr_init 2e-2 x 0.05 = 1e-3 rad (0.06 degrees) a step at most
+    pose_delay: float = 0.1  # fraction of the steps before the camera corrections start to learn
     adam_eps: float = 1e-8
 
 
@@ -50,12 +55,17 @@ def log_linear_schedule(cfg: OptimConfig, scale: float = 1.0, delay: int = 0) ->
     return schedule
 
 
-def make_optimizer(cfg: OptimConfig, field_groups: tuple[str, ...] = ()) -> optax.GradientTransformation:
+def make_optimizer(
+    cfg: OptimConfig, field_groups: tuple[str, ...] = (), part_groups: tuple[str, ...] = ()
+) -> optax.GradientTransformation:
     """Adam per group with clipping; labels come from the top-level parameter keys.
 
     ``field_groups``: keys of ``params["field"]`` that get a group of their own, with
     the field's settings (the proposal grid: its gradients must not share the field's
     norm clip, or a large proposal gradient would shrink the field's step).
+    ``part_groups``: optional top-level parts with settings of their own ("pose"); a
+    group exists only when its part does, so the optimiser state (and a checkpoint of
+    it) of a model without the part is what it was before the part existed.
     """
 
     def group(scale: float, delay: int) -> optax.GradientTransformation:
@@ -67,8 +77,9 @@ def make_optimizer(cfg: OptimConfig, field_groups: tuple[str, ...] = ()) -> opta
         )
 
     def labels(params: dict) -> dict:
-        out = {k: ("calibration" if k in ("calibration", "appearance") else "transient" if k == "transient" else "field")
-               for k in params}  # fmt: skip
+        named = {"calibration": "calibration", "appearance": "calibration", "transient": "transient"}
+        named.update({k: k for k in part_groups})
+        out = {k: named.get(k, "field") for k in params}
         if field_groups and "field" in params:
             out["field"] = {k: (k if k in field_groups else "field") for k in params["field"]}
         return out
@@ -81,6 +92,7 @@ def make_optimizer(cfg: OptimConfig, field_groups: tuple[str, ...] = ()) -> opta
             "calibration": group(cfg.calibration_lr_scale, int(cfg.calibration_delay * cfg.total_steps)),
             "transient": group(1.0, int(cfg.transient_delay * cfg.total_steps)),
             **{name: group(1.0, 0) for name in field_groups},
+            **({"pose": group(cfg.pose_lr_scale, int(cfg.pose_delay * cfg.total_steps))} if "pose" in part_groups else {}),
         },
         labels,
     )

@@ -50,13 +50,25 @@ from ..dataset.format import Dataset, load_dataset
 from ..rawio import RawnerfError
 from .checkpoint import latest_checkpoint, list_checkpoints, save_checkpoint
 from .devices import data_parallel_mesh, ray_sharding, replicate
-from .analysis import Choice, Decision, analyse_dataset, decide_appearance, decide_transients
+from .analysis import SFM_POSE_SOURCES, Choice, Decision, analyse_dataset, decide_appearance, decide_pose_refinement, decide_transients
 from .appearance import AppearanceConfig
 from .field import FieldConfig
-from .model import MaskConfig, ModelConfig, SiteLayout, TrainData, TrainState, init_state, make_image_renderer, make_train_step, mean_radiance
+from .model import (
+    MaskConfig,
+    ModelConfig,
+    SiteLayout,
+    TrainData,
+    TrainState,
+    align_frames,
+    init_state,
+    make_image_renderer,
+    make_train_step,
+    mean_radiance,
+)
 from .optim import OptimConfig
 from .presets import fit_to_images, preset
 from .rawloss import LossWeighting
+from .poserefine import AlignConfig, PoseRefineConfig, refine_poses
 from .proposal import ProposalConfig
 from .rays import Intrinsics
 from .render import CONTRACT_RADIUS, RenderConfig, SceneSpace
@@ -87,6 +99,7 @@ class RunConfig:
     max_restores: int = 3  # restores allowed before training gives up with an error
     transients: Choice = "auto"  # NeRF-W transient head: auto (from the probe), on, off
     appearance: Choice = "auto"  # per-image colour gains: auto (from the probe), on, off
+    pose_refinement: Choice = "auto"  # learned camera corrections: on, off, auto (off: analysis.decide_pose_refinement)
     lambda_u: float = 0.01  # transient density regulariser, when the head is on
     probe_steps: int = 200  # steps of the static probe behind the "auto" decisions (0: no probe, both off)
 
@@ -186,7 +199,7 @@ def model_from_json(d: dict[str, Any]) -> ModelConfig:
     field["resolution"] = tuple(field["resolution"])
     # Every other (scalar) field the saved config has, so a resumed run keeps settings added later;
     # ones an older config lacks keep their defaults.
-    nested = {"field", "render", "optim", "sites", "transient", "appearance", "mask", "loss"}
+    nested = {"field", "render", "optim", "sites", "transient", "appearance", "mask", "loss", "poses"}
     scalars = {f.name: d[f.name] for f in dataclasses.fields(ModelConfig) if f.name not in nested and f.name in d}
     return ModelConfig(
         field=FieldConfig(**field),
@@ -196,6 +209,7 @@ def model_from_json(d: dict[str, Any]) -> ModelConfig:
         transient=None if d.get("transient") is None else TransientConfig(**d["transient"]),
         appearance=None if d.get("appearance") is None else AppearanceConfig(**d["appearance"]),
         mask=None if d.get("mask") is None else MaskConfig(**d["mask"]),
+        poses=None if d.get("poses") is None else PoseRefineConfig(**d["poses"]),
         # Configs saved before the loss weighting was a setting trained with RawNeRF's.
         loss=LossWeighting(**d.get("loss", {})),
         **scalars,
@@ -437,6 +451,7 @@ def _decide_parts(
         asked = "--sampler uniform" if run.sampler == "uniform" else "the preset's"
         why = f"{asked}: {model.render.samples} stratified samples per ray (--sampler proposal draws them where surfaces are)"
     decisions.append(Decision("proposal sampling", proposal is not None, why))
+    decisions.append(decide_pose_refinement(run.pose_refinement))
     if data.masks is not None:
         share = float(jnp.mean(data.masks.astype(jnp.float32)))
         decisions.append(Decision("masks", True, f"the dataset has object masks ({100 * share:.3g} % of training pixels): "
@@ -476,6 +491,7 @@ def _with_parts(
         white=1.0 if on.get("saturation", True) else None,
         transient=TransientConfig(lambda_u=run.lambda_u) if on.get("transients") else None,
         appearance=AppearanceConfig() if on.get("appearance") else None,
+        poses=PoseRefineConfig() if on.get("pose refinement") else None,
         mask=MaskConfig(mean_fraction=float(jnp.mean(masks.astype(jnp.float32)))) if masks is not None else None,
     )
 
@@ -691,3 +707,49 @@ def renderer_for(result: TrainResult, downscale: int = 1):
         k = space.intrinsics
         space = dataclasses.replace(space, intrinsics=k.rescaled(k.width // downscale, k.height // downscale))
     return make_image_renderer(result.model, space)
+
+
+def view_poses(
+    model: ModelConfig, space: SceneSpace, params: dict[str, Any], dataset: Dataset, indices: list[int]
+) -> tuple[np.ndarray, str | None]:
+    """(K, 4, 4) float32 poses to render the frames ``indices`` at, and a note on how they were found.
+
+    - A training frame: as ingested, or at its corrected pose when the run refined
+      its cameras (:mod:`.poserefine`), since the field is registered to those.
+    - A held-out frame: as ingested when the poses are exact or imported as such.
+      When they are SfM estimates (:data:`.analysis.SFM_POSE_SOURCES`), or the run
+      refined its cameras, a held-out camera is off the field's frame by its own
+      SfM error, a pixel or two, and a render there is misregistered against the
+      view's image whatever the field: it is first aligned to its own noisy frame,
+      the field fixed (:func:`.model.align_frames`).
+    """
+    poses = dataset.world_from_cam()[indices]
+    if not indices:
+        return poses, None
+    row = {i: k for k, i in enumerate(dataset.indices("train"))}
+    out = poses.copy()
+    trained = [k for k, i in enumerate(indices) if i in row]
+    if trained and model.poses is not None:
+        delta = np.asarray(jax.device_get(params["pose"]["delta"]))[[row[indices[k]] for k in trained]]
+        out[trained] = np.asarray(refine_poses(jnp.asarray(poses[trained]), jnp.asarray(delta)))
+    others = [k for k, i in enumerate(indices) if i not in row]
+    estimated = dataset.manifest.get("pose_source") in SFM_POSE_SOURCES
+    if not others or not (estimated or model.poses is not None):
+        return out, None
+    t0 = time.perf_counter()
+    align = AlignConfig()
+    ref_group = int(dataset.manifest["exposure"]["reference_group"])
+    data = train_data(dataset, [indices[k] for k in others])
+    out[others] = align_frames(model, space, params, data, ref_group, jax.random.PRNGKey(0), align)
+    turned, moved = _pose_change(poses[others], out[others])
+    note = (f"{len(others)} held-out camera(s) aligned to their noisy frames ({align.steps} steps, "
+            f"{time.perf_counter() - t0:.1f} s): turned {turned:.3f} degrees and moved {moved:.4f} units (medians)")  # fmt: skip
+    return out, note
+
+
+def _pose_change(before: np.ndarray, after: np.ndarray) -> tuple[float, float]:
+    """Median rotation (degrees) and centre shift (world units) between two (K, 4, 4) pose sets."""
+    rel = np.einsum("kji,kjl->kil", before[:, :3, :3].astype(np.float64), after[:, :3, :3].astype(np.float64))
+    angle = np.degrees(np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)))
+    shift = np.linalg.norm(after[:, :3, 3] - before[:, :3, 3], axis=-1)
+    return float(np.median(angle)), float(np.median(shift))

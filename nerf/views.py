@@ -28,7 +28,7 @@ from ..rawio import RawnerfError
 from .checkpoint import load_latest_checkpoint
 from .model import ModelConfig, init_state, make_image_renderer
 from .render import SceneSpace
-from .train import model_from_json, space_from_manifest
+from .train import model_from_json, space_from_manifest, view_poses
 
 ViewSet = Literal["test", "train", "path"]
 
@@ -132,7 +132,12 @@ def view_list(run: LoadedRun, views: ViewSet, path_frames: int = 60) -> list[tup
         idx = ds.indices(views)
         if not idx:
             raise RawnerfError(ds.root, f"the dataset has no {views} views")
-        return [(frames[i]["name"], poses[i].astype(np.float64), frames[i]) for i in idx]
+        # Frames render where the field sees them: corrected training cameras, aligned held-out
+        # ones (as evaluation aligned them, when it did).
+        at = _scored_poses(run, [frames[i]["name"] for i in idx]) if views == "test" else None
+        if at is None:
+            at, _ = view_poses(run.model, run.space, run.params, ds, idx)
+        return [(frames[i]["name"], at[k].astype(np.float64), frames[i]) for k, i in enumerate(idx)]
     train = ds.indices("train")
     ref = frames[train[0]]
     cams = poses[train].astype(np.float64)
@@ -142,6 +147,15 @@ def view_list(run: LoadedRun, views: ViewSet, path_frames: int = 60) -> list[tup
         nf = np.array([frames[i]["near_far"] for i in train if frames[i].get("near_far")], dtype=np.float64)
         path = spiral_path(cams, nf if nf.size else None, path_frames)
     return [(f"path_{k:04d}", p, ref) for k, p in enumerate(path)]
+
+
+def _scored_poses(run: LoadedRun, names: list[str]) -> np.ndarray | None:
+    """(K, 4, 4) the held-out poses the run's evaluation aligned (metrics.json), or None."""
+    try:
+        saved = json.loads((run.run_dir / "metrics.json").read_text())["held_out_poses"]["world_from_cam"]
+        return np.asarray([saved[n] for n in names], np.float32)
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def renderer(run: LoadedRun):

@@ -15,7 +15,7 @@
 - :mod:`.evaluate`: pose errors against ground truth after similarity alignment.
 """
 
-from .cameras import CameraPoses, Intrinsics, Similarity
+from .cameras import FULL_FRAME_DIAGONAL_MM, CameraPoses, Intrinsics, KnownFocal, Similarity, focal_from_metadata
 from .conventions import (
     RigKind,
     bounds_from_points,
@@ -57,8 +57,10 @@ from .proxies import (
 from .sfm import SfmConfig, SfmResult, solve_poses
 
 __all__ = [
+    "FULL_FRAME_DIAGONAL_MM",
     "CameraPoses",
     "Intrinsics",
+    "KnownFocal",
     "PoseErrors",
     "RigKind",
     "SfmConfig",
@@ -72,6 +74,7 @@ __all__ = [
     "depths_from_points",
     "find_colmap_model",
     "fit_similarity",
+    "focal_from_metadata",
     "focus_point",
     "gray_world_gains",
     "intrinsics_from_colmap_camera",

@@ -34,9 +34,54 @@ pixels: float64 is kept on purpose (they are few and small).
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
+
+
+#: The diagonal (mm) of a 36 x 24 mm frame, which a 35 mm equivalent focal length refers to.
+FULL_FRAME_DIAGONAL_MM = 43.2666
+
+
+@dataclasses.dataclass(frozen=True)
+class KnownFocal:
+    """A focal length the capture's metadata states: ``factor`` x the longer image side, and
+    which tags said it."""
+
+    factor: float
+    source: str
+
+    def describe(self, width: int, height: int) -> str:
+        return f"focal length held at {self.factor * max(width, height):.1f} px ({self.source})"
+
+
+def focal_from_metadata(metadata: Sequence[Mapping[str, Any]], width: int, height: int) -> KnownFocal | None:
+    """The focal length the frames' metadata states, for their ``width`` x ``height`` mosaics.
+
+    ``width``, ``height``: the active area in sensor pixels (what FocalPlaneXResolution
+    counts); the factor holds for any image of the whole frame (binned, JPEG, proxy).
+    ``metadata``: each frame's :class:`rawnerf.rawio.Metadata` as JSON. Exact from
+    the lens focal length (mm) and the sensor's pixels per mm (FocalPlaneXResolution),
+    else from the 35 mm equivalent (a whole number of mm, so within about 2 %) and
+    the frame's diagonal. None unless every frame states it and they agree within
+    0.5 % (a zoom that moved between frames has no one focal length).
+    """
+    values: list[tuple[float, str]] = []
+    for m in metadata:
+        mm, per_mm, f35 = m.get("focal_length_mm"), m.get("focal_plane_px_per_mm"), m.get("focal_length_35mm")
+        if mm and per_mm:
+            values.append((mm * per_mm, "FocalLength x FocalPlaneXResolution"))
+        elif f35:
+            values.append((f35 / FULL_FRAME_DIAGONAL_MM * float(np.hypot(width, height)), "FocalLengthIn35mmFilm"))
+        else:
+            return None
+    if not values or len({src for _, src in values}) > 1:
+        return None
+    f = np.array([v for v, _ in values])
+    if f.max() > 1.005 * f.min():
+        return None
+    return KnownFocal(float(np.median(f)) / max(width, height), values[0][1])
 
 
 @dataclasses.dataclass(frozen=True)

@@ -66,6 +66,13 @@ class SfmConfig:
     SIMPLE_RADIAL for lenses with visible distortion."""
     focal_length_factor: float = 1.2
     """Initial focal length as a multiple of the longer image side (proxies carry no EXIF)."""
+    known_focal_factor: float | None = None
+    """The focal length as a multiple of the longer image side, when the capture's metadata
+    says it (:func:`rawnerf.poses.cameras.focal_from_metadata`): it is then held fixed.
+    A forward-facing rig constrains the focal length weakly: a free one came out 7 %
+    and 17 % long on two ingests of the demo capture (26 % short from raw proxies),
+    the rotations bending to match (0.6-0.9 degrees median error; 0.3 held at the
+    true focal length, 0.34-0.44 held 3 % off)."""
     max_image_size: int = 1600
     """SIFT runs on images downscaled to this longest side (poses stay in full pixels)."""
     max_num_features: int = 8192
@@ -293,6 +300,8 @@ def _extract_features(database: Path, image_dir: Path, config: SfmConfig) -> flo
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = config.camera_model
     reader.default_focal_length_factor = config.focal_length_factor
+    if config.known_focal_factor is not None:
+        reader.camera_params = _camera_params(config.camera_model, config.known_focal_factor, image_dir)
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.max_image_size = config.max_image_size
     extraction.num_threads = config.num_threads
@@ -307,6 +316,18 @@ def _extract_features(database: Path, image_dir: Path, config: SfmConfig) -> flo
         device=pycolmap.Device.cpu,
     )
     return time.perf_counter() - t0
+
+
+def _camera_params(model: str, focal_factor: float, image_dir: Path) -> str:
+    """COLMAP's ``camera_params`` for ``model``: focal length ``focal_factor`` x the longer
+    side of the (shared-size) images, principal point at their centre."""
+    from PIL import Image
+
+    with Image.open(min(image_dir.iterdir())) as im:
+        w, h = im.size
+    f, cx, cy = focal_factor * max(w, h), w / 2.0, h / 2.0
+    params = {"SIMPLE_PINHOLE": (f, cx, cy), "PINHOLE": (f, f, cx, cy), "SIMPLE_RADIAL": (f, cx, cy, 0.0)}
+    return ",".join(f"{v:.8g}" for v in params[model])
 
 
 def _match_features(database: Path, count: int, config: SfmConfig) -> tuple[str, float]:
@@ -349,6 +370,7 @@ def _map(
 
     options = pycolmap.IncrementalPipelineOptions()
     options.min_model_size = 3  # small captures: keep every model, pick the largest below
+    options.ba_refine_focal_length = config.known_focal_factor is None
     options.num_threads = config.num_threads
     options.random_seed = config.seed
     t0 = time.perf_counter()
@@ -415,6 +437,7 @@ def _global_models(database: Path, image_dir: Path, root: Path, config: SfmConfi
     if not hasattr(pycolmap, "global_mapping"):
         return []
     options = pycolmap.GlobalPipelineOptions()
+    options.mapper.bundle_adjustment.refine_focal_length = config.known_focal_factor is None
     options.num_threads = config.num_threads
     options.random_seed = config.seed
     try:

@@ -31,6 +31,10 @@ NoiseProfile                       51041  per plane (scale S, offset O): the noi
                                           variance of a normalised signal x is S x + O
 ExifIFD -> ExposureTime, FNumber,  34665  shutter (s), f-number, ISO, focal length
 ISOSpeedRatings, FocalLength              (mm), in the EXIF sub-IFD
+ExifIFD -> FocalPlaneXResolution,  41486  sensor pixels per unit along x, the unit
+FocalPlaneResolutionUnit,          41488  (2 inch, 3 cm, 4 mm, 5 um), and the 35 mm
+FocalLengthIn35mmFilm              41989  equivalent focal length: the focal length
+                                          in pixels, held fixed by SfM
 =================================  =====  =========================================
 
 Tags read from the raw IFD (``NewSubfileType`` 0, in IFD0 or a SubIFD), only to
@@ -120,6 +124,8 @@ class DngTags:
     f_number: float | None = None
     iso: float | None = None
     focal_length_mm: float | None = None
+    focal_plane_px_per_mm: float | None = None  # FocalPlaneXResolution over its unit, in mm
+    focal_length_35mm: float | None = None
     raw_compression: int | None = None
     raw_photometric: int | None = None
     raw_width: int | None = None
@@ -239,7 +245,7 @@ def _exif_number(exif: Mapping[str, Any], key: str) -> float | None:
     if isinstance(value, tuple | list):
         if len(value) == 0:
             return None
-        if len(value) == 2 and key in ("ExposureTime", "FNumber", "FocalLength"):
+        if len(value) == 2 and key in ("ExposureTime", "FNumber", "FocalLength", "FocalPlaneXResolution"):
             num, den = value
             return float(num) / float(den) if den else None
         value = value[0]
@@ -403,6 +409,18 @@ def read_dng_tags(path: str | os.PathLike[str]) -> DngTags | None:
             raise RawnerfError(path, f"damaged or truncated TIFF structure ({type(exc).__name__}: {exc})") from None
 
 
+#: FocalPlaneResolutionUnit -> mm per unit (2 inch, 3 cm; 4 mm and 5 um are DNG's additions).
+_FOCAL_PLANE_UNIT_MM = {2: 25.4, 3: 10.0, 4: 1.0, 5: 1e-3}
+
+
+def _focal_plane_px_per_mm(exif: Mapping[str, Any]) -> float | None:
+    """Sensor pixels per mm along x from FocalPlaneXResolution and its unit (inches when absent)."""
+    res = _exif_number(exif, "FocalPlaneXResolution")
+    unit = _exif_number(exif, "FocalPlaneResolutionUnit") or 2.0
+    mm = _FOCAL_PLANE_UNIT_MM.get(int(unit))
+    return None if res is None or mm is None else res / mm
+
+
 def _common_fields(tags: Any) -> dict[str, Any]:
     """IFD0 and EXIF tags that any TIFF-based raw carries."""
     fields: dict[str, Any] = {}
@@ -417,6 +435,8 @@ def _common_fields(tags: Any) -> dict[str, Any]:
         fields["exposure_time_s"] = _exif_number(ev, "ExposureTime")
         fields["f_number"] = _exif_number(ev, "FNumber")
         fields["focal_length_mm"] = _exif_number(ev, "FocalLength")
+        fields["focal_length_35mm"] = _exif_number(ev, "FocalLengthIn35mmFilm")
+        fields["focal_plane_px_per_mm"] = _focal_plane_px_per_mm(ev)
         iso = _exif_number(ev, "ISOSpeedRatings")
         if iso is None or iso >= 65535:  # a SHORT: larger ISOs live in ISOSpeed
             iso = _exif_number(ev, "ISOSpeed") or _exif_number(ev, "RecommendedExposureIndex") or iso

@@ -141,6 +141,11 @@ def _exif_entries(raw: RawImage) -> list[tuple[int, int, int, bytes]]:
     entries.append((36864, 7, 4, b"0230"))
     if m.focal_length_mm is not None:
         rational(37386, m.focal_length_mm)
+    if m.focal_plane_px_per_mm is not None:
+        rational(41486, m.focal_plane_px_per_mm)
+        entries.append((41488, 3, 1, struct.pack("<H", 4)))  # per mm
+    if m.focal_length_35mm is not None:
+        entries.append((41989, 3, 1, struct.pack("<H", int(round(m.focal_length_35mm)))))
     return sorted(entries)
 
 

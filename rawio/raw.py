@@ -73,6 +73,8 @@ class Metadata:
     iso: float | None = None
     f_number: float | None = None
     focal_length_mm: float | None = None
+    focal_plane_px_per_mm: float | None = None  # sensor pixels per mm along x (EXIF FocalPlaneXResolution / unit)
+    focal_length_35mm: float | None = None  # EXIF FocalLengthIn35mmFilm (mm, a whole number)
     orientation: int = 1
     baseline_exposure: float = 0.0
     as_shot_neutral: np.ndarray | None = None  # (3,) camera RGB of the white
@@ -329,6 +331,8 @@ def _with_tiff_exif(tags: DngTags, meta: Metadata) -> Metadata:
         iso=tags.iso or meta.iso,
         f_number=tags.f_number or meta.f_number,
         focal_length_mm=tags.focal_length_mm or meta.focal_length_mm,
+        focal_plane_px_per_mm=tags.focal_plane_px_per_mm,
+        focal_length_35mm=tags.focal_length_35mm,
     )
 
 
@@ -342,6 +346,8 @@ def _metadata_from_dng(tags: DngTags, fallback: Metadata) -> Metadata:
         iso=tags.iso or fallback.iso,
         f_number=tags.f_number or fallback.f_number,
         focal_length_mm=tags.focal_length_mm or fallback.focal_length_mm,
+        focal_plane_px_per_mm=tags.focal_plane_px_per_mm,
+        focal_length_35mm=tags.focal_length_35mm,
         orientation=tags.orientation or fallback.orientation,
         baseline_exposure=tags.baseline_exposure or 0.0,
         as_shot_neutral=tags.as_shot_neutral,

@@ -48,6 +48,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from ..rawio import Metadata, RawImage
+from ..poses.cameras import FULL_FRAME_DIAGONAL_MM
 
 _F32 = np.float32
 _CHANNEL = {"R": 0, "G": 1, "B": 2}
@@ -264,8 +265,18 @@ def focal_length_mm(sensor: Sensor, fx_px: float, width_px: int) -> float:
     return float(fx_px * sensor.sensor_width_mm / width_px)
 
 
-def frame_metadata(sensor: Sensor, exposure: Exposure, focal_mm: float) -> Metadata:
-    """The metadata written with a frame: nominal exposure (never the miscalibration), colour, noise."""
+def frame_metadata(sensor: Sensor, exposure: Exposure, focal_mm: float, image_size: tuple[int, int] | None = None) -> Metadata:
+    """The metadata written with a frame: nominal exposure (never the miscalibration), colour, noise.
+
+    ``image_size``: the mosaic's (width, height) in pixels, for the focal-plane
+    resolution and the 35 mm equivalent focal length (as a camera writes them).
+    """
+    focal_plane = f35 = None
+    if image_size is not None:
+        w, h = image_size
+        focal_plane = w / sensor.sensor_width_mm
+        diagonal_mm = sensor.sensor_width_mm * (1.0 + (h / w) ** 2) ** 0.5
+        f35 = float(round(focal_mm * FULL_FRAME_DIAGONAL_MM / diagonal_mm))
     return Metadata(
         make=sensor.make,
         model=sensor.model,
@@ -274,6 +285,8 @@ def frame_metadata(sensor: Sensor, exposure: Exposure, focal_mm: float) -> Metad
         iso=float(exposure.iso),
         f_number=float(exposure.f_number),
         focal_length_mm=float(focal_mm),
+        focal_plane_px_per_mm=focal_plane,
+        focal_length_35mm=f35,
         orientation=1,
         baseline_exposure=0.0,
         as_shot_neutral=as_shot_neutral(sensor),

@@ -250,7 +250,8 @@ def _write_frame(root: Path, plan: CapturePlan, frame: FramePlan) -> dict[str, A
     exp = frame.exposure
     written: dict[str, str] = {}
     if images.dn is not None:
-        meta = frame_metadata(sensor, exp, focal_length_mm(sensor, frame.camera.fx, frame.camera.width))
+        meta = frame_metadata(sensor, exp, focal_length_mm(sensor, frame.camera.fx, frame.camera.width),
+                              (frame.camera.width, frame.camera.height))
         written["raw"] = f"raw/{frame.name}.dng"
         write_dng(root / written["raw"], raw_image_from_dn(images.dn, sensor, meta), margins=sensor.margins)
         if plan.preset.jpeg:

@@ -26,6 +26,7 @@ from rawnerf.poses import (
     compare_poses,
     content_radius,
     fit_similarity,
+    focal_from_metadata,
     focus_point,
     invert_rigid,
     llff_to_opengl,
@@ -621,6 +622,42 @@ def test_weakly_posed_images_are_those_seeing_few_points():
     assert weak == ("c",)  # a quarter of the median (400) is 100
     assert note == ["weakly posed (fewer than 25% of the median 400 points): c (99)"]
     assert _weak_images({"a": 10, "b": 12}) == ((), [])
+
+
+def test_focal_from_metadata_by_hand():
+    """A 30 mm lens on 14.2222 px/mm is 426.67 px on a 512 x 384 mosaic; a 29 mm 35 mm-equivalent
+    is 29 / 43.2666 of the 640 px diagonal; zooms, mixed sources and gaps give no focal length."""
+    exact = {"focal_length_mm": 30.0, "focal_plane_px_per_mm": 14.2222}
+    known = focal_from_metadata([exact, exact], 512, 384)
+    assert known is not None and known.source.startswith("FocalLength x FocalPlaneXResolution")
+    assert known.factor * 512 == pytest.approx(426.666, rel=1e-4)
+    assert known.describe(256, 192) == "focal length held at 213.3 px (FocalLength x FocalPlaneXResolution)"
+    f35 = {"focal_length_mm": 30.0, "focal_length_35mm": 29.0}
+    known = focal_from_metadata([f35], 512, 384)
+    assert known is not None and known.factor * 512 == pytest.approx(29.0 / 43.2666 * 640.0, rel=1e-6)
+    assert focal_from_metadata([exact, {**exact, "focal_length_mm": 35.0}], 512, 384) is None  # a zoom moved
+    assert focal_from_metadata([exact, f35], 512, 384) is None
+    assert focal_from_metadata([exact, {"focal_length_mm": 30.0}], 512, 384) is None
+    assert focal_from_metadata([], 512, 384) is None
+
+
+def test_sfm_holds_a_known_focal_length(tmp_path):
+    """Given the focal length, SfM keeps it exactly (a forward-facing rig constrains it weakly)."""
+    rng = np.random.default_rng(12)
+    k = Intrinsics(180.0, 180.0, 100.0, 75.0, 200, 150)
+    planes = textured_planes(rng)
+    rig = forward_facing_rig(12)
+    images = []
+    for i, pose in enumerate(rig):
+        path = tmp_path / f"v{i:02d}.png"
+        write_proxy(path, proxy_from_linear(np.repeat(render(pose, planes, k)[..., None], 3, axis=2)))
+        images.append((f"view{i:02d}", path))
+    config = SfmConfig(seed=1, num_threads=1, max_reprojection_px=0.25, known_focal_factor=180.0 / 200.0)
+    result = solve_poses(images, tmp_path / "sfm", config)
+    assert len(result.registered) == 12
+    assert result.poses.intrinsics[0].fx == pytest.approx(180.0, abs=1e-6)
+    errors = compare_poses(result.poses, CameraPoses(result.registered, rig, shared(12, k)))
+    assert errors.rotation_deg.max() < 0.5
 
 
 def test_sfm_total_failure_is_an_error_not_an_empty_result(tmp_path):

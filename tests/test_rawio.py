@@ -122,6 +122,20 @@ def test_exif_lives_in_exif_ifd(tmp_path: Path) -> None:
     assert exif["ExposureTime"] == (1, 640) and exif["ISOSpeedRatings"] == 3200
 
 
+def test_focal_plane_and_35mm_tags_round_trip(tmp_path: Path) -> None:
+    """FocalPlaneXResolution (per mm) and FocalLengthIn35mmFilm come back as written; absent, None."""
+    path = tmp_path / "x.dng"
+    write_dng(path, _raw(focal_plane_px_per_mm=14.222222, focal_length_35mm=29.0))
+    with tifffile.TiffFile(path) as tif:
+        exif = tif.pages[0].tags[34665].value
+    assert exif["FocalPlaneResolutionUnit"] == 4 and exif["FocalLengthIn35mmFilm"] == 29
+    meta = read_raw(path).metadata
+    assert meta.focal_plane_px_per_mm == pytest.approx(14.222222, rel=1e-6) and meta.focal_length_35mm == 29.0
+    write_dng(path, _raw())
+    meta = read_raw(path).metadata
+    assert meta.focal_plane_px_per_mm is None and meta.focal_length_35mm is None
+
+
 def test_iso_above_short_range(tmp_path: Path) -> None:
     path = tmp_path / "x.dng"
     write_dng(path, _raw(iso=102400.0))

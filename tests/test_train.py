@@ -17,9 +17,11 @@ from rawnerf.cli.train import main as train_main
 from rawnerf.dataset.format import load_dataset
 from rawnerf.dataset.ingest import IngestConfig, ingest
 from rawnerf.nerf.checkpoint import list_checkpoints
-from rawnerf.nerf.model import make_train_step
+from rawnerf.nerf.model import align_frames, make_train_step
+from rawnerf.nerf.poserefine import refine_poses
 from rawnerf.nerf.presets import preset
-from rawnerf.nerf.train import Health, RunConfig, train
+from rawnerf.nerf.train import Health, RunConfig, train, train_data
+from rawnerf.nerf.views import load_run
 from rawnerf.rawio import RawnerfError, read_exr
 from rawnerf.synth.capture import make_capture, write_true_poses
 from rawnerf.synth.presets import preset_by_name
@@ -60,10 +62,12 @@ def test_resume_after_interruption_matches_uninterrupted(tiny_dataset: Path, tmp
 def test_train_cli_outputs_and_improves_on_noisy_input(tiny_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     run_dir = tmp_path / "run"
     with pytest.raises(SystemExit) as info:
-        train_main([str(tiny_dataset), "-o", str(run_dir), "--steps", "300", "--log-every", "100"])
+        train_main([str(tiny_dataset), "-o", str(run_dir), "--steps", "300", "--log-every", "100", "--pose-refinement", "on"])
     assert info.value.code == 0
     out = capsys.readouterr().out
     assert "step    100/300" in out and "model: model size: on (grid" in out and "rays/s" in out and "eta" in out
+    # Refined cameras: the held-out ones are aligned to their frames before they are scored.
+    assert "model: pose refinement: on" in out and "held-out camera(s) aligned to their noisy frames" in out
     # Every optional part is printed with its reason; this capture needs none of the per-image ones.
     for part in ("exposure calibration: off", "saturation: on", "sensor sampling: on", "background: on", "masks: off", "transients: off"):
         assert f"model: {part}" in out, part
@@ -101,6 +105,19 @@ def test_train_cli_outputs_and_improves_on_noisy_input(tiny_dataset: Path, tmp_p
         develop_main([str(run_dir), "-o", str(path), "--views", "path", "--path-frames", "4"])
     assert info.value.code == 0
     assert sorted(p.name for p in path.glob("path_*.png") if "depth" not in p.name) == [f"path_{k:04d}.png" for k in range(4)]
+
+    # A held-out camera knocked 1.5 degrees off its (true) pose is turned back by the alignment.
+    loaded = load_run(run_dir)
+    test = loaded.dataset.indices("test")
+    data = train_data(loaded.dataset, test)
+    truth = np.asarray(data.world_from_cam)
+    knocked = np.asarray(refine_poses(jnp.asarray(truth), jnp.asarray([[0.0, np.radians(1.5), 0.0, 0, 0, 0]] * len(test), jnp.float32)))
+    ref_group = int(loaded.dataset.manifest["exposure"]["reference_group"])
+    aligned = align_frames(loaded.model, loaded.space, loaded.params, data._replace(world_from_cam=jnp.asarray(knocked)), ref_group,
+                           jax.random.PRNGKey(0))  # fmt: skip
+    rel = np.einsum("kji,kjl->kil", truth[:, :3, :3].astype(np.float64), aligned[:, :3, :3].astype(np.float64))
+    angle = np.degrees(np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)))
+    assert np.all(angle < 0.5), angle
 
 
 # --- numerical health: non-finite steps are skipped and logged; runs of them restore with a lower learning rate ---
