@@ -1,7 +1,9 @@
 """Benchmark: does the field find the scene? Opacity, depth and PSNR per scene and model variant (issue 17).
 
 Each scene is a synthetic capture ingested with its *true* poses (pose error does
-not confound the field), trained by the ``fast`` preset's step with one model
+not confound the field; ``--poses sfm`` solves them from the raws instead, as a
+user's ingest does, and the held-out cameras are then aligned to their noisy
+frames before scoring, :func:`rawnerf.nerf.train.view_poses`), trained by the ``fast`` preset's step with one model
 change at a time, on the noisy frames and (``--clean``) on their clean, noise-free
 truth. Every variant is scored on full images of the held-out views, at several
 points of one run:
@@ -28,7 +30,8 @@ The seed alone moves a 1200-step run's raw PSNR on ``dark-room`` by up to 1 dB
 (the few lamp-edge pixels that dominate it), so ``--seeds`` averages several runs.
 
 Run: ``.venv/bin/python bench/field.py [--steps N] [--scenes dark-room dark-room-quarter hdr-bracket orbit transients]
-[--variants preset rawnerf-loss before open no-tv centre-rays two-levels free-far uniform] [--seeds 0 1] [--clean] [--train-views N] [--quick]``
+[--variants preset rawnerf-loss before open no-tv centre-rays two-levels free-far uniform refine-poses] [--seeds 0 1] [--clean]
+[--train-views N] [--poses true sfm] [--quick]``
 (writes bench/results/field.json).
 """
 
@@ -40,7 +43,7 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
@@ -55,10 +58,11 @@ from rawnerf.dataset.format import Dataset, load_dataset  # noqa: E402
 from rawnerf.nerf.evaluate import synthetic_clean_loader  # noqa: E402
 from rawnerf.nerf.metrics import raw_psnr, srgb_protocol  # noqa: E402
 from rawnerf.nerf.model import ModelConfig, SiteLayout, init_state, make_image_renderer, make_train_step  # noqa: E402
+from rawnerf.nerf.poserefine import PoseRefineConfig  # noqa: E402
 from rawnerf.nerf.presets import fit_to_images, preset  # noqa: E402
 from rawnerf.nerf.rawloss import LossWeighting  # noqa: E402
 from rawnerf.nerf.report import exposed_render, rec709_from_raw  # noqa: E402
-from rawnerf.nerf.train import sensor_sites, space_from_manifest, starting_radiance, train_data  # noqa: E402
+from rawnerf.nerf.train import sensor_sites, space_from_manifest, starting_radiance, train_data, view_poses  # noqa: E402
 from rawnerf.rawio import read_exr  # noqa: E402
 
 R = dataclasses.replace
@@ -76,6 +80,8 @@ VARIANTS: dict[str, Callable[[ModelConfig], ModelConfig]] = {
     "free-far": lambda m: R(m, far_end_weight=0.0),
     "no-tv": lambda m: R(m, tv_weight=0.0),
     "centre-rays": lambda m: R(m, sites=SiteLayout()),
+    # A learned correction of every training camera (rawnerf-train --pose-refinement on).
+    "refine-poses": lambda m: R(m, poses=PoseRefineConfig()),
     # The fast preset's grid before the coarse levels: 64 and 128 cells a side only.
     "two-levels": lambda m: R(m, field=R(m.field, levels=2)),
     # Stratified samples only, as every preset had before the proposal grid.
@@ -111,6 +117,8 @@ class Args:
     """Training seeds per variant; the table gives their mean, the JSON every run."""
     train_views: int | None = None
     """Train on only the first N training views (``train raw`` is then scored on them)."""
+    poses: Literal["true", "sfm"] = "true"
+    """The capture's true poses, or SfM's from the raws (the held-out cameras then aligned before scoring)."""
     quick: bool = False
     """Tiny captures and few steps: checks the bench runs, not the numbers."""
 
@@ -133,11 +141,12 @@ def score_views(dataset: Dataset, indices: list[int], model: ModelConfig, render
     loader = synthetic_clean_loader(dataset)
     ref = int(dataset.manifest["exposure"]["reference_group"])
     metres = 1.0 / float(dataset.manifest["scene"]["normalisation"]["scale"])
-    poses = dataset.world_from_cam()
+    space = space_from_manifest(dataset.manifest)
+    poses, _ = view_poses(model, space, params, dataset, list(indices))
     rows = []
-    for i in indices:
+    for k, i in enumerate(indices):
         frame = dataset.frames[i]
-        out = render(params["field"], poses[i])
+        out = render(params["field"], poses[k])
         est = exposed_render(out["rgb"], frame, np.asarray(params["calibration"]), ref,
                              site_rgb=out.get("site_rgb"), site_weights=model.sites.weights)  # fmt: skip
         clean, noisy = loader(frame), np.asarray(dataset.images[i], np.float32)
@@ -199,13 +208,15 @@ def main(args: Args) -> None:
                          f"variants: {', '.join(VARIANTS)}")  # fmt: skip
     if args.train_views is not None and args.train_views < 1:
         raise SystemExit(f"--train-views must be at least 1, not {args.train_views}")
-    steps, views, width = (60, 10, 192) if args.quick else (args.steps, args.views, args.width)
+    # SfM needs more than the quick captures' 96 binned pixels across to find features in.
+    quick_width = 192 if args.poses == "true" else 512
+    steps, views, width = (60, 10, quick_width) if args.quick else (args.steps, args.views, args.width)
     records, rows = [], []
     with tempfile.TemporaryDirectory(prefix="bench-field-") as tmp:
         for scene in args.scenes:
             preset_name, changes = CAPTURES[scene]
-            ds_dir, _ = make_dataset(Path(tmp) / scene, views, width, args.seed, "file", scene=preset_name, jpeg=False,
-                                     **changes)  # fmt: skip
+            ds_dir, _ = make_dataset(Path(tmp) / scene, views, width, args.seed, "file" if args.poses == "true" else "sfm",
+                                     scene=preset_name, jpeg=False, **changes)  # fmt: skip
             dataset = load_dataset(ds_dir)
             for name in args.variants:
                 ends = []
@@ -219,10 +230,12 @@ def main(args: Args) -> None:
                              end["train_raw"], end["srgb"], end["noisy_srgb"], end["acc"], end["scene_acc"], end["absrel"],
                              end["medrel"], end["d125"], end["const"]])  # fmt: skip
     inputs = "clean truth" if args.clean else "noisy frames"
-    print_table(f"Field on held-out views, trained on the {inputs} (true poses)",
+    poses = "true poses" if args.poses == "true" else "SfM poses, held-out cameras aligned"
+    print_table(f"Field on held-out views, trained on the {inputs} ({poses})",
                 ["scene", "variant", "seeds", "steps", "train s", "rays/s", "raw", "noisy raw", "train raw", "sRGB", "noisy sRGB",
                  "opacity", "scene opacity", "AbsRel", "median AbsRel", "d<1.25", "const AbsRel"], rows)  # fmt: skip
     stem = ("field_clean" if args.clean else "field") + ("" if args.train_views is None else f"_{args.train_views}views")
+    stem += "" if args.poses == "true" else "_sfm"
     write_json(stem, {"args": dataclasses.asdict(args), "runs": records,
                       "seconds": time.perf_counter() - t_all, "machine_at_end": machine()})  # fmt: skip
 

@@ -18,7 +18,7 @@ from rawnerf.dataset.format import load_dataset
 from rawnerf.dataset.ingest import IngestConfig, ingest
 from rawnerf.nerf.checkpoint import list_checkpoints
 from rawnerf.nerf.model import align_frames, make_train_step
-from rawnerf.nerf.poserefine import refine_poses
+from rawnerf.nerf.poserefine import AlignConfig, refine_poses
 from rawnerf.nerf.presets import preset
 from rawnerf.nerf.train import Health, RunConfig, train, train_data
 from rawnerf.nerf.views import load_run
@@ -114,7 +114,7 @@ def test_train_cli_outputs_and_improves_on_noisy_input(tiny_dataset: Path, tmp_p
     knocked = np.asarray(refine_poses(jnp.asarray(truth), jnp.asarray([[0.0, np.radians(1.5), 0.0, 0, 0, 0]] * len(test), jnp.float32)))
     ref_group = int(loaded.dataset.manifest["exposure"]["reference_group"])
     aligned = align_frames(loaded.model, loaded.space, loaded.params, data._replace(world_from_cam=jnp.asarray(knocked)), ref_group,
-                           jax.random.PRNGKey(0))  # fmt: skip
+                           jax.random.PRNGKey(0), AlignConfig(steps=80))  # fmt: skip
     rel = np.einsum("kji,kjl->kil", truth[:, :3, :3].astype(np.float64), aligned[:, :3, :3].astype(np.float64))
     angle = np.degrees(np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)))
     assert np.all(angle < 0.5), angle
