@@ -65,7 +65,10 @@ def focal_from_metadata(metadata: Sequence[Mapping[str, Any]], width: int, heigh
     the lens focal length (mm) and the sensor's pixels per mm (FocalPlaneXResolution),
     else from the 35 mm equivalent (a whole number of mm, so within about 2 %) and
     the frame's diagonal. None unless every frame states it and they agree within
-    0.5 % (a zoom that moved between frames has no one focal length).
+    0.5 % (a zoom that moved between frames has no one focal length), or when the
+    value is implausible. The shared Sony ARW (129 mm, shot in APS-C crop mode, 35 mm
+    equivalent 193) gives 5.36 x its 5184-pixel width, within 1 % of what its
+    23.8 mm-wide crop makes of 129 mm.
     """
     values: list[tuple[float, str]] = []
     for m in metadata:
@@ -81,7 +84,9 @@ def focal_from_metadata(metadata: Sequence[Mapping[str, Any]], width: int, heigh
     f = np.array([v for v, _ in values])
     if f.max() > 1.005 * f.min():
         return None
-    return KnownFocal(float(np.median(f)) / max(width, height), values[0][1])
+    factor = float(np.median(f)) / max(width, height)
+    # Outside 0.2 to 20 (a field of view past 136 degrees, or under 3) the tags are not believed.
+    return KnownFocal(factor, values[0][1]) if 0.2 <= factor <= 20.0 else None
 
 
 @dataclasses.dataclass(frozen=True)

@@ -563,18 +563,26 @@ def test_proxy_downscales_by_whole_blocks_and_writes_png(tmp_path):
 # --- SfM ------------------------------------------------------------------------------------------
 
 
-def test_sfm_poses_a_rendered_capture_and_reports_blank_frames(tmp_path):
-    rng = np.random.default_rng(12)
-    k = Intrinsics(180.0, 180.0, 100.0, 75.0, 200, 150)
-    planes = textured_planes(rng)
+#: The rendered captures' camera: 200 x 150 pixels, focal length 180 px.
+RENDER_K = Intrinsics(180.0, 180.0, 100.0, 75.0, 200, 150)
+
+
+def _rendered_views(folder: Path) -> tuple[list[tuple[str, Path]], np.ndarray]:
+    """12 proxies of textured planes seen by a forward-facing rig, written into ``folder``: (name, path) and the rig's poses."""
+    planes = textured_planes(np.random.default_rng(12))
     rig = forward_facing_rig(12)
+    folder.mkdir(parents=True, exist_ok=True)
     images = []
-    (tmp_path / "sfm" / "images").mkdir(parents=True)  # inputs inside the work folder, as ingest does
     for i, pose in enumerate(rig):
-        gray = render(pose, planes, k)
-        path = tmp_path / "sfm" / "images" / f"v{i:02d}.png"
-        write_proxy(path, proxy_from_linear(np.repeat(gray[..., None], 3, axis=2)))
+        path = folder / f"v{i:02d}.png"
+        write_proxy(path, proxy_from_linear(np.repeat(render(pose, planes, RENDER_K)[..., None], 3, axis=2)))
         images.append((f"view{i:02d}", path))
+    return images, rig
+
+
+def test_sfm_poses_a_rendered_capture_and_reports_blank_frames(tmp_path):
+    k = RENDER_K
+    images, rig = _rendered_views(tmp_path / "sfm" / "images")  # inputs inside the work folder, as ingest does
     for name in ("black", "flat"):  # frames with nothing to detect
         path = tmp_path / f"{name}.png"
         write_proxy(path, np.full((150, 200, 3), 0 if name == "black" else 128, dtype=np.uint8))
@@ -639,19 +647,13 @@ def test_focal_from_metadata_by_hand():
     assert focal_from_metadata([exact, f35], 512, 384) is None
     assert focal_from_metadata([exact, {"focal_length_mm": 30.0}], 512, 384) is None
     assert focal_from_metadata([], 512, 384) is None
+    assert focal_from_metadata([{"focal_length_mm": 30.0, "focal_plane_px_per_mm": 1e4}], 512, 384) is None  # not believed
 
 
 def test_sfm_holds_a_known_focal_length(tmp_path):
     """Given the focal length, SfM keeps it exactly (a forward-facing rig constrains it weakly)."""
-    rng = np.random.default_rng(12)
-    k = Intrinsics(180.0, 180.0, 100.0, 75.0, 200, 150)
-    planes = textured_planes(rng)
-    rig = forward_facing_rig(12)
-    images = []
-    for i, pose in enumerate(rig):
-        path = tmp_path / f"v{i:02d}.png"
-        write_proxy(path, proxy_from_linear(np.repeat(render(pose, planes, k)[..., None], 3, axis=2)))
-        images.append((f"view{i:02d}", path))
+    k = RENDER_K
+    images, rig = _rendered_views(tmp_path / "views")
     config = SfmConfig(seed=1, num_threads=1, max_reprojection_px=0.25, known_focal_factor=180.0 / 200.0)
     result = solve_poses(images, tmp_path / "sfm", config)
     assert len(result.registered) == 12

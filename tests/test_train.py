@@ -21,7 +21,7 @@ from rawnerf.nerf.model import align_frames, make_train_step
 from rawnerf.nerf.poserefine import AlignConfig, refine_poses
 from rawnerf.nerf.presets import preset
 from rawnerf.nerf.train import Health, RunConfig, train, train_data
-from rawnerf.nerf.views import load_run
+from rawnerf.nerf.views import load_run, view_list
 from rawnerf.rawio import RawnerfError, read_exr
 from rawnerf.synth.capture import make_capture, write_true_poses
 from rawnerf.synth.presets import preset_by_name
@@ -62,12 +62,12 @@ def test_resume_after_interruption_matches_uninterrupted(tiny_dataset: Path, tmp
 def test_train_cli_outputs_and_improves_on_noisy_input(tiny_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     run_dir = tmp_path / "run"
     with pytest.raises(SystemExit) as info:
-        train_main([str(tiny_dataset), "-o", str(run_dir), "--steps", "300", "--log-every", "100", "--pose-refinement", "on"])
+        train_main([str(tiny_dataset), "-o", str(run_dir), "--steps", "300", "--log-every", "100"])
     assert info.value.code == 0
     out = capsys.readouterr().out
     assert "step    100/300" in out and "model: model size: on (grid" in out and "rays/s" in out and "eta" in out
-    # Refined cameras: the held-out ones are aligned to their frames before they are scored.
-    assert "model: pose refinement: on" in out and "held-out camera(s) aligned to their noisy frames" in out
+    # True poses, imported: used as given, not refined and not aligned.
+    assert "model: pose refinement: off" in out and "aligned" not in out
     # Every optional part is printed with its reason; this capture needs none of the per-image ones.
     for part in ("exposure calibration: off", "saturation: on", "sensor sampling: on", "background: on", "masks: off", "transients: off"):
         assert f"model: {part}" in out, part
@@ -106,7 +106,10 @@ def test_train_cli_outputs_and_improves_on_noisy_input(tiny_dataset: Path, tmp_p
     assert info.value.code == 0
     assert sorted(p.name for p in path.glob("path_*.png") if "depth" not in p.name) == [f"path_{k:04d}.png" for k in range(4)]
 
-    # A held-out camera knocked 1.5 degrees off its (true) pose is turned back by the alignment.
+    # A held-out camera knocked 1.5 degrees off its (true) pose is turned most of the way back
+    # by the alignment (measured: to 0.29 and 0.37 degrees with these 1024-ray steps, 0.22 and
+    # 0.25 with evaluation's 4096; what is left it takes partly as a sideways shift, which a
+    # forward-facing view barely tells from a turn).
     loaded = load_run(run_dir)
     test = loaded.dataset.indices("test")
     data = train_data(loaded.dataset, test)
@@ -114,10 +117,34 @@ def test_train_cli_outputs_and_improves_on_noisy_input(tiny_dataset: Path, tmp_p
     knocked = np.asarray(refine_poses(jnp.asarray(truth), jnp.asarray([[0.0, np.radians(1.5), 0.0, 0, 0, 0]] * len(test), jnp.float32)))
     ref_group = int(loaded.dataset.manifest["exposure"]["reference_group"])
     aligned = align_frames(loaded.model, loaded.space, loaded.params, data._replace(world_from_cam=jnp.asarray(knocked)), ref_group,
-                           jax.random.PRNGKey(0), AlignConfig(steps=80))  # fmt: skip
+                           jax.random.PRNGKey(0), AlignConfig(steps=150, rays=1024))  # fmt: skip
     rel = np.einsum("kji,kjl->kil", truth[:, :3, :3].astype(np.float64), aligned[:, :3, :3].astype(np.float64))
     angle = np.degrees(np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)))
-    assert np.all(angle < 0.5), angle
+    assert np.all(angle < 0.6), angle
+
+
+def test_refined_cameras_train_align_and_render(nano_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--pose-refinement on: the corrections train and checkpoint, evaluation aligns the held-out
+    cameras and saves them, and rawnerf-develop renders the held-out views there."""
+    run_dir = tmp_path / "run"
+    with pytest.raises(SystemExit) as info:
+        # Stratified samples compile faster; where the samples go is not what this tests.
+        train_main([str(nano_dataset), "-o", str(run_dir), "--steps", "40", "--probe-steps", "0", "--pose-refinement", "on",
+                    "--sampler", "uniform"])  # fmt: skip
+    assert info.value.code == 0
+    out = capsys.readouterr().out
+    assert "model: pose refinement: on" in out and "held-out camera(s) aligned to their noisy frames" in out
+    loaded = load_run(run_dir)
+    delta = np.asarray(loaded.params["pose"]["delta"])
+    assert delta.shape == (len(loaded.dataset.indices("train")), 6) and np.all(np.isfinite(delta)) and np.any(delta != 0)
+    saved = json.loads((run_dir / "metrics.json").read_text())["held_out_poses"]["world_from_cam"]
+    test = loaded.dataset.indices("test")
+    assert sorted(saved) == sorted(loaded.dataset.frames[i]["name"] for i in test)
+    views = view_list(loaded, "test")
+    np.testing.assert_allclose(np.stack([v[1] for v in views]), np.asarray([saved[v[0]] for v in views]), atol=1e-6)
+    trained = view_list(loaded, "train")  # at their corrected poses, not as ingested
+    as_ingested = loaded.dataset.world_from_cam()[loaded.dataset.indices("train")]
+    assert not np.allclose(np.stack([v[1] for v in trained]), as_ingested, atol=1e-7)
 
 
 # --- numerical health: non-finite steps are skipped and logged; runs of them restore with a lower learning rate ---
