@@ -131,16 +131,17 @@ SFM_POSE_SOURCES = ("sfm", "colmap")
 def decide_pose_refinement(choice: Choice) -> Decision:
     """Learned camera corrections (:mod:`.poserefine`): only when asked for.
 
-    Measured on the demo capture (SfM poses, 0.77 px reprojection error, fast preset,
-    1500 steps): refining cost 30 % of the step and gained 0.4 dB sRGB and nothing in
-    raw PSNR over the same run without it (both scored at aligned held-out cameras),
-    so at equal time it loses; "auto" leaves it off until a capture shows otherwise.
+    Measured on the demo capture (SfM poses, 0.74-0.77 px reprojection error, fast
+    preset, 1500 steps, both runs scored at aligned held-out cameras): refining cost
+    30 % of the step and gained +0.4 dB sRGB and -0.1 dB raw with the focal length
+    solved, +0.3 dB in both with it held from the metadata, so at equal time it does
+    not pay; "auto" leaves it off until a capture shows otherwise.
     """
     if choice == "on":
         return Decision("pose refinement", True, "--pose-refinement on: each training camera is corrected with the field")
     why = "--pose-refinement off" if choice == "off" else (
         "poses used as given (--pose-refinement on corrects each camera with the field: on the demo's SfM poses it "
-        "cost 30 % of the step for +0.4 dB sRGB and nothing in raw)")  # fmt: skip
+        "cost 30 % of the step for at most +0.4 dB)")  # fmt: skip
     return Decision("pose refinement", False, why)
 
 
