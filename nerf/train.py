@@ -47,6 +47,7 @@ import numpy as np
 from jax.sharding import Mesh
 
 from ..dataset.format import Dataset, load_dataset
+from ..poses.conventions import rotation_angle_deg
 from ..rawio import RawnerfError
 from .checkpoint import latest_checkpoint, list_checkpoints, save_checkpoint
 from .devices import data_parallel_mesh, ray_sharding, replicate
@@ -749,7 +750,6 @@ def view_poses(
 
 def _pose_change(before: np.ndarray, after: np.ndarray) -> tuple[float, float]:
     """Median rotation (degrees) and centre shift (world units) between two (K, 4, 4) pose sets."""
-    rel = np.einsum("kji,kjl->kil", before[:, :3, :3].astype(np.float64), after[:, :3, :3].astype(np.float64))
-    angle = np.degrees(np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)))
+    angle = rotation_angle_deg(before[:, :3, :3], after[:, :3, :3])
     shift = np.linalg.norm(after[:, :3, 3] - before[:, :3, 3], axis=-1)
     return float(np.median(angle)), float(np.median(shift))

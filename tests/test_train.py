@@ -22,6 +22,7 @@ from rawnerf.nerf.poserefine import AlignConfig, refine_poses
 from rawnerf.nerf.presets import preset
 from rawnerf.nerf.train import Health, RunConfig, train, train_data
 from rawnerf.nerf.views import load_run, view_list
+from rawnerf.poses import rotation_angle_deg
 from rawnerf.rawio import RawnerfError, read_exr
 from rawnerf.synth.capture import make_capture, write_true_poses
 from rawnerf.synth.presets import preset_by_name
@@ -118,8 +119,7 @@ def test_train_cli_outputs_and_improves_on_noisy_input(tiny_dataset: Path, tmp_p
     ref_group = int(loaded.dataset.manifest["exposure"]["reference_group"])
     aligned = align_frames(loaded.model, loaded.space, loaded.params, data._replace(world_from_cam=jnp.asarray(knocked)), ref_group,
                            jax.random.PRNGKey(0), AlignConfig(steps=150, rays=1024))  # fmt: skip
-    rel = np.einsum("kji,kjl->kil", truth[:, :3, :3].astype(np.float64), aligned[:, :3, :3].astype(np.float64))
-    angle = np.degrees(np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)))
+    angle = rotation_angle_deg(truth[:, :3, :3], aligned[:, :3, :3])
     assert np.all(angle < 0.6), angle
 
 
