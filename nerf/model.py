@@ -27,6 +27,7 @@ Names and shapes:
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -38,7 +39,7 @@ import optax
 from .appearance import AppearanceConfig, appearance_penalty, apply_appearance, init_appearance
 from .field import FieldConfig, feature_width, init_field, total_variation
 from .maskhead import init_mask_head, mask_logits, mask_loss, surface_mask
-from .optim import OptimConfig, make_optimizer
+from .optim import OptimConfig, Schedule, make_optimizer, schedule_of, without_schedule
 from .poserefine import AlignConfig, PoseRefineConfig, align_poses, init_pose_refinement, pose_penalty, refine_poses
 from .proposal import init_proposal
 from .rawloss import LossWeighting, expose, raw_loss, relative_residual
@@ -267,6 +268,28 @@ def pixel_mask(head: dict[str, Any], out: dict[str, jnp.ndarray], k: int) -> jnp
 LossFn = Callable[[dict[str, Any], TrainData, jax.Array], tuple[jnp.ndarray, dict[str, jnp.ndarray]]]
 
 
+def guarded_update(
+    loss_fn: LossFn, optimizer: optax.GradientTransformation, state: TrainState, data: TrainData, base_key: jax.Array
+) -> tuple[TrainState, dict[str, jnp.ndarray]]:
+    """One optimiser step on ``loss_fn`` (traceable; see :func:`make_guarded_step`)."""
+    key = jax.random.fold_in(base_key, state.step)
+    (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, data, key)
+    ok = jnp.logical_and(jnp.isfinite(loss), _all_finite(grads))
+    # optax's Adam bias correction raises a float to an int32 count, which strict
+    # promotion (on in our tests to catch our own mistakes) refuses.
+    with jax.numpy_dtype_promotion("standard"):
+        updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+    params = optax.apply_updates(state.params, updates)
+    keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
+    new_state = TrainState(
+        params=jax.tree_util.tree_map(keep, params, state.params),
+        opt_state=jax.tree_util.tree_map(keep, opt_state, state.opt_state),
+        step=state.step + 1,
+    )
+    metrics = {"loss": loss, "mse": aux["mse"], "skipped": jnp.logical_not(ok)}
+    return new_state, metrics
+
+
 def make_guarded_step(loss_fn: LossFn, optimizer: optax.GradientTransformation):
     """Jits ``step(state, data, base_key) -> (state, metrics)`` around a loss.
 
@@ -274,27 +297,29 @@ def make_guarded_step(loss_fn: LossFn, optimizer: optax.GradientTransformation):
     finite is skipped (the state is kept, the counter advances) and reported in
     ``metrics["skipped"]``. ``loss_fn`` returns (loss, {"mse": ...}).
     """
+    return jax.jit(functools.partial(guarded_update, loss_fn, optimizer))
 
-    @jax.jit
-    def step(state: TrainState, data: TrainData, base_key: jax.Array) -> tuple[TrainState, dict[str, jnp.ndarray]]:
-        key = jax.random.fold_in(base_key, state.step)
-        (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, data, key)
-        ok = jnp.logical_and(jnp.isfinite(loss), _all_finite(grads))
-        # optax's Adam bias correction raises a float to an int32 count, which strict
-        # promotion (on in our tests to catch our own mistakes) refuses.
-        with jax.numpy_dtype_promotion("standard"):
-            updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
-        params = optax.apply_updates(state.params, updates)
-        keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
-        new_state = TrainState(
-            params=jax.tree_util.tree_map(keep, params, state.params),
-            opt_state=jax.tree_util.tree_map(keep, opt_state, state.opt_state),
-            step=state.step + 1,
-        )
-        metrics = {"loss": loss, "mse": aux["mse"], "skipped": jnp.logical_not(ok)}
-        return new_state, metrics
 
-    return step
+@functools.partial(jax.jit, static_argnames=("cfg", "space", "reference_group", "ray_sharding"))
+def _model_step(
+    state: TrainState,
+    data: TrainData,
+    base_key: jax.Array,
+    sched: Schedule,
+    *,
+    cfg: ModelConfig,
+    space: SceneSpace,
+    reference_group: int,
+    ray_sharding: jax.sharding.Sharding | None,
+) -> tuple[TrainState, dict[str, jnp.ndarray]]:
+    """:func:`guarded_update` of the model's loss and optimiser; ``cfg``'s schedule comes as ``sched``.
+
+    The configs are static arguments, so jit's own cache compiles each model once per
+    process, whoever builds its step (the probe, the timing run, the run, a restore).
+    """
+    loss_fn = make_loss_fn(cfg, space, reference_group, ray_sharding)
+    optimizer = make_optimizer(cfg.optim, optimiser_field_groups(cfg), ("pose",) if cfg.poses is not None else (), sched)
+    return guarded_update(loss_fn, optimizer, state, data, base_key)
 
 
 def make_train_step(
@@ -303,18 +328,28 @@ def make_train_step(
     """A jitted ``step(state, data, base_key) -> (state, metrics)`` (see :func:`make_guarded_step`).
 
     ``ray_sharding``: split each step's rays over devices (:func:`.devices.ray_sharding`);
-    the state and data should then be replicated over the same mesh.
+    the state and data should then be replicated over the same mesh. Models that
+    differ only in their schedule (length, warm-up, learning rates) share one
+    compiled step.
     """
-    loss_fn = make_loss_fn(cfg, space, reference_group, ray_sharding)
-    return make_guarded_step(loss_fn, make_model_optimizer(cfg))
+    check_trainable(cfg)
+    fixed = dataclasses.replace(cfg, optim=without_schedule(cfg.optim))
+    return functools.partial(
+        _model_step, sched=schedule_of(cfg.optim), cfg=fixed, space=space, reference_group=reference_group, ray_sharding=ray_sharding
+    )
+
+
+def check_trainable(cfg: ModelConfig) -> None:
+    """Raises ValueError for a config whose loss cannot be built."""
+    if cfg.far_end_weight and cfg.render.far != "opaque":
+        raise ValueError("far_end_weight prices the light on an opaque far end; with rays that may leave the scene there is none")
 
 
 def make_loss_fn(
     cfg: ModelConfig, space: SceneSpace, reference_group: int, ray_sharding: jax.sharding.Sharding | None = None
 ) -> LossFn:
     """``loss_fn(params, data, key) -> (loss, metrics)``: the training loss of one random batch of rays."""
-    if cfg.far_end_weight and cfg.render.far != "opaque":
-        raise ValueError("far_end_weight prices the light on an opaque far end; with rays that may leave the scene there is none")
+    check_trainable(cfg)
 
     def loss_fn(params: dict[str, Any], data: TrainData, key: jax.Array) -> tuple[jnp.ndarray, dict[str, jnp.ndarray]]:
         k_rays, k_samples, k_tv = jax.random.split(key, 3)

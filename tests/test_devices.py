@@ -52,7 +52,7 @@ CHILD = textwrap.dedent(
     mesh = data_parallel_mesh()
     sharded_step = make_train_step(cfg, space, 0, ray_sharding(mesh))
     two, s2 = run(sharded_step, replicate(state0, mesh), replicate(data, mesh))
-    hlo = sharded_step.lower(replicate(state0, mesh), replicate(data, mesh), key).compile().as_text()
+    hlo = jax.jit(sharded_step).lower(replicate(state0, mesh), replicate(data, mesh), key).compile().as_text()
     diff = max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(jax.tree_util.tree_leaves(s1.params), jax.tree_util.tree_leaves(s2.params)))
 
     # The same through train(), as rawnerf-train runs it: all local devices vs one.

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import jax
@@ -12,8 +13,9 @@ import pytest
 from rawnerf.nerf.checkpoint import list_checkpoints, load_latest_checkpoint, save_checkpoint
 from rawnerf.nerf.field import FieldConfig, level_resolutions, total_variation
 from rawnerf.nerf.metrics import affine_fit, psnr, raw_psnr, ssim
+from rawnerf.nerf import model as model_module
 from rawnerf.nerf.model import ModelConfig, TrainData, init_state, make_train_step, mean_radiance
-from rawnerf.nerf.optim import OptimConfig, log_linear_schedule
+from rawnerf.nerf.optim import OptimConfig, log_linear_schedule, schedule_of
 from rawnerf.nerf.rawloss import LossWeighting, expose, raw_loss, weighted_residual
 from rawnerf.nerf.rays import Intrinsics, contract, pixel_rays, rays_to_ndc
 from rawnerf.nerf.render import RenderConfig, SceneSpace, composite, distortion_loss, far_end_share, ray_points, terminated
@@ -204,6 +206,29 @@ def test_nan_step_is_skipped() -> None:
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+def test_models_that_differ_only_in_their_schedule_share_one_compiled_step() -> None:
+    # A run stretched to a time budget, or restored at a lower rate, must not compile its step
+    # again, and each must still train at its own rate: Adam's first step moves every parameter
+    # with a gradient by the learning rate (warm-up of one step: lr_init at step 0).
+    base = ModelConfig(field=FieldConfig(resolution=(4, 4, 4), features=4, hidden=8), render=RenderConfig(samples=4), rays_per_step=16,
+                       optim=OptimConfig(lr_init=1e-2, lr_final=1e-3, warmup_steps=1, total_steps=100))  # fmt: skip
+    slower = dataclasses.replace(base, optim=dataclasses.replace(base.optim, lr_init=1e-3, lr_final=1e-4, total_steps=700))
+    data = _constant_scene(np.zeros(2, int), np.ones((1, 3), np.float32), np.ones(2, np.float32), np.full(3, 0.1, np.float32))
+    space = SceneSpace("box", 0.1, 2.0, Intrinsics(8.0, 8.0, 4.0, 3.0, 8, 6))
+    state = init_state(jax.random.PRNGKey(0), base, 1)
+    key = jax.random.PRNGKey(1)
+
+    def largest_move(new) -> float:  # noqa: ANN001
+        pairs = zip(jax.tree_util.tree_leaves(new.params["field"]), jax.tree_util.tree_leaves(state.params["field"]))
+        return max(float(jnp.max(jnp.abs(a - b))) for a, b in pairs)
+
+    fast, _ = make_train_step(base, space, 0)(state, data, key)
+    compiled = model_module._model_step._cache_size()
+    slow, _ = make_train_step(slower, space, 0)(state, data, key)
+    assert model_module._model_step._cache_size() == compiled
+    assert largest_move(fast) == pytest.approx(1e-2, rel=1e-4) and largest_move(slow) == pytest.approx(1e-3, rel=1e-4)
+
+
 def test_checkpoint_round_trip_and_fallback(tmp_path: Path) -> None:
     cfg = ModelConfig(field=FieldConfig(resolution=(4, 4, 4), features=4, hidden=8))
     state = init_state(jax.random.PRNGKey(3), cfg, 2)
@@ -279,11 +304,11 @@ def test_total_variation_of_a_ramp_by_hand() -> None:
 
 def test_learning_rate_schedule_warms_up_then_decays_log_linearly() -> None:
     cfg = OptimConfig(lr_init=1e-2, lr_final=1e-4, warmup_steps=10, total_steps=100)
-    lr = log_linear_schedule(cfg)
+    lr = log_linear_schedule(schedule_of(cfg))
     assert float(lr(jnp.asarray(0.0))) == pytest.approx(1e-3, rel=1e-5)  # a tenth of the way up the warm-up
     assert float(lr(jnp.asarray(50.0))) == pytest.approx(1e-3, rel=1e-5)  # halfway in log between 1e-2 and 1e-4
     assert float(lr(jnp.asarray(100.0))) == pytest.approx(1e-4, rel=1e-5)
-    late = log_linear_schedule(cfg, scale=0.5, delay=20)
+    late = log_linear_schedule(schedule_of(cfg), scale=0.5, delay=20)
     assert float(late(jnp.asarray(10.0))) == 0.0  # not started
     assert float(late(jnp.asarray(29.0))) == pytest.approx(0.5 * 1e-2 * (1e-2) ** (29 / 100), rel=1e-5)
 

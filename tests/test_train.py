@@ -63,7 +63,7 @@ def test_resume_after_interruption_matches_uninterrupted(tiny_dataset: Path, tmp
 def test_train_cli_outputs_and_improves_on_noisy_input(tiny_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     run_dir = tmp_path / "run"
     with pytest.raises(SystemExit) as info:
-        train_main([str(tiny_dataset), "-o", str(run_dir), "--steps", "300", "--log-every", "100"])
+        train_main([str(tiny_dataset), "-o", str(run_dir), "--steps", "300", "--log-every", "100", "--rays-per-step", "1024"])
     assert info.value.code == 0
     out = capsys.readouterr().out
     assert "step    100/300" in out and "model: model size: on (grid" in out and "rays/s" in out and "eta" in out
@@ -266,15 +266,17 @@ def test_nan_pixels_in_the_dataset_skip_only_the_steps_that_sample_them(nano_dat
     images.flush()
     del images
     warnings: list[str] = []
-    # 1024 rays = 256 pixels a step (one ray per CFA site of each).
-    run = RunConfig(steps=40, log_every=10, checkpoint_every=40, rays_per_step=1024, seed=2, sampler="uniform")  # not what this tests
+    # 256 rays = 64 pixels a step (one ray per CFA site of each); the same model as the tests
+    # above, so the step they compiled is reused.
+    run = RunConfig(steps=80, log_every=10, checkpoint_every=80, rays_per_step=256, seed=2, sampler="uniform")  # not what this tests
     result = train(copy, tmp_path / "run", run, on_warning=warnings.append)
     assert result.model.sites.count == 4
     name = load_dataset(copy).frames[frame]["name"]
     assert f"training frames with NaN/Inf pixels: {name} (16 px)" in warnings[0]
     skipped = [s for e in _events(tmp_path / "run") for s in e["steps"]]
-    # A step draws 256 of 6144 pixels: about half the steps sample the NaN patch; never 20 in a row here.
-    assert 8 < len(skipped) < 32 and result.health.skipped == len(skipped) and result.health.restores == 0
+    # A step draws 64 of 6144 pixels: 1 - (1 - 16/6144)^64 = 15 % of the steps sample the NaN patch
+    # (12 of 80 expected); never 20 in a row here.
+    assert 4 < len(skipped) < 24 and result.health.skipped == len(skipped) and result.health.restores == 0
     assert all(e["event"] == "skipped" for e in _events(tmp_path / "run"))
     assert result.history[-1].skipped == len(skipped)
     assert _all_finite(result.state.params)
