@@ -161,9 +161,9 @@ def optimiser_field_groups(cfg: ModelConfig) -> tuple[str, ...]:
     return ("proposal",) if cfg.render.proposal is not None else ()
 
 
-def make_model_optimizer(cfg: ModelConfig) -> optax.GradientTransformation:
-    """:func:`.optim.make_optimizer` with the groups of the parts ``cfg`` has."""
-    return make_optimizer(cfg.optim, optimiser_field_groups(cfg), ("pose",) if cfg.poses is not None else ())
+def make_model_optimizer(cfg: ModelConfig, sched: Schedule | None = None) -> optax.GradientTransformation:
+    """:func:`.optim.make_optimizer` with the groups of the parts ``cfg`` has (``sched``: its schedule numbers)."""
+    return make_optimizer(cfg.optim, optimiser_field_groups(cfg), ("pose",) if cfg.poses is not None else (), sched)
 
 
 def init_state(
@@ -315,11 +315,10 @@ def _model_step(
     """:func:`guarded_update` of the model's loss and optimiser; ``cfg``'s schedule comes as ``sched``.
 
     The configs are static arguments, so jit's own cache compiles each model once per
-    process, whoever builds its step (the probe, the timing run, the run, a restore).
+    process, whoever builds its step (a `--minutes` run timing it, then running it; a restore; a resume).
     """
     loss_fn = make_loss_fn(cfg, space, reference_group, ray_sharding)
-    optimizer = make_optimizer(cfg.optim, optimiser_field_groups(cfg), ("pose",) if cfg.poses is not None else (), sched)
-    return guarded_update(loss_fn, optimizer, state, data, base_key)
+    return guarded_update(loss_fn, make_model_optimizer(cfg, sched), state, data, base_key)
 
 
 def make_train_step(
