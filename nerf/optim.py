@@ -21,8 +21,8 @@ delay (a fraction of the run) so the field fits first.
 The numbers a run sets for itself (its length, its warm-up and its learning
 rates, cut after a restore) form a :class:`Schedule` of arrays, which the jitted
 train step takes as an input: a run stretched to a time budget, restored at a
-lower rate, or probed for a few steps before the real run reuses one compiled
-step instead of tracing a new one for each number.
+lower rate or resumed reuses one compiled step instead of tracing a new one for
+each number.
 """
 
 from __future__ import annotations

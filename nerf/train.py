@@ -583,8 +583,8 @@ def train(
         total = _steps_for_minutes(step_fn, state, data, step_key, run.minutes)
         model, _ = fit_to_images(preset(run.preset, total), space.intrinsics.width)
         model = _with_parts(model_for_run(model, run), decisions, run, sites, data.masks)
+        # Only the schedule changed: the compiled step is reused and the fresh state stands.
         step_fn = make_step(model, space, reference_group)
-        state = _placed(init_state(init_key, model, num_groups, radiance, n_frames), mesh)
     run_dir.mkdir(parents=True, exist_ok=True)
     if not resume:
         _write_json(
