@@ -54,9 +54,9 @@ from common import print_table, write_json
 from scoring import BM3D_SIGMA_GRID, NLM_H_GRID, denoise_bm3d_oracle, denoise_nlm_oracle
 from rawnerf.dataset.format import load_dataset
 from rawnerf.dataset.ingest import IngestConfig, ingest
-from rawnerf.nerf.evaluate import synthetic_clean_loader
-from rawnerf.nerf.metrics import affine_fit, psnr
-from rawnerf.nerf.report import held_out
+from rawnerf.nerf.outputs.evaluate import synthetic_clean_loader
+from rawnerf.nerf.outputs.metrics import affine_fit, psnr
+from rawnerf.nerf.outputs.report import held_out
 from rawnerf.synth.capture import make_capture, write_true_poses
 from rawnerf.synth.presets import preset_by_name
 
@@ -122,8 +122,8 @@ def widest_blur_scoring(cleans: list[np.ndarray], target_db: float, steps: int =
 
 def run_scores(run_dir: Path, train_views: int) -> dict[str, dict[str, float]]:
     """Mean :func:`scores` of a trained run's renders on its held-out and first training views."""
-    from rawnerf.nerf.report import exposed_render
-    from rawnerf.nerf.views import load_run, renderer
+    from rawnerf.nerf.outputs.report import exposed_render
+    from rawnerf.nerf.outputs.views import load_run, renderer
 
     run = load_run(run_dir)
     dataset = run.dataset

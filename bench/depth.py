@@ -7,9 +7,9 @@ against its true z depth (``ground_truth/train/NAME_depth_z.exr``, metres; the
 held-out frames are train frames of the capture) by:
 
 - **NeRF expected / median / first-surface**: the renderer's ``depth``,
-  ``median_depth`` and ``first_depth`` (:mod:`rawnerf.nerf.depth`), turned from
+  ``median_depth`` and ``first_depth`` (:mod:`rawnerf.nerf.outputs.depth`), turned from
   scene units into metres with the manifest's normalisation scale;
-- **SGM**: OpenCV semi-global matching (:func:`rawnerf.nerf.depth.stereo_depth_sgm`)
+- **SGM**: OpenCV semi-global matching (:func:`rawnerf.nerf.outputs.depth.stereo_depth_sgm`)
   with the held-out frame as the left image and, as its partner, the nearest
   training camera at least ``baseline_ratio`` x the frame's near depth away.
   Both are the dataset's noisy binned camera RGB developed to 8-bit sRGB alike:
@@ -55,7 +55,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import print_table, write_json
 from scoring import make_dataset
 from rawnerf.dataset.format import Dataset, load_dataset
-from rawnerf.nerf.depth import (
+from rawnerf.nerf.outputs.depth import (
     NERF_DEPTHS,
     SgmConfig,
     depth_errors,
@@ -65,8 +65,11 @@ from rawnerf.nerf.depth import (
     stereo_depth_sgm,
     stereo_partner,
 )
-from rawnerf.nerf.report import rec709_from_raw
-from rawnerf.nerf.train import RunConfig, Sampler, renderer_for, space_from_manifest, train
+from rawnerf.nerf.outputs.report import rec709_from_raw
+from rawnerf.nerf.training.config import RunConfig, Sampler
+from rawnerf.nerf.outputs.views import renderer_for
+from rawnerf.nerf.training.data import space_from_manifest
+from rawnerf.nerf.training.loop import train
 from rawnerf.rawio import read_exr
 from rawnerf.synth.presets import preset_by_name
 

@@ -39,12 +39,15 @@ import numpy as np
 
 from rawnerf.dataset.format import Dataset, load_dataset
 from rawnerf.dataset.ingest import IngestConfig, ingest
-from rawnerf.nerf.evaluate import synthetic_clean_loader
-from rawnerf.nerf.metrics import raw_psnr, srgb_protocol
-from rawnerf.nerf.model import ModelConfig, init_state, make_image_renderer, make_train_step, mean_radiance
-from rawnerf.nerf.presets import fit_to_images, preset
-from rawnerf.nerf.report import exposed_render, rec709_from_raw
-from rawnerf.nerf.train import space_from_manifest, train_data
+from rawnerf.nerf.outputs.evaluate import synthetic_clean_loader
+from rawnerf.nerf.outputs.metrics import raw_psnr, srgb_protocol
+from rawnerf.nerf.model.config import ModelConfig
+from rawnerf.nerf.training.step import init_state, make_train_step
+from rawnerf.nerf.model.images import make_image_renderer
+from rawnerf.nerf.training.data import mean_radiance
+from rawnerf.nerf.training.presets import fit_to_images, preset
+from rawnerf.nerf.outputs.report import exposed_render, rec709_from_raw
+from rawnerf.nerf.training.data import space_from_manifest, train_data
 from rawnerf.synth.capture import make_capture, write_true_poses
 from rawnerf.synth.presets import Preset, preset_by_name
 

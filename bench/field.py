@@ -3,7 +3,7 @@
 Each scene is a synthetic capture ingested with its *true* poses (pose error does
 not confound the field; ``--poses sfm`` solves them from the raws instead, as a
 user's ingest does, and the held-out cameras are then aligned to their noisy
-frames before scoring, :func:`rawnerf.nerf.train.view_poses`), trained by the ``fast`` preset's step with one model
+frames before scoring, :func:`rawnerf.nerf.outputs.views.view_poses`), trained by the ``fast`` preset's step with one model
 change at a time, on the noisy frames and (``--clean``) on their clean, noise-free
 truth. Every variant is scored on full images of the held-out views, at several
 points of one run:
@@ -55,14 +55,18 @@ from common import machine, print_table, write_json  # noqa: E402
 from scoring import log, make_dataset  # noqa: E402
 
 from rawnerf.dataset.format import Dataset, load_dataset  # noqa: E402
-from rawnerf.nerf.evaluate import synthetic_clean_loader  # noqa: E402
-from rawnerf.nerf.metrics import raw_psnr, srgb_protocol  # noqa: E402
-from rawnerf.nerf.model import ModelConfig, SiteLayout, init_state, make_image_renderer, make_train_step  # noqa: E402
-from rawnerf.nerf.poserefine import PoseRefineConfig  # noqa: E402
-from rawnerf.nerf.presets import fit_to_images, preset  # noqa: E402
-from rawnerf.nerf.rawloss import LossWeighting  # noqa: E402
-from rawnerf.nerf.report import exposed_render, rec709_from_raw  # noqa: E402
-from rawnerf.nerf.train import sensor_sites, space_from_manifest, starting_radiance, train_data, view_poses  # noqa: E402
+from rawnerf.nerf.outputs.evaluate import synthetic_clean_loader
+from rawnerf.nerf.outputs.metrics import raw_psnr, srgb_protocol
+from rawnerf.nerf.model.config import ModelConfig
+from rawnerf.nerf.model.sites import SiteLayout
+from rawnerf.nerf.training.step import init_state, make_train_step
+from rawnerf.nerf.model.images import make_image_renderer
+from rawnerf.nerf.model.poserefine import PoseRefineConfig
+from rawnerf.nerf.training.presets import fit_to_images, preset
+from rawnerf.nerf.model.rawloss import LossWeighting
+from rawnerf.nerf.outputs.report import exposed_render, rec709_from_raw
+from rawnerf.nerf.training.data import sensor_sites, space_from_manifest, starting_radiance, train_data
+from rawnerf.nerf.outputs.views import view_poses
 from rawnerf.rawio import read_exr  # noqa: E402
 
 R = dataclasses.replace

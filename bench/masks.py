@@ -28,8 +28,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import machine, print_table, write_json  # noqa: E402
 
 from rawnerf.dataset.ingest import IngestConfig, ingest  # noqa: E402
-from rawnerf.nerf.evaluate import evaluate_run  # noqa: E402
-from rawnerf.nerf.train import RunConfig, train  # noqa: E402
+from rawnerf.nerf.outputs.evaluate import evaluate_run
+from rawnerf.nerf.training.config import RunConfig
+from rawnerf.nerf.training.loop import train
 from rawnerf.synth.capture import make_capture, write_object_masks, write_true_poses  # noqa: E402
 from rawnerf.synth.presets import preset_by_name  # noqa: E402
 

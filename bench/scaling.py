@@ -54,13 +54,17 @@ from trade_worker import status_mib  # noqa: E402
 
 from rawnerf.dataset.format import Dataset, load_dataset  # noqa: E402
 from rawnerf.dataset.ingest import IngestConfig, ingest  # noqa: E402
-from rawnerf.nerf.evaluate import read_clean_truth  # noqa: E402
-from rawnerf.nerf.model import ModelConfig, TrainData, init_state, make_image_renderer, make_train_step, mean_radiance  # noqa: E402
-from rawnerf.nerf.presets import fit_to_images, preset  # noqa: E402
-from rawnerf.nerf.field import level_resolutions  # noqa: E402
-from rawnerf.nerf.render import SceneSpace, render_rays  # noqa: E402
-from rawnerf.nerf.report import rec709_from_raw  # noqa: E402
-from rawnerf.nerf.train import space_from_manifest, train_data  # noqa: E402
+from rawnerf.nerf.outputs.evaluate import read_clean_truth
+from rawnerf.nerf.model.config import ModelConfig
+from rawnerf.nerf.model.loss import TrainData
+from rawnerf.nerf.training.step import init_state, make_train_step
+from rawnerf.nerf.model.images import make_image_renderer
+from rawnerf.nerf.training.data import mean_radiance
+from rawnerf.nerf.training.presets import fit_to_images, preset
+from rawnerf.nerf.model.field import level_resolutions
+from rawnerf.nerf.model.render import SceneSpace, render_rays
+from rawnerf.nerf.outputs.report import rec709_from_raw
+from rawnerf.nerf.training.data import space_from_manifest, train_data
 from rawnerf.poses.cameras import Intrinsics, Similarity  # noqa: E402
 from rawnerf.synth.capture import make_capture, write_true_poses  # noqa: E402
 from rawnerf.synth.presets import preset_by_name  # noqa: E402

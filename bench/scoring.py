@@ -38,10 +38,10 @@ import numpy as np
 from rawnerf.dataset.format import Dataset
 from rawnerf.dataset.ingest import IngestConfig, ingest
 from rawnerf.isp.stages import linear_to_srgb
-from rawnerf.nerf.evaluate import synthetic_clean_loader
-from rawnerf.nerf.metrics import affine_fit, psnr, raw_psnr, srgb_protocol
-from rawnerf.nerf.rays import pixel_rays
-from rawnerf.nerf.report import held_out, rec709_from_raw
+from rawnerf.nerf.outputs.evaluate import synthetic_clean_loader
+from rawnerf.nerf.outputs.metrics import affine_fit, psnr, raw_psnr, srgb_protocol
+from rawnerf.nerf.model.rays import pixel_rays
+from rawnerf.nerf.outputs.report import held_out, rec709_from_raw
 from rawnerf.poses.cameras import Intrinsics
 from rawnerf.synth.capture import make_capture, write_true_poses
 from rawnerf.synth.presets import preset_by_name
@@ -185,7 +185,7 @@ def make_sample_renderer(
 ):
     """``render(field_params) -> (N, 3)`` radiance at the sampled pixels; ``render_fn(params, o, d)``.
 
-    ``sites``: the model's :class:`rawnerf.nerf.model.SiteLayout`; each pixel is then
+    ``sites``: the model's :class:`rawnerf.nerf.model.sites.SiteLayout`; each pixel is then
     rendered as one ray per site and binned, as the model was trained.
     """
     u, v = jnp.asarray(held.u, jnp.float32), jnp.asarray(held.v, jnp.float32)

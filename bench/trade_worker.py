@@ -6,12 +6,12 @@ and keeps one method's compiled code and caches from helping the next. It reads 
 
 Methods (``Job.method``):
 
-- ``preset``: a :mod:`rawnerf.nerf.presets` model by name, built exactly as
-  :func:`rawnerf.nerf.train.train` builds it (``preset(name, steps)`` capped by
+- ``preset``: a :mod:`rawnerf.nerf.training.presets` model by name, built exactly as
+  :func:`rawnerf.nerf.training.loop.train` builds it (``preset(name, steps)`` capped by
   ``fit_to_images``) with the library's train step; ``calibration_lr_scale``
   replaces the preset's ``OptimConfig.calibration_lr_scale`` (0 freezes the
   per-group exposure calibration: "RawNeRF without exposure calibration").
-- ``reference``: the paper's model (:mod:`rawnerf.nerf.reference`).
+- ``reference``: the paper's model (:mod:`rawnerf.nerf.model.reference`).
 - ``ldr``: "LDR NeRF", the paper's baseline: the ``fast`` field trained on the
   capture's 8-bit camera JPEG previews (resized to the binned resolution) with a
   plain L2 loss in the JPEG's sRGB space and no exposure model. Its renders are
@@ -47,28 +47,27 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from scoring import HeldOutSet, exposed_sample, held_out_set, log, make_sample_renderer, sample_scores  # noqa: E402
 
 from rawnerf.dataset.format import Dataset, load_dataset  # noqa: E402
-from rawnerf.nerf.model import (  # noqa: E402
-    ModelConfig,
-    TrainData,
+from rawnerf.nerf.model.config import ModelConfig
+from rawnerf.nerf.model.loss import TrainData, sample_training_rays
+from rawnerf.nerf.training.step import (
     TrainState,
     init_state,
     make_guarded_step,
     make_train_step,
-    mean_radiance,
     optimiser_field_groups,
-    sample_training_rays,
 )
-from rawnerf.nerf.optim import make_optimizer  # noqa: E402
-from rawnerf.nerf.presets import fit_to_images, preset  # noqa: E402
-from rawnerf.nerf.reference import (  # noqa: E402
+from rawnerf.nerf.training.data import mean_radiance
+from rawnerf.nerf.training.optim import make_optimizer
+from rawnerf.nerf.training.presets import fit_to_images, preset
+from rawnerf.nerf.model.reference import (
     ReferenceConfig,
     init_reference,
     make_reference_step,
     reference_config,
     render_reference_rays,
 )
-from rawnerf.nerf.render import SceneSpace, proposal_penalty, render_rays  # noqa: E402
-from rawnerf.nerf.train import space_from_manifest, train_data  # noqa: E402
+from rawnerf.nerf.model.render import SceneSpace, proposal_penalty, render_rays
+from rawnerf.nerf.training.data import space_from_manifest, train_data
 
 StepFn = Callable[[TrainState, TrainData, jax.Array], tuple[TrainState, dict[str, jnp.ndarray]]]
 
@@ -128,7 +127,7 @@ def _count(tree: Any) -> tuple[int, int]:
     return int(sum(x.size for x in leaves)), int(sum(x.size * x.dtype.itemsize for x in leaves))
 
 
-def _all_finite(tree: Any) -> bool:
+def floats_finite(tree: Any) -> bool:
     return all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jax.tree_util.tree_leaves(tree) if jnp.issubdtype(x.dtype, jnp.floating))
 
 
@@ -380,7 +379,7 @@ def run(job: Job) -> dict[str, Any]:
         "best": max(curve, key=lambda p: p["raw_psnr"]),
         "skipped_steps": skipped,
         "losses_finite": finite_losses,
-        "params_finite": _all_finite(state.params),
+        "params_finite": floats_finite(state.params),
         "loss_first_last": [losses[0], losses[-1]],
         "calibration": np.asarray(state.params["calibration"]).tolist(),  # (G, 3) learned deltas
         "model": {

@@ -7,13 +7,13 @@ One run on this machine:
    poses (:func:`scoring.make_dataset`); held-out views scored at a fixed sample of
    pixels against their clean truth (:mod:`scoring`).
 2. **Methods**, each in its own process (``bench/trade_worker.py``, so peak memory
-   is its own): every preset of :data:`rawnerf.nerf.presets.PRESETS` *as it is at
+   is its own): every preset of :data:`rawnerf.nerf.training.presets.PRESETS` *as it is at
    run time*, the paper's reference model, LDR NeRF (the fast field on the 8-bit
    JPEGs) and, where a capture has several exposure groups, RawNeRF with the
    exposure calibration frozen. Each records PSNR (raw and sRGB) over wall-clock,
    rays/s, peak memory and model size. On ``dark-room`` each preset is also run
    at several budgets, each with its schedule sized to the budget: the table
-   behind ``--preset auto`` (written to ``nerf/preset_table.json``).
+   behind ``--preset auto`` (written to ``nerf/training/preset_table.json``).
 3. **Baselines**: the noisy input, oracle-tuned non-local means, the camera JPEG.
 4. **Scaling** (``bench/scaling.py``): cost per step against image count,
    resolution, samples per ray and grid size, render and ingest time, time to a
@@ -22,7 +22,7 @@ One run on this machine:
    capture, near-black, saturated; finiteness, skipped steps and the quality reached.
 
 Outputs: ``bench/results/tradeoff.json``, plots in ``docs/bench/``, ``BENCHMARKS.md``
-(from ``bench/BENCHMARKS.template.md``) and ``nerf/preset_table.json``.
+(from ``bench/BENCHMARKS.template.md``) and ``nerf/training/preset_table.json``.
 
 Run: ``.venv/bin/python bench/tradeoff.py`` (the full run: two to three hours on
 2 cores) or ``--quick`` (tiny captures, 15-second budgets, a subset of the methods
@@ -58,16 +58,16 @@ from scoring import NLM_H_GRID, baselines, held_out_set, log, make_dataset  # no
 from trade_worker import Job, jpeg_input_scores  # noqa: E402
 
 from rawnerf.dataset.format import load_dataset  # noqa: E402
-from rawnerf.nerf.auto import TOLERANCE_DB, choose_preset, table_from_json  # noqa: E402
-from rawnerf.nerf.presets import PRESETS  # noqa: E402
-from rawnerf.nerf.report import pyplot, save_figure  # noqa: E402
+from rawnerf.nerf.training.auto import TOLERANCE_DB, choose_preset, table_from_json
+from rawnerf.nerf.training.presets import PRESETS
+from rawnerf.nerf.outputs.report import pyplot, save_figure
 from rawnerf.rawio import atomic_output  # noqa: E402
 
 WORKER = BENCH / "trade_worker.py"
 DOCS = REPO / "docs" / "bench"
 TEMPLATE = BENCH / "BENCHMARKS.template.md"
 BENCHMARKS = REPO / "BENCHMARKS.md"
-PRESET_TABLE = REPO / "nerf" / "preset_table.json"
+PRESET_TABLE = REPO / "nerf" / "training" / "preset_table.json"
 SCENES = ("dark-room", "hdr-bracket", "orbit")
 AUTO_MINUTES = (0.25, 0.5, 1.0, 2.0, 5.0, 10.0, 30.0)
 
@@ -109,7 +109,7 @@ class TradeoffConfig:
     extremes: bool = True
     """Run the extremes (bench/extremes.py)."""
     docs: bool = True
-    """Write docs/bench/*.png, BENCHMARKS.md and nerf/preset_table.json."""
+    """Write docs/bench/*.png, BENCHMARKS.md and nerf/training/preset_table.json."""
     from_json: Path | None = None
     """Only regenerate the documents from this earlier result (no training)."""
     jax_cache: Path | None = None
@@ -278,7 +278,7 @@ def _is_preset_run(run: dict[str, Any], name: str) -> bool:
 
 
 def preset_table(result: dict[str, Any]) -> dict[str, Any]:
-    """``nerf/preset_table.json`` from the dark-room runs (see :mod:`rawnerf.nerf.auto`).
+    """``nerf/training/preset_table.json`` from the dark-room runs (see :mod:`rawnerf.nerf.training.auto`).
 
     With several budget runs of a preset, each run's final point (its schedule
     sized to it); with one, that run's scored points along the way too (mid-schedule,
@@ -486,7 +486,7 @@ def _budget_table(result: dict[str, Any]) -> str:
 
 
 def _auto_table(table: dict[str, Any]) -> str:
-    parsed = table_from_json(table, "nerf/preset_table.json")
+    parsed = table_from_json(table, "nerf/training/preset_table.json")
     rows = []
     for m in AUTO_MINUTES:
         name, why = choose_preset(m, parsed, names=tuple(PRESETS))
@@ -534,7 +534,7 @@ def _extremes_table(ext: dict[str, Any]) -> str:
 
 
 def write_documents(result: dict[str, Any]) -> dict[str, str]:
-    """Plots, ``nerf/preset_table.json`` and ``BENCHMARKS.md`` from a result; returns what was written."""
+    """Plots, ``nerf/training/preset_table.json`` and ``BENCHMARKS.md`` from a result; returns what was written."""
     DOCS.mkdir(parents=True, exist_ok=True)
     written: dict[str, str] = {}
     sections = []

@@ -9,14 +9,14 @@ One run on this machine (issue 6's targets):
    full bench also trains fast once more on an SfM-posed ingest of the same raws. Every 8th frame is
    held out; its clean, noise-free binned raw (the synthetic ground truth) is the
    reference of every metric.
-2. **fast**: :func:`rawnerf.nerf.train.train` with ``RunConfig(preset="fast")``,
+2. **fast**: :func:`rawnerf.nerf.training.loop.train` with ``RunConfig(preset="fast")``,
    checkpointing every few steps and keeping all of them. The PSNR-over-time curve
    is rendered *after* the run from the checkpoints, at the checkpoint's
    ``elapsed_s`` in ``log.jsonl``: that clock starts before the first step, so it
    includes the jit compilation and the checkpoint writes (both count against the
    fast preset) and excludes the evaluation. Final held-out metrics come from
-   :func:`rawnerf.nerf.evaluate.evaluate_run` (full images).
-3. **reference**: :mod:`rawnerf.nerf.reference` (8x256 MLP, 64 + 64 samples by
+   :func:`rawnerf.nerf.outputs.evaluate.evaluate_run` (full images).
+3. **reference**: :mod:`rawnerf.nerf.model.reference` (8x256 MLP, 64 + 64 samples by
    default, ``--reference-rays`` rays a step), trained by a loop here for the same
    training wall-clock as the fast run (its clock likewise includes its
    compilation; a probe of a few steps first sizes its lr schedule, uncounted),
@@ -27,7 +27,7 @@ One run on this machine (issue 6's targets):
    grid (multiples of the true RMS noise, noisy - clean) by the best PSNR against
    the clean truth, once on the linear raw and once on the developed sRGB image.
 
-Metrics (see :mod:`rawnerf.nerf.metrics`): raw PSNR in linear space after a
+Metrics (see :mod:`rawnerf.nerf.outputs.metrics`): raw PSNR in linear space after a
 per-channel affine fit; sRGB PSNR by the RawNeRF protocol (97th-percentile
 exposure, 8-bit, 16-pixel border crop). A full-image render of the reference takes
 minutes a view here, so the curves and the four-way table also use a fixed random
@@ -77,18 +77,21 @@ from scoring import (
 from scoring import exposed_sample as _exposed
 from scoring import log as _log
 from rawnerf.dataset.format import load_dataset
-from rawnerf.nerf.checkpoint import list_checkpoints, load_latest_checkpoint
-from rawnerf.nerf.evaluate import evaluate_run
-from rawnerf.nerf.model import init_state, mean_radiance
-from rawnerf.nerf.reference import (
+from rawnerf.nerf.training.checkpoint import list_checkpoints, load_latest_checkpoint
+from rawnerf.nerf.outputs.evaluate import evaluate_run
+from rawnerf.nerf.training.step import init_state
+from rawnerf.nerf.training.data import mean_radiance
+from rawnerf.nerf.model.reference import (
     ReferenceConfig,
     init_reference,
     make_reference_step,
     reference_config,
     render_reference_rays,
 )
-from rawnerf.nerf.render import render_rays
-from rawnerf.nerf.train import RunConfig, space_from_manifest, train, train_data
+from rawnerf.nerf.model.render import render_rays
+from rawnerf.nerf.training.config import RunConfig
+from rawnerf.nerf.training.data import space_from_manifest, train_data
+from rawnerf.nerf.training.loop import train
 from rawnerf.rawio import atomic_output
 
 TARGET_RAYS_PER_S = 20_000.0

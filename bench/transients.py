@@ -43,10 +43,12 @@ from common import machine, print_table, write_json  # noqa: E402
 from scoring import make_dataset  # noqa: E402
 
 from rawnerf.dataset.format import load_dataset  # noqa: E402
-from rawnerf.nerf.evaluate import evaluate_run, read_clean_truth  # noqa: E402
-from rawnerf.nerf.metrics import raw_psnr, srgb_protocol  # noqa: E402
-from rawnerf.nerf.report import exposed_render, rec709_from_raw  # noqa: E402
-from rawnerf.nerf.train import RunConfig, renderer_for, train  # noqa: E402
+from rawnerf.nerf.outputs.evaluate import evaluate_run, read_clean_truth
+from rawnerf.nerf.outputs.metrics import raw_psnr, srgb_protocol
+from rawnerf.nerf.outputs.report import exposed_render, rec709_from_raw
+from rawnerf.nerf.training.config import RunConfig
+from rawnerf.nerf.outputs.views import renderer_for
+from rawnerf.nerf.training.loop import train
 
 
 @dataclasses.dataclass(frozen=True)

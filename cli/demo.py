@@ -54,11 +54,12 @@ def run(args: DemoArgs) -> int:
     from ..isp.develop import DevelopParams, plan_develop
     from ..isp.inputs import load_input
     from ..isp.output import write_developed
-    from ..nerf.evaluate import evaluate_run
-    from ..nerf.export import ExportOptions, export_summary, export_views
-    from ..nerf.report import describe_held_out
-    from ..nerf.train import RunConfig, train
-    from ..nerf.views import load_run
+    from ..nerf.outputs.evaluate import evaluate_run
+    from ..nerf.outputs.export import ExportOptions, export_summary, export_views
+    from ..nerf.outputs.report import describe_held_out
+    from ..nerf.outputs.views import load_run
+    from ..nerf.training.config import RunConfig
+    from ..nerf.training.loop import train
     from ..rawio import RawnerfError
     from ..synth.capture import make_capture
     from ..synth.presets import preset_by_name

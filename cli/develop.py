@@ -24,7 +24,15 @@ from typing import Annotated, Literal
 
 import tyro
 
-from ..isp import DevelopParams, LoadedInput, OutputOptions, expand_inputs, load_input, plan_develop, write_developed
+from ..isp import (
+    DevelopParams,
+    LoadedInput,
+    OutputOptions,
+    expand_inputs,
+    load_input,
+    plan_develop,
+    write_developed,
+)
 from ..isp.output import SUFFIX_FORMATS
 from ..rawio import Limits, RawnerfError
 
@@ -213,8 +221,8 @@ def develop_job(job: Job, loaded: LoadedInput, params: DevelopParams, options: O
 
 def render_run(config: DevelopConfig) -> int:
     """Renders a trained run's views (``config.views``) to EXR, developed images and depth."""
-    from ..nerf.export import ExportOptions, export_summary, export_views
-    from ..nerf.views import load_run
+    from ..nerf.outputs.export import ExportOptions, export_summary, export_views
+    from ..nerf.outputs.views import load_run
 
     params = DevelopParams(
         white_balance="as-shot",
@@ -240,10 +248,16 @@ def render_run(config: DevelopConfig) -> int:
 def run(config: DevelopConfig) -> int:
     """Develops every input with a progress bar, prints a summary; returns the exit status."""
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+    )
 
     if len(config.inputs) == 1 and config.inputs[0].is_dir():
-        from ..nerf.views import is_run_dir  # imports JAX: only for folders
+        from ..nerf.outputs.views import is_run_dir
 
         if is_run_dir(config.inputs[0]):
             return render_run(config)

@@ -41,7 +41,7 @@ class TrainArgs:
     """Run directory (created; must be new unless --resume)."""
     preset: Literal["fast", "balanced", "quality", "auto"] = "fast"
     """Model size and sampling: fast (minutes), balanced, quality (longest), or auto: the
-    preset that the measurements of bench/tradeoff.py (shipped as nerf/preset_table.json)
+    preset that the measurements of bench/tradeoff.py (shipped as nerf/training/preset_table.json)
     say reaches the best held-out PSNR within --minutes (needs --minutes; the choice and
     its reason are printed)."""
     steps: int | None = None
@@ -58,7 +58,7 @@ class TrainArgs:
     """Write a checkpoint every N steps (the last 3 are kept)."""
     rays_per_step: int | None = None
     """Rays per training step (default: the preset's)."""
-    sampler: Literal["uniform", "proposal"] | None = None  # rawnerf.nerf.train.Sampler (JAX loads after parsing)
+    sampler: Literal["uniform", "proposal"] | None = None  # rawnerf.nerf.training.config.Sampler (JAX loads after parsing)
     """Where the samples go along each ray (default: the preset's; every preset uses
     proposal): uniform (stratified), or proposal: a small density grid learns where the
     surfaces are and the samples are drawn there (mip-NeRF 360's proposal sampling;
@@ -82,7 +82,7 @@ class TrainArgs:
     """Steps of the static probe behind the auto decisions (at most a fifth of the run)."""
     distributed: bool = False
     """Join a multi-host run through jax.distributed before training (see
-    rawnerf.nerf.devices): every host runs the same command on the same dataset."""
+    rawnerf.nerf.training.devices): every host runs the same command on the same dataset."""
 
 
 def _fmt_time(s: float) -> str:
@@ -91,13 +91,14 @@ def _fmt_time(s: float) -> str:
 
 
 def run(args: TrainArgs) -> int:
-    from ..nerf.evaluate import evaluate_run
-    from ..nerf.report import describe_held_out
-    from ..nerf.train import LogLine, RunConfig, train
+    from ..nerf.outputs.evaluate import evaluate_run
+    from ..nerf.outputs.report import describe_held_out
+    from ..nerf.training.config import RunConfig
+    from ..nerf.training.loop import LogLine, train
     from ..rawio import RawnerfError
 
     if args.distributed:
-        from ..nerf.devices import initialize_distributed
+        from ..nerf.training.devices import initialize_distributed
 
         initialize_distributed()
     run_cfg = RunConfig(

@@ -104,7 +104,11 @@ def decode_frame(job: DecodeJob) -> DecodedFrame:
         saturated.flush()
         del images, saturated
         if job.proxy_path is not None:
-            from ..poses.proxies import proxy_from_linear, white_balance_gains, write_proxy
+            from ..poses.proxies import (
+                proxy_from_linear,
+                white_balance_gains,
+                write_proxy,
+            )
 
             neutral = meta.get("as_shot_neutral")
             gains = white_balance_gains(np.asarray(neutral, np.float32)) if neutral is not None else None

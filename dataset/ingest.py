@@ -56,12 +56,28 @@ from typing import Any, Literal
 import numpy as np
 
 from .. import __version__
-from ..rawio import Limits, Metadata, RawnerfError, atomic_directory, sha256_of
-from .decode import MASK_SUFFIXES, DecodedFrame, DecodeJob, decode_frame, probe_shape, read_mask
 from ..poses.cameras import focal_from_metadata
+from ..rawio import Limits, Metadata, RawnerfError, atomic_directory, sha256_of
+from .decode import (
+    MASK_SUFFIXES,
+    DecodedFrame,
+    DecodeJob,
+    decode_frame,
+    probe_shape,
+    read_mask,
+)
 from .discover import Capture, find_capture
 from .exposure import ExposureSettings, plan_exposures
-from .format import FORMAT_NAME, FORMAT_VERSION, IMAGES, MANIFEST, MASKS, SATURATED, TRANSFORMS, write_manifest
+from .format import (
+    FORMAT_NAME,
+    FORMAT_VERSION,
+    IMAGES,
+    MANIFEST,
+    MASKS,
+    SATURATED,
+    TRANSFORMS,
+    write_manifest,
+)
 
 PoseMode = Literal["auto", "sfm", "file"]
 OnBadFile = Literal["skip", "fail"]

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from rawnerf.nerf.auto import choose_preset, load_preset_table, psnr_at, speed_ratio, table_from_json
-from rawnerf.nerf.presets import PRESETS
+from rawnerf.nerf.training.auto import choose_preset, load_preset_table, psnr_at, speed_ratio, table_from_json
+from rawnerf.nerf.training.presets import PRESETS
 from rawnerf.rawio import RawnerfError
 
 

@@ -12,15 +12,21 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 import pytest
 
 from rawnerf.cli.train import main as train_main
 from rawnerf.dataset.ingest import IngestConfig, ingest
-from rawnerf.nerf.checkpoint import latest_checkpoint, list_checkpoints, load_latest_checkpoint, save_checkpoint
-from rawnerf.nerf.field import FieldConfig
-from rawnerf.nerf.model import ModelConfig, init_state
-from rawnerf.nerf.train import RunConfig, train
+from rawnerf.nerf.training.checkpoint import (
+    latest_checkpoint,
+    list_checkpoints,
+    load_latest_checkpoint,
+    save_checkpoint,
+)
+from rawnerf.nerf.model.field import FieldConfig
+from rawnerf.nerf.model.config import ModelConfig
+from rawnerf.nerf.training.step import init_state
+from rawnerf.nerf.training.config import RunConfig
+from rawnerf.nerf.training.loop import train
 from rawnerf.rawio import RawnerfError
 from bench_module import load_bench
 

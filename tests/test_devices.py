@@ -18,12 +18,12 @@ CHILD = textwrap.dedent(
     """
     import json
     import jax, jax.numpy as jnp, numpy as np
-    from rawnerf.nerf.devices import data_parallel_mesh, ray_sharding, replicate
-    from rawnerf.nerf.field import FieldConfig
-    from rawnerf.nerf.model import ModelConfig, TrainData, init_state, make_train_step
-    from rawnerf.nerf.optim import OptimConfig
-    from rawnerf.nerf.rays import Intrinsics
-    from rawnerf.nerf.render import RenderConfig, SceneSpace
+    from rawnerf.nerf.training.devices import data_parallel_mesh, ray_sharding, replicate
+    from rawnerf.nerf.model.field import FieldConfig
+    from rawnerf.nerf.model.loss import ModelConfig, TrainData, init_state, make_train_step
+    from rawnerf.nerf.training.optim import OptimConfig
+    from rawnerf.nerf.model.rays import Intrinsics
+    from rawnerf.nerf.model.render import RenderConfig, SceneSpace
 
     rng = np.random.default_rng(0)
     n, h, w = 4, 12, 16
@@ -59,7 +59,7 @@ CHILD = textwrap.dedent(
     import dataclasses, sys, tempfile
     from pathlib import Path
     from rawnerf.dataset.ingest import IngestConfig, ingest
-    from rawnerf.nerf.train import RunConfig, train
+    from rawnerf.nerf.training.loop import RunConfig, train
     from rawnerf.synth.capture import make_capture, write_true_poses
     from rawnerf.synth.presets import preset_by_name
 

@@ -19,7 +19,7 @@ from rawnerf.cli.ingest import main as ingest_main
 from rawnerf.cli.synth import main as synth_main
 from rawnerf.dataset.format import load_dataset
 from rawnerf.dataset.ingest import IngestConfig, ingest
-from rawnerf.nerf.maskhead import composite_mask, init_mask_head, mask_iou, mask_logits, mask_loss
+from rawnerf.nerf.model.maskhead import composite_mask, init_mask_head, mask_iou, mask_logits, mask_loss
 from rawnerf.rawio import RawnerfError
 from rawnerf.synth.capture import make_capture, object_mask, write_object_masks, write_true_poses
 from rawnerf.synth.presets import preset_by_name

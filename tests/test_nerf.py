@@ -10,15 +10,27 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rawnerf.nerf.checkpoint import list_checkpoints, load_latest_checkpoint, save_checkpoint
-from rawnerf.nerf.field import FieldConfig, level_resolutions, total_variation
-from rawnerf.nerf.metrics import affine_fit, psnr, raw_psnr, ssim
-from rawnerf.nerf import model as model_module
-from rawnerf.nerf.model import ModelConfig, TrainData, init_state, make_train_step, mean_radiance
-from rawnerf.nerf.optim import OptimConfig, log_linear_schedule, schedule_of
-from rawnerf.nerf.rawloss import LossWeighting, expose, raw_loss, weighted_residual
-from rawnerf.nerf.rays import Intrinsics, contract, pixel_rays, rays_to_ndc
-from rawnerf.nerf.render import RenderConfig, SceneSpace, composite, distortion_loss, far_end_share, ray_points, terminated
+from rawnerf.nerf.training.checkpoint import list_checkpoints, load_latest_checkpoint, save_checkpoint
+from rawnerf.nerf.model.field import FieldConfig, level_resolutions, total_variation
+from rawnerf.nerf.outputs.metrics import affine_fit, psnr, raw_psnr, ssim
+from rawnerf.nerf.training import step as model_module
+from rawnerf.nerf.model.config import ModelConfig
+from rawnerf.nerf.model.loss import TrainData
+from rawnerf.nerf.training.step import init_state, make_train_step
+from rawnerf.nerf.training.data import mean_radiance
+from rawnerf.nerf.model.config import OptimConfig
+from rawnerf.nerf.training.optim import log_linear_schedule, schedule_of
+from rawnerf.nerf.model.rawloss import LossWeighting, expose, raw_loss, weighted_residual
+from rawnerf.nerf.model.rays import Intrinsics, contract, pixel_rays, rays_to_ndc
+from rawnerf.nerf.model.render import (
+    RenderConfig,
+    SceneSpace,
+    composite,
+    distortion_loss,
+    far_end_share,
+    ray_points,
+    terminated,
+)
 
 
 def test_raw_loss_equals_formula_by_hand() -> None:

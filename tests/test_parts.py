@@ -13,22 +13,29 @@ import numpy as np
 import pytest
 
 from rawnerf.dataset.ingest import IngestConfig, ingest
-from rawnerf.nerf.analysis import (
+from rawnerf.nerf.training.analysis import (
     APPEARANCE_SPREAD,
     FRAME_OUTLIER_SHARE,
     decide_appearance,
     decide_transients,
     residual_statistics,
 )
-from rawnerf.nerf.appearance import AppearanceConfig, apply_appearance, gains, init_appearance
-from rawnerf.nerf.field import FieldConfig
-from rawnerf.nerf.model import ModelConfig, SiteLayout, TrainData, init_state, make_train_step, make_transient_renderer
-from rawnerf.nerf.optim import OptimConfig
-from rawnerf.nerf.rawloss import LossWeighting, raw_loss
-from rawnerf.nerf.rays import Intrinsics
-from rawnerf.nerf.render import RenderConfig, SceneSpace, composite, terminated
-from rawnerf.nerf.train import RunConfig, model_from_json, model_to_json, noise_profiles, train
-from rawnerf.nerf.transient import (
+from rawnerf.nerf.model.appearance import AppearanceConfig, apply_appearance, gains, init_appearance
+from rawnerf.nerf.model.field import FieldConfig
+from rawnerf.nerf.model.config import ModelConfig
+from rawnerf.nerf.model.sites import SiteLayout
+from rawnerf.nerf.model.loss import TrainData
+from rawnerf.nerf.training.step import init_state, make_train_step
+from rawnerf.nerf.model.images import make_transient_renderer
+from rawnerf.nerf.model.config import OptimConfig
+from rawnerf.nerf.model.rawloss import LossWeighting, raw_loss
+from rawnerf.nerf.model.rays import Intrinsics
+from rawnerf.nerf.model.render import RenderConfig, SceneSpace, composite, terminated
+from rawnerf.nerf.training.config import RunConfig
+from rawnerf.nerf.model.config import model_from_json, model_to_json
+from rawnerf.nerf.training.data import noise_profiles
+from rawnerf.nerf.training.loop import train
+from rawnerf.nerf.model.transient import (
     TransientConfig,
     composite_transient,
     masked_raw_loss,
@@ -173,7 +180,7 @@ def test_transient_gradients_finite_at_extremes(scale: float) -> None:
 
 
 def test_surface_mask_is_the_composite_over_opacity() -> None:
-    from rawnerf.nerf.maskhead import composite_mask, surface_mask
+    from rawnerf.nerf.model.maskhead import composite_mask, surface_mask
 
     weights = jnp.asarray([[0.1, 0.2, 0.0], [0.0, 0.0, 0.0]], jnp.float32)  # opacity 0.3, then nothing
     logits = jnp.asarray([[50.0, 0.0, -50.0], [50.0, 50.0, 50.0]], jnp.float32)
@@ -275,9 +282,9 @@ def tiny_transients(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_forced_parts_train_resume_and_render(tiny_transients: Path, tmp_path: Path) -> None:
-    from rawnerf.nerf.evaluate import evaluate_run
-    from rawnerf.nerf.export import ExportOptions, export_views
-    from rawnerf.nerf.views import load_run
+    from rawnerf.nerf.outputs.evaluate import evaluate_run
+    from rawnerf.nerf.outputs.export import ExportOptions, export_views
+    from rawnerf.nerf.outputs.views import load_run
 
     notes: list[str] = []
     run = RunConfig(steps=20, log_every=10, checkpoint_every=10, rays_per_step=1024, transients="on", appearance="on", eval_every=0,
@@ -347,7 +354,7 @@ def test_noise_profiles_from_the_frames_metadata() -> None:
 
 def test_uncertainty_above_the_floor_needs_transient_opacity() -> None:
     """beta_i <= beta_max, so a ray's uncertainty is at most beta_max * A_t (no cheap haze of doubt)."""
-    from rawnerf.nerf.transient import init_transient, query_transient
+    from rawnerf.nerf.model.transient import init_transient, query_transient
 
     cfg = TransientConfig(beta_max=1.0)
     key = jax.random.PRNGKey(3)
@@ -424,7 +431,7 @@ def test_saved_configs_keep_their_far_end() -> None:
 
 def test_saved_configs_keep_their_far_end_price() -> None:
     """Presets round-trip their far-end price; a run saved before it resumes with the far end free."""
-    from rawnerf.nerf.presets import PRESET_FAR_END_WEIGHT, preset
+    from rawnerf.nerf.training.presets import PRESET_FAR_END_WEIGHT, preset
 
     saved = model_to_json(preset("fast"))
     assert model_from_json(saved).far_end_weight == PRESET_FAR_END_WEIGHT
@@ -435,7 +442,7 @@ def test_saved_configs_keep_their_far_end_price() -> None:
 
 def test_saved_configs_keep_their_loss_weighting() -> None:
     """A run saved before the weighting was a setting resumes with RawNeRF's loss; the presets' round-trip."""
-    from rawnerf.nerf.presets import preset
+    from rawnerf.nerf.training.presets import preset
 
     fast = preset("fast")
     assert fast.loss.power == 1.5 and model_from_json(model_to_json(fast)).loss == fast.loss

@@ -10,14 +10,24 @@ import numpy as np
 import optax
 import pytest
 
-from rawnerf.nerf.field import FieldConfig
-from rawnerf.nerf.model import ModelConfig, TrainData, init_state, make_train_step
-from rawnerf.nerf.optim import OptimConfig
-from rawnerf.nerf.presets import preset
-from rawnerf.nerf.proposal import ProposalConfig, init_proposal, interlevel_loss, query_proposal_density, resample_edges
-from rawnerf.nerf.rays import Intrinsics, pixel_rays
-from rawnerf.nerf.render import RenderConfig, SceneSpace, composite_weights, render_rays, sample_along_rays
-from rawnerf.nerf.train import RunConfig, model_for_run, model_from_json, model_to_json
+from rawnerf.nerf.model.field import FieldConfig
+from rawnerf.nerf.model.config import ModelConfig
+from rawnerf.nerf.model.loss import TrainData
+from rawnerf.nerf.training.step import init_state, make_train_step
+from rawnerf.nerf.model.config import OptimConfig
+from rawnerf.nerf.training.presets import preset
+from rawnerf.nerf.model.proposal import (
+    ProposalConfig,
+    init_proposal,
+    interlevel_loss,
+    query_proposal_density,
+    resample_edges,
+)
+from rawnerf.nerf.model.rays import Intrinsics, pixel_rays
+from rawnerf.nerf.model.render import RenderConfig, SceneSpace, composite_weights, render_rays, sample_along_rays
+from rawnerf.nerf.training.config import RunConfig
+from rawnerf.nerf.training.plan import model_for_run
+from rawnerf.nerf.model.config import model_from_json, model_to_json
 
 
 def test_interlevel_loss_by_hand() -> None:

@@ -9,10 +9,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rawnerf.nerf.model import TrainData
-from rawnerf.nerf.proposal import resample_edges, stratified_edges
-from rawnerf.nerf.rays import Intrinsics, pixel_rays
-from rawnerf.nerf.reference import (
+from rawnerf.nerf.model.loss import TrainData
+from rawnerf.nerf.model.proposal import resample_edges, stratified_edges
+from rawnerf.nerf.model.rays import Intrinsics, pixel_rays
+from rawnerf.nerf.model.reference import (
     PAPER_REFERENCE,
     ReferenceConfig,
     encoding_width,
@@ -23,7 +23,7 @@ from rawnerf.nerf.reference import (
     reference_config,
     render_reference_rays,
 )
-from rawnerf.nerf.render import SceneSpace, parameter_range, ray_points, sample_along_rays, sample_edges
+from rawnerf.nerf.model.render import SceneSpace, parameter_range, ray_points, sample_along_rays, sample_edges
 
 #: A small network with the reference's structure (skip, bottleneck, colour branch), for speed.
 TINY = ReferenceConfig(

@@ -16,12 +16,16 @@ from rawnerf.cli.develop import main as develop_main
 from rawnerf.cli.train import main as train_main
 from rawnerf.dataset.format import load_dataset
 from rawnerf.dataset.ingest import IngestConfig, ingest
-from rawnerf.nerf.checkpoint import list_checkpoints
-from rawnerf.nerf.model import align_frames, make_train_step
-from rawnerf.nerf.poserefine import AlignConfig, refine_poses
-from rawnerf.nerf.presets import preset
-from rawnerf.nerf.train import Health, RunConfig, train, train_data
-from rawnerf.nerf.views import load_run, view_list
+from rawnerf.nerf.training.checkpoint import list_checkpoints
+from rawnerf.nerf.model.images import align_frames
+from rawnerf.nerf.training.step import make_train_step
+from rawnerf.nerf.model.poserefine import AlignConfig, refine_poses
+from rawnerf.nerf.training.presets import preset
+from rawnerf.nerf.training.health import Health
+from rawnerf.nerf.training.config import RunConfig
+from rawnerf.nerf.training.loop import train
+from rawnerf.nerf.training.data import train_data
+from rawnerf.nerf.outputs.views import load_run, view_list
 from rawnerf.poses import rotation_angle_deg
 from rawnerf.rawio import RawnerfError, read_exr
 from rawnerf.synth.capture import make_capture, write_true_poses
@@ -196,7 +200,7 @@ def _events(run_dir: Path) -> list[dict]:
     return [r for r in map(json.loads, (run_dir / "log.jsonl").read_text().splitlines()) if "event" in r]
 
 
-def _all_finite(tree) -> bool:  # noqa: ANN001
+def floats_finite(tree) -> bool:  # noqa: ANN001
     return all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jax.tree_util.tree_leaves(tree))
 
 
@@ -219,7 +223,7 @@ def test_consecutive_non_finite_steps_restore_the_last_good_state_at_half_the_ra
     assert "restored the state of step 30 and cut the learning rate to 0.5x (restore 1 of at most 3)" in warnings[1]
     assert [h.step for h in result.history] == [10, 20, 30, 40, 50, 60, 70, 80]
     assert result.history[-1].skipped == 10 and result.steps == 80
-    assert _all_finite(result.state.params)
+    assert floats_finite(result.state.params)
     sidecar = json.loads((tmp_path / "run" / "checkpoints" / "ckpt_00000080.json").read_text())
     assert {k: sidecar["run"][k] for k in ("lr_scale", "restores", "skipped")} == {"lr_scale": 0.5, "restores": 1, "skipped": 10}
 
@@ -279,7 +283,7 @@ def test_nan_pixels_in_the_dataset_skip_only_the_steps_that_sample_them(nano_dat
     assert 4 < len(skipped) < 24 and result.health.skipped == len(skipped) and result.health.restores == 0
     assert all(e["event"] == "skipped" for e in _events(tmp_path / "run"))
     assert result.history[-1].skipped == len(skipped)
-    assert _all_finite(result.state.params)
+    assert floats_finite(result.state.params)
 
 
 def test_auto_preset_needs_minutes_and_says_why(nano_dataset: Path, tmp_path: Path) -> None:

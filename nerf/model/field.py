@@ -3,7 +3,7 @@
 Shapes and names for the whole module:
 
 - ``points``: (P, 3) float32 positions in the field's unit cube [-1, 1]^3 (see
-  :mod:`rawnerf.nerf.rays` for how world points get there); points outside are
+  :mod:`rawnerf.nerf.model.rays` for how world points get there); points outside are
   clamped to the border cell.
 - ``features``: (P, F) float32 interpolated grid features.
 - ``density``: (P,) float32 volume density, >= 0, per unit of the ray parameter.

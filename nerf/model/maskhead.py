@@ -9,7 +9,7 @@ field samples, R rays of S samples each, and an image of H x W pixels:
 - ``logits``: (P,) float32 (or (R, S) once reshaped), the log-odds that sample i
   lies on the object; ``sigmoid(logit)`` is its object probability m_i in [0, 1].
 - ``weights``: (R, S) float32 volume-rendering weights w_i >= 0, summing to the
-  ray's opacity ``acc`` <= 1 (:mod:`rawnerf.nerf.render`).
+  ray's opacity ``acc`` <= 1 (:mod:`rawnerf.nerf.model.render`).
 - ``probability``: (R,) float32, ``sum_i w_i m_i``: the probability that the
   surface the ray sees is the object. As every m_i <= 1 it is <= the ray's opacity:
   a ray that sees nothing (opacity 0) is never the object, and one through haze
@@ -23,12 +23,22 @@ Everything is jax.numpy, float32, and runs under ``jax.jit`` on CPU or GPU as it
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 
 Params = dict[str, Any]
+
+
+@dataclasses.dataclass(frozen=True)
+class MaskConfig:
+    """The object-mask head: its loss weight and the training masks' mean (its starting point)."""
+
+    weight: float = 0.1  # binary cross-entropy, next to the raw loss
+    mean_fraction: float = 0.5
+
 
 #: Probabilities are squeezed into [MASK_EPS, 1 - MASK_EPS] inside the log of the loss
 #: (and the initial bias is clipped there): log(1e-6) = -13.8 keeps the loss finite,

@@ -66,12 +66,11 @@ from __future__ import annotations
 import dataclasses
 from typing import Literal
 
-from .field import FieldConfig
-from .model import ModelConfig
-from .optim import OptimConfig
-from .proposal import ProposalConfig
-from .rawloss import LossWeighting
-from .render import RenderConfig
+from ..model.config import ModelConfig, OptimConfig
+from ..model.field import FieldConfig
+from ..model.proposal import ProposalConfig
+from ..model.rawloss import LossWeighting
+from ..model.render import RenderConfig
 
 PresetName = Literal["fast", "balanced", "quality"]
 

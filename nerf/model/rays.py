@@ -30,7 +30,7 @@ from typing import Literal
 
 import jax.numpy as jnp
 
-from ..poses.cameras import Intrinsics
+from ...poses.cameras import Intrinsics
 
 Parameterisation = Literal["ndc", "contract", "box"]
 __all__ = ["Intrinsics", "Parameterisation", "contract", "pixel_rays", "rays_to_ndc"]

@@ -14,7 +14,7 @@ priced far end and grid TV) it gains more per minute than the rays it costs
 (:mod:`.presets` has the numbers).
 
 Per ray (R rays, P proposal samples, S field samples, all edges in the space's ray
-parameter, :mod:`rawnerf.nerf.render`):
+parameter, :mod:`rawnerf.nerf.model.render`):
 
 1. ``edges_p`` (R, P + 1): P stratified intervals over the ray's span, and their
    proposal densities sigma_p = exp(grid(x)) (R, P) at the midpoints;

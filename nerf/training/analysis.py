@@ -13,9 +13,9 @@ Decided from the dataset alone (:func:`analyse_dataset`):
 - **saturation**: on when training pixels saturated; predictions are then clipped
   at white before the loss, so a saturated pixel only says "at least white";
 - **sensor sampling**: one ray per CFA site when the frames share a Bayer
-  pattern (:func:`rawnerf.nerf.train.sensor_sites`);
+  pattern (:func:`rawnerf.nerf.training.data.sensor_sites`);
 - **parameterisation** and **model size** are reported from the manifest and the
-  preset fit (:func:`rawnerf.nerf.presets.fit_to_images`);
+  preset fit (:func:`rawnerf.nerf.training.presets.fit_to_images`);
 - **pose refinement** (:func:`decide_pose_refinement`): only when asked for; it
   has not paid for its cost on the captures measured (its docstring).
 
@@ -41,12 +41,12 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 from scipy import ndimage
 
-Choice = Literal["auto", "on", "off"]
+from .config import Choice
 
 #: A pixel is an outlier when its smoothed relative residual exceeds median + OUTLIER_MADS x MAD
 #: of all frames' (robust: transients are a small share of all pixels).
@@ -124,7 +124,7 @@ def analyse_dataset(dataset: Any, indices: Sequence[int]) -> list[Decision]:
 
 
 #: Pose sources that are SfM estimates (good to about a pixel): their held-out cameras are
-#: aligned to their frames before scoring (:func:`rawnerf.nerf.train.view_poses`).
+#: aligned to their frames before scoring (:func:`rawnerf.nerf.outputs.views.view_poses`).
 SFM_POSE_SOURCES = ("sfm", "colmap")
 
 

@@ -30,10 +30,10 @@ The model, per ray:
   one only with its integrated encoding. The paper used 128 + 128 samples
   (:data:`PAPER_REFERENCE`); the default here is 64 + 64, which halves the cost
   on a CPU.
-- **Loss**: RawNeRF's weighted L2 (:func:`rawnerf.nerf.rawloss.raw_loss`) on the
-  exposed, clipped prediction (:func:`rawnerf.nerf.rawloss.expose`) of *both* the
+- **Loss**: RawNeRF's weighted L2 (:func:`rawnerf.nerf.model.rawloss.raw_loss`) on the
+  exposed, clipped prediction (:func:`rawnerf.nerf.model.rawloss.expose`) of *both* the
   coarse and the fine pass, the coarse term weighted by ``coarse_loss_weight``.
-- **Optimiser**: :func:`rawnerf.nerf.optim.make_optimizer` with the reference's
+- **Optimiser**: :func:`rawnerf.nerf.training.optim.make_optimizer` with the reference's
   recipe: Adam, lr 1e-3 -> 1e-5 log-linear, warm-up, gradients clipped to 0.1 by
   value and global norm.
 
@@ -41,10 +41,10 @@ Names and shapes: R rays, Sc / Sf coarse / fine samples per ray.
 
 - ``params``: ``{"coarse": mlp, "fine": mlp}``, each a dict of float32 arrays
   (``"trunk"``: a list of ``{"w", "b"}``, and ``"density"``, ``"bottleneck"``,
-  ``"colour_hidden"``, ``"colour"``); in a :class:`~rawnerf.nerf.model.TrainState`
+  ``"colour_hidden"``, ``"colour"``); in a :class:`~rawnerf.nerf.training.step.TrainState`
   it sits under ``params["field"]`` beside ``params["calibration"]`` (G, 3).
 - ``edges``: (R, S + 1) float32 interval edges in the ray parameter u that
-  :func:`rawnerf.nerf.render.composite` integrates over (NDC depth, between the
+  :func:`rawnerf.nerf.model.render.composite` integrates over (NDC depth, between the
   scene's start and far; disparity-warped distance; or the near-far fraction; see
   :mod:`.render`), spanning :func:`parameter_range`.
 - ``weights``: (R, S) float32 compositing weights, ``rgb`` (R, 3) float32 linear
@@ -63,12 +63,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..training.optim import make_optimizer
+from ..training.step import TrainState, make_guarded_step
+from .config import OptimConfig
 from .field import RADIANCE_SHIFT
-from .model import TrainData, TrainState, make_guarded_step, render_in_chunks, sample_training_rays
-from .optim import OptimConfig, make_optimizer
+from .images import render_in_chunks
+from .loss import TrainData, sample_training_rays
+from .proposal import resample_edges
 from .rawloss import expose, raw_loss
 from .rays import pixel_rays
-from .proposal import resample_edges
 from .render import SceneSpace, composite, ray_points, sample_edges
 
 Params = dict[str, Any]
@@ -209,7 +212,7 @@ def render_reference_rays(
     """Coarse and fine renders of (R, 3) world rays: ``{"coarse": ..., "fine": ...}``.
 
     Each pass gives ``rgb`` (R, 3), ``acc``, ``depth``, ``median_depth`` (R,),
-    ``weights`` (R, S) and ``edges`` (R, S + 1) (see :func:`rawnerf.nerf.render.composite`).
+    ``weights`` (R, S) and ``edges`` (R, S + 1) (see :func:`rawnerf.nerf.model.render.composite`).
     ``key`` jitters both passes' samples (training); None is deterministic.
     """
     k_coarse, k_fine = (None, None) if key is None else jax.random.split(key)
@@ -226,8 +229,8 @@ def render_reference_rays(
 
 def make_reference_step(cfg: ReferenceConfig, space: SceneSpace, reference_group: int):
     """A jitted ``step(state, data, base_key) -> (state, metrics)``, the contract of
-    :func:`rawnerf.nerf.model.make_train_step` (built by the same
-    :func:`~rawnerf.nerf.model.make_guarded_step`); ``metrics["mse"]`` is the fine
+    :func:`rawnerf.nerf.training.step.make_train_step` (built by the same
+    :func:`~rawnerf.nerf.training.step.make_guarded_step`); ``metrics["mse"]`` is the fine
     pass's against the noisy target.
     """
 
@@ -249,7 +252,7 @@ def make_reference_renderer(cfg: ReferenceConfig, space: SceneSpace, chunk: int 
 
     Float32 numpy arrays of the fine pass for every pixel of the space's intrinsics,
     rendered deterministically in fixed-size chunks (one compilation, the last
-    chunk padded), like :func:`rawnerf.nerf.model.make_image_renderer`.
+    chunk padded), like :func:`rawnerf.nerf.model.images.make_image_renderer`.
     """
     intr = space.intrinsics
 

@@ -31,7 +31,7 @@ from typing import Any, NamedTuple
 import jax
 import numpy as np
 
-from ..rawio import sha256_of
+from ...rawio import sha256_of
 
 _NAME = re.compile(r"^ckpt_(\d{8})\.npz$")
 _SIDECAR = re.compile(r"^ckpt_(\d{8})\.json$")

@@ -37,7 +37,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from ..rawio import RawnerfError
+from ...rawio import RawnerfError
 
 TABLE_FORMAT = "rawnerf-preset-table"
 TABLE_VERSION = 1

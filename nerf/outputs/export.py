@@ -10,10 +10,10 @@ For each view ``NAME`` (a source image's name, or ``path_0007``) in the output f
   depth along the camera's -z axis) and ``NAME_depth.png`` (inverse depth, turbo);
   ``NAME_depth_median.exr`` (where the accumulated weight passes one half) and
   ``NAME_depth_first.exr`` (the first sample dense enough to be a surface, 0 where
-  none is), the same units (:mod:`rawnerf.nerf.depth` scores all three).
+  none is), the same units (:mod:`rawnerf.nerf.outputs.depth` scores all three).
 - With a mask head (a dataset ingested with ``--masks``): ``NAME_mask.exr`` (the
   object probability, 1 channel) and ``NAME_mask.png`` (255 where it is >= 0.5).
-- With a transient head (:mod:`rawnerf.nerf.transient`), the renders are of the
+- With a transient head (:mod:`rawnerf.nerf.model.transient`), the renders are of the
   static scene alone; for training views also ``NAME_transient_mask.png`` (8-bit,
   255 where the image's transient opacity passes 0.5) and
   ``NAME_transient_opacity.exr`` (the opacity itself, 1 channel).
@@ -32,12 +32,12 @@ from typing import Any
 
 import numpy as np
 
-from ..isp.colour_dng import ColourTransform
-from ..isp.develop import DevelopParams, DevelopPlan, plan_develop
-from ..isp.output import OutputOptions, write_developed, write_display_image
-from ..rawio import Metadata, write_exr
+from ...isp.colour_dng import ColourTransform
+from ...isp.develop import DevelopParams, DevelopPlan, plan_develop
+from ...isp.output import OutputOptions, write_developed, write_display_image
+from ...rawio import Metadata, write_exr
+from ..model.images import make_transient_renderer
 from .report import depth_to_colour
-from .model import make_transient_renderer
 from .views import LoadedRun, ViewSet, renderer, view_list
 
 

@@ -30,9 +30,14 @@ import jax
 import jax.numpy as jnp
 
 from .field import FieldConfig, Params, query_field_features
-from .proposal import ProposalConfig, interlevel_loss, query_proposal_density, resample_edges, stratified_edges
+from .proposal import (
+    ProposalConfig,
+    interlevel_loss,
+    query_proposal_density,
+    resample_edges,
+    stratified_edges,
+)
 from .rays import Intrinsics, Parameterisation, contract, rays_to_ndc
-
 
 #: Camera depth (world units) where 360 sampling turns from linear to disparity when the
 #: dataset does not say (``SceneSpace.inner``): through the unit sphere from a camera on it.

@@ -4,7 +4,7 @@
 ray per pixel, fewer rays a step) for a few hundred steps, renders every training
 view at 1/``downscale`` resolution and hands the renders, with the training frames
 block-averaged to that size (which also averages their noise down), to
-:func:`rawnerf.nerf.analysis.residual_statistics`. Its parameters are then
+:func:`rawnerf.nerf.training.analysis.residual_statistics`. Its parameters are then
 discarded: the run itself starts from scratch with the parts the probe called for,
 so a resumed run never depends on the probe.
 """
@@ -17,10 +17,14 @@ from collections.abc import Sequence
 import jax
 import numpy as np
 
+from ..model.config import ModelConfig
+from ..model.images import make_image_renderer
+from ..model.loss import TrainData
+from ..model.render import SceneSpace
+from ..model.sites import SiteLayout
+from ..outputs.report import exposed_render
 from .analysis import ResidualStats, downscale_frames, residual_statistics
-from .model import ModelConfig, SiteLayout, TrainData, init_state, make_image_renderer, make_train_step
-from .render import SceneSpace
-from .report import exposed_render
+from .step import init_state, make_train_step
 
 PROBE_RAYS = 2048
 

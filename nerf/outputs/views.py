@@ -17,18 +17,26 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import time
 from pathlib import Path
 from typing import Any, Literal
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
-from ..dataset.format import Dataset, load_dataset
-from ..rawio import RawnerfError
-from .checkpoint import load_latest_checkpoint
-from .model import ModelConfig, init_state, make_image_renderer
-from .render import SceneSpace
-from .train import model_from_json, space_from_manifest, view_poses
+from ...dataset.format import Dataset, load_dataset
+from ...poses.conventions import rotation_angle_deg
+from ...rawio import RawnerfError
+from ..model.config import ModelConfig, model_from_json
+from ..model.images import align_frames, make_image_renderer
+from ..model.poserefine import AlignConfig, refine_poses
+from ..model.render import SceneSpace
+from ..training.analysis import SFM_POSE_SOURCES
+from ..training.checkpoint import load_latest_checkpoint
+from ..training.data import space_from_manifest, train_data
+from ..training.loop import TrainResult
+from ..training.step import init_state
 
 ViewSet = Literal["test", "train", "path"]
 
@@ -160,3 +168,58 @@ def _scored_poses(run: LoadedRun, names: list[str]) -> np.ndarray | None:
 
 def renderer(run: LoadedRun):
     return make_image_renderer(run.model, run.space)
+
+
+
+def renderer_for(result: TrainResult, downscale: int = 1):
+    """A full-image renderer for the trained scene at 1/``downscale`` resolution."""
+    space = result.space
+    if downscale > 1:
+        k = space.intrinsics
+        space = dataclasses.replace(space, intrinsics=k.rescaled(k.width // downscale, k.height // downscale))
+    return make_image_renderer(result.model, space)
+
+
+def view_poses(
+    model: ModelConfig, space: SceneSpace, params: dict[str, Any], dataset: Dataset, indices: list[int]
+) -> tuple[np.ndarray, str | None]:
+    """(K, 4, 4) float32 poses to render the frames ``indices`` at, and a note on how they were found.
+
+    - A training frame: as ingested, or at its corrected pose when the run refined
+      its cameras (:mod:`.poserefine`), since the field is registered to those.
+    - A held-out frame: as ingested when the poses are exact or imported as such.
+      When they are SfM estimates (:data:`.analysis.SFM_POSE_SOURCES`), or the run
+      refined its cameras, a held-out camera is off the field's frame by its own
+      SfM error, a pixel or two, and a render there is misregistered against the
+      view's image whatever the field: it is first aligned to its own noisy frame,
+      the field fixed (:func:`.model.align_frames`).
+    """
+    poses = dataset.world_from_cam()[indices]
+    if not indices:
+        return poses, None
+    row = {i: k for k, i in enumerate(dataset.indices("train"))}
+    out = poses.copy()
+    trained = [k for k, i in enumerate(indices) if i in row]
+    if trained and model.poses is not None:
+        delta = np.asarray(jax.device_get(params["pose"]["delta"]))[[row[indices[k]] for k in trained]]
+        out[trained] = np.asarray(refine_poses(jnp.asarray(poses[trained]), jnp.asarray(delta)))
+    others = [k for k, i in enumerate(indices) if i not in row]
+    estimated = dataset.manifest.get("pose_source") in SFM_POSE_SOURCES
+    if not others or not (estimated or model.poses is not None):
+        return out, None
+    t0 = time.perf_counter()
+    align = AlignConfig()
+    ref_group = int(dataset.manifest["exposure"]["reference_group"])
+    data = train_data(dataset, [indices[k] for k in others])
+    out[others] = align_frames(model, space, params, data, ref_group, jax.random.PRNGKey(0), align)
+    turned, moved = _pose_change(poses[others], out[others])
+    note = (f"{len(others)} held-out camera(s) aligned to their noisy frames ({align.steps} steps, "
+            f"{time.perf_counter() - t0:.1f} s): turned {turned:.3f} degrees and moved {moved:.4f} units (medians)")  # fmt: skip
+    return out, note
+
+
+def _pose_change(before: np.ndarray, after: np.ndarray) -> tuple[float, float]:
+    """Median rotation (degrees) and centre shift (world units) between two (K, 4, 4) pose sets."""
+    angle = rotation_angle_deg(before[:, :3, :3], after[:, :3, :3])
+    shift = np.linalg.norm(after[:, :3, 3] - before[:, :3, 3], axis=-1)
+    return float(np.median(angle)), float(np.median(shift))

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from ..dataset.format import Dataset
+from ...dataset.format import Dataset
 from .metrics import raw_psnr, srgb_protocol
 
 CleanLoader = Callable[[dict[str, Any]], np.ndarray | None]
@@ -42,7 +42,7 @@ def exposed_render(
     """(H, W, 3) rendered radiance -> the frame's expected raw values, clipped at 1.
 
     With ``site_rgb`` (H, W, K, 3) per-site radiance and ``site_weights`` (K, 3), array-like
-    (:class:`rawnerf.nerf.model.SiteLayout` ``weights``), each site is clipped at white before
+    (:class:`rawnerf.nerf.model.sites.SiteLayout` ``weights``), each site is clipped at white before
     binning, as the sensor clips; ``rgb`` is then unused.
     """
     g = int(frame["exposure_group"])

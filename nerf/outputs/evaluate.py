@@ -10,9 +10,12 @@ from typing import Any
 import jax
 import numpy as np
 
-from ..dataset.format import Dataset, load_dataset
-from ..rawio import RawnerfError, read_exr
+from ...dataset.format import Dataset, load_dataset
+from ...rawio import RawnerfError, read_exr
+from ..model.maskhead import mask_iou
+from ..training.loop import TrainResult
 from .report import (
+    depth_to_colour,
     exposed_render,
     held_out,
     rec709_from_raw,
@@ -21,10 +24,8 @@ from .report import (
     write_contact_sheet,
     write_metrics,
     write_plots,
-    depth_to_colour,
 )
-from .maskhead import mask_iou
-from .train import TrainResult, renderer_for, view_poses
+from .views import renderer_for, view_poses
 
 
 def read_clean_truth(folder: Path, name: str) -> np.ndarray | None:
@@ -58,7 +59,7 @@ def synthetic_clean_loader(dataset: Dataset):
 
 def _display(raw_rgb: np.ndarray, frame: dict[str, Any], gain: float) -> np.ndarray:
     """Quick sRGB preview for the contact sheet: matrix, fixed gain, clip, OETF, 8-bit."""
-    from ..isp.stages import linear_to_srgb
+    from ...isp.stages import linear_to_srgb
 
     lin = np.clip(raw_rgb @ rec709_from_raw(frame).T * np.float32(gain), 0.0, 1.0)
     return (np.asarray(linear_to_srgb(lin)) * 255.0 + 0.5).astype(np.uint8)
@@ -79,7 +80,7 @@ def transient_mask_scores(result: TrainResult, dataset: Dataset) -> list[dict[st
     rendered transient mask (opacity > 0.5) with it, and how binary the opacity is."""
     from PIL import Image
 
-    from .model import make_transient_renderer
+    from ..model.images import make_transient_renderer
 
     root = Path(dataset.manifest.get("capture", "")) / "ground_truth" / "train"
     render = make_transient_renderer(result.model, result.space)

@@ -33,12 +33,12 @@ N training images):
 
 - ``points``: (R, S, 3) float32 sample positions in the field's cube [-1, 1]^3;
 - ``features``: (R, S, F) float32 per-sample features of the static field
-  (:func:`rawnerf.nerf.field.query_field_features`), read without gradient: the
+  (:func:`rawnerf.nerf.model.field.query_field_features`), read without gradient: the
   transient head may use what the static field knows but must not change it;
 - ``frame``: (R,) int32 the training image each ray comes from;
 - ``density_t``: (R, S) float32 >= 0, ``radiance_t``: (R, S, 3) float32 >= 0 linear
   camera RGB, ``beta``: (R, S) float32 > 0 per-sample uncertainty;
-- ``u``: (R, S + 1) float32 interval edges (as in :mod:`rawnerf.nerf.render`);
+- ``u``: (R, S + 1) float32 interval edges (as in :mod:`rawnerf.nerf.model.render`);
 - ``noise``: (R, 3, 2) float32 the NoiseProfile (S, O) per channel of each ray's
   image: a site's noise variance is S x + O at raw value x (white = 1).
 
@@ -73,7 +73,7 @@ a haze: on ``transients`` its masks scored IoU 0.01 against the bars; bounded, 0
 with the joint loss and 0.15 with the static field on its own render (1000 steps,
 measured with ``bench/transients.py``'s captures).
 
-The head learns only after a delay (:class:`rawnerf.nerf.optim.OptimConfig`
+The head learns only after a delay (:class:`rawnerf.nerf.model.config.OptimConfig`
 ``transient_delay``, half the run): while the static field is still blurry, its
 residuals look transient everywhere, and what the head masks then the static field
 no longer learns. Learning from 0.2 of the run instead of 0.5 cost the room without
@@ -168,7 +168,7 @@ def composite_transient(
     """Static and transient fields composited together (see the module docstring).
 
     ``u`` (R, S + 1): the sample edges; ``u_static``: the static field's, where they
-    differ (its far end made opaque by :func:`rawnerf.nerf.render.terminated`): the
+    differ (its far end made opaque by :func:`rawnerf.nerf.model.render.terminated`): the
     background is static, so the transient field takes no light in that last interval.
 
     Returns ``rgb`` (R, 3) the combined radiance, ``transient_opacity`` (R,) A_t and

@@ -36,10 +36,10 @@ from typing import Any
 
 import numpy as np
 
-from ..isp.stages import auto_exposure_gain, camera_to_rec709, linear_to_display_codes
-from ..poses.cameras import Intrinsics
-from ..poses.conventions import invert_rigid, opengl_to_opencv
-from ..rawio import RawnerfError
+from ...isp.stages import auto_exposure_gain, camera_to_rec709, linear_to_display_codes
+from ...poses.cameras import Intrinsics
+from ...poses.conventions import invert_rigid, opengl_to_opencv
+from ...rawio import RawnerfError
 
 #: The renderer's depth outputs (keys of :func:`.model.make_image_renderer`'s result).
 NERF_DEPTHS = ("depth", "median_depth", "first_depth")

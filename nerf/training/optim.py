@@ -33,21 +33,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import optax
 
-
-@dataclasses.dataclass(frozen=True)
-class OptimConfig:
-    lr_init: float = 2e-2
-    lr_final: float = 2e-4
-    warmup_steps: int = 100
-    total_steps: int = 2000
-    clip_value: float = 1.0  # per-element gradient clip, before the norm clip
-    clip_norm: float = 1.0  # per-group global norm
-    calibration_lr_scale: float = 0.1
-    calibration_delay: float = 0.2  # fraction of the steps before calibration starts to learn
-    transient_delay: float = 0.5  # fraction of the steps before the transient head starts to learn
-    pose_lr_scale: float = 0.05  # camera corrections: lr_init 2e-2 x 0.05 = 1e-3 rad (0.06 degrees) a step at most
-    pose_delay: float = 0.1  # fraction of the steps before the camera corrections start to learn
-    adam_eps: float = 1e-8
+from ..model.config import OptimConfig
 
 
 class Schedule(NamedTuple):
