@@ -123,12 +123,13 @@ def widest_blur_scoring(cleans: list[np.ndarray], target_db: float, steps: int =
 def run_scores(run_dir: Path, train_views: int) -> dict[str, dict[str, float]]:
     """Mean :func:`scores` of a trained run's renders on its held-out and first training views."""
     from rawnerf.nerf.outputs.report import exposed_render
-    from rawnerf.nerf.outputs.views import load_run, renderer
+    from rawnerf.nerf.outputs.views import renderer_for
+    from rawnerf.nerf.rundir import load_run
 
     run = load_run(run_dir)
     dataset = run.dataset
     clean_of = synthetic_clean_loader(dataset)
-    render = renderer(run)
+    render = renderer_for(run)
     ref = int(dataset.manifest["exposure"]["reference_group"])
     out: dict[str, dict[str, float]] = {}
     for split, indices in (("held-out", dataset.indices("test")), ("training", dataset.indices("train")[:train_views])):

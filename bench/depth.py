@@ -126,7 +126,7 @@ def run_preset(root: Path, name: str, s: Settings) -> dict[str, Any]:
     times["capture_and_ingest_s"] = time.perf_counter() - t0
     dataset = load_dataset(dataset_dir)
     t0 = time.perf_counter()
-    result = train(dataset_dir, root / "run", RunConfig(preset="fast", steps=s.steps, eval_every=0, checkpoint_every=s.steps,
+    result = train(dataset_dir, root / "run", RunConfig(preset="fast", steps=s.steps, checkpoint_every=s.steps,
                                                            sampler=s.sampler))  # fmt: skip
     times["train_s"] = time.perf_counter() - t0
     scale = scene_scale(dataset.manifest)
@@ -174,7 +174,7 @@ def run_preset(root: Path, name: str, s: Settings) -> dict[str, Any]:
         "image_size": [intr.width, intr.height],
         "parameterisation": dataset.manifest["scene"]["parameterisation"],
         "scene_scale": scale,
-        "steps": result.steps,
+        "steps": result.step,
         "rays_per_s": result.rays_per_s,
         "summary": summary,
         "per_view": per_view,

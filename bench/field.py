@@ -65,7 +65,8 @@ from rawnerf.nerf.model.poserefine import PoseRefineConfig
 from rawnerf.nerf.training.presets import fit_to_images, preset
 from rawnerf.nerf.model.rawloss import LossWeighting
 from rawnerf.nerf.outputs.report import exposed_render, rec709_from_raw
-from rawnerf.nerf.training.data import sensor_sites, space_from_manifest, starting_radiance, train_data
+from rawnerf.nerf.model.sites import decide_sites
+from rawnerf.nerf.training.data import cfa_patterns, space_from_manifest, starting_radiance, train_data
 from rawnerf.nerf.outputs.views import view_poses
 from rawnerf.rawio import read_exr  # noqa: E402
 
@@ -179,7 +180,7 @@ def run_variant(
         loader = synthetic_clean_loader(dataset)
         data = data._replace(images=jnp.asarray(np.stack([loader(dataset.frames[i]) for i in train_idx]).astype(np.float16)))
     base, _ = fit_to_images(preset("fast", steps), space.intrinsics.width)
-    model = VARIANTS[name](R(base, sites=sensor_sites(dataset, train_idx)[0]))
+    model = VARIANTS[name](R(base, sites=decide_sites(cfa_patterns(dataset, train_idx)).config))
     groups = len(dataset.manifest["exposure"]["groups"])
     ref = int(dataset.manifest["exposure"]["reference_group"])
     init_key, step_key = jax.random.split(jax.random.PRNGKey(seed))

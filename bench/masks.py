@@ -64,10 +64,10 @@ def main(args: Args) -> None:
                 dataset = root / f"{scene}-{label.replace(' ', '-')}"
                 ingest(capture, dataset, IngestConfig(workers=2, holdout_every=8, poses="file", masks=mask_dir))
                 t0 = time.perf_counter()
-                result = train(dataset, root / f"run-{scene}-{label}", RunConfig(steps=steps, eval_every=0, seed=args.seed,
+                result = train(dataset, root / f"run-{scene}-{label}", RunConfig(steps=steps, seed=args.seed,
                                                                                 transients="off", appearance="off"))  # fmt: skip
                 seconds = time.perf_counter() - t0
-                h = evaluate_run(result, dataset)["held_out"]
+                h = evaluate_run(result)["held_out"]
                 iou = h.get("mask_iou")
                 rows.append([scene, " + ".join(objects), label, iou if iou is not None else "-", h["raw_psnr_vs_clean"], seconds])
                 records.append({"scene": scene, "objects": list(objects), "masks": mask_dir is not None, "mask_iou": iou,

@@ -57,6 +57,7 @@ from rawnerf.nerf.training.step import (
     optimiser_field_groups,
 )
 from rawnerf.nerf.training.data import mean_radiance
+from rawnerf.nerf.training.health import params_finite
 from rawnerf.nerf.training.optim import make_optimizer
 from rawnerf.nerf.training.presets import fit_to_images, preset
 from rawnerf.nerf.model.reference import (
@@ -125,10 +126,6 @@ def status_mib(key: str) -> float:
 def _count(tree: Any) -> tuple[int, int]:
     leaves = [x for x in jax.tree_util.tree_leaves(tree) if hasattr(x, "dtype")]
     return int(sum(x.size for x in leaves)), int(sum(x.size * x.dtype.itemsize for x in leaves))
-
-
-def floats_finite(tree: Any) -> bool:
-    return all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jax.tree_util.tree_leaves(tree) if jnp.issubdtype(x.dtype, jnp.floating))
 
 
 # --- the three kinds of method ------------------------------------------------------------------
@@ -379,7 +376,7 @@ def run(job: Job) -> dict[str, Any]:
         "best": max(curve, key=lambda p: p["raw_psnr"]),
         "skipped_steps": skipped,
         "losses_finite": finite_losses,
-        "params_finite": floats_finite(state.params),
+        "params_finite": params_finite(state.params),
         "loss_first_last": [losses[0], losses[-1]],
         "calibration": np.asarray(state.params["calibration"]).tolist(),  # (G, 3) learned deltas
         "model": {

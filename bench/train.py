@@ -170,7 +170,7 @@ def run_fast(dataset_dir: Path, run_dir: Path, steps: int, every: int, seed: int
             t = float(elapsed[step])
             curve.append({"seconds": t, "seconds_no_compile": max(0.0, t - compile_s), "step": step, **sample_scores(rgb, held)})
     _log("fast: full-image evaluation of the held-out views")
-    payload = evaluate_run(result, dataset_dir)
+    payload = evaluate_run(result)
     sheet = run_dir / "plots" / "contact_sheet.png"
     return {
         "steps": steps,
@@ -344,7 +344,7 @@ def main(cfg: BenchConfig) -> None:
                 "steps": sfm_steps,
                 "held_out_frames": [sfm_ds.frames[i]["name"] for i in sfm_ds.indices("test")],
                 "rays_per_s_median": statistics.median(h.rays_per_s for h in res.history),
-                "held_out": evaluate_run(res, sfm_dir)["held_out"],
+                "held_out": evaluate_run(res)["held_out"],
             }
         ref_best = max(ref["curve"], key=lambda p: p["raw_psnr"])
         speed = speedups(fast["curve"], ref_best)

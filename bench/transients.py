@@ -112,10 +112,10 @@ def main(args: Args) -> None:
             notes: list[str] = []
             t0 = time.perf_counter()
             result = train(scenes[scene], run_dir, RunConfig(steps=args.steps, transients=choice, lambda_u=lam,
-                                                             appearance="off", eval_every=0, seed=args.seed),
+                                                             appearance="off", seed=args.seed),
                            on_note=notes.append)  # fmt: skip
             seconds = time.perf_counter() - t0
-            metrics = evaluate_run(result, scenes[scene])
+            metrics = evaluate_run(result)
             decision = next(n for n in notes if n.startswith("transients:"))
             scores = _static_scores(result, scenes[scene])
             masks = metrics.get("transient_masks", [])

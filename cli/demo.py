@@ -57,7 +57,7 @@ def run(args: DemoArgs) -> int:
     from ..nerf.outputs.evaluate import evaluate_run
     from ..nerf.outputs.export import ExportOptions, export_summary, export_views
     from ..nerf.outputs.report import describe_held_out
-    from ..nerf.outputs.views import load_run
+    from ..nerf.rundir import load_run
     from ..nerf.training.config import RunConfig
     from ..nerf.training.loop import train
     from ..rawio import RawnerfError
@@ -90,8 +90,8 @@ def run(args: DemoArgs) -> int:
 
         result = train(out / "dataset", out / "run", RunConfig(preset="fast", steps=args.steps, log_every=100), on_log=show,
                        on_note=lambda note: print(f"  model: {note}", flush=True))  # fmt: skip
-        _stage(f"train: {result.steps} steps at {result.rays_per_s / 1000:.1f}k rays/s -> {out / 'run'}", t0)
-        metrics = evaluate_run(result, out / "dataset")
+        _stage(f"train: {result.step} steps at {result.rays_per_s / 1000:.1f}k rays/s -> {out / 'run'}", t0)
+        metrics = evaluate_run(result)
         _stage("evaluate: held-out views scored", t0)
 
         run_ = load_run(out / "run")

@@ -37,6 +37,10 @@ from ..isp.output import SUFFIX_FORMATS
 from ..rawio import Limits, RawnerfError
 
 PROG = "rawnerf-develop"
+# The library's defaults, so the options cannot drift from them (this command maps its flags
+# onto DevelopParams and OutputOptions for raw files and onto ExportOptions for a run).
+_DEVELOP = DevelopParams()
+_OUTPUT = OutputOptions()
 FormatName = Literal["png", "jpg", "tif", "exr"]
 
 
@@ -85,21 +89,21 @@ class DevelopConfig:
     ev: tuple[float, ...] = (0.0,)
     """Exposure offset in stops, on top of auto-exposure (or of BaselineExposure when it is off).
     For a trained run several values write an exposure sweep: NAME_ev-2.png, NAME_ev+0.png, ..."""
-    white_balance: Literal["as-shot", "daylight", "auto", "custom"] = "as-shot"
+    white_balance: Literal["as-shot", "daylight", "auto", "custom"] = _DEVELOP.white_balance
     """as-shot: the camera's white; daylight: CIE D65; auto: gray world; custom: --wb-gains."""
     wb_gains: tuple[float, float, float] | None = None
     """Camera R G B multipliers for --white-balance custom, e.g. 2.1 1 1.6."""
-    auto_exposure_percentile: float = 97.0
+    auto_exposure_percentile: float = _DEVELOP.auto_exposure_percentile or 0.0
     """Map this percentile of the linear image to white; 0 turns auto-exposure off."""
-    tonemap: Literal["none", "reinhard", "aces"] = "none"
+    tonemap: Literal["none", "reinhard", "aces"] = _DEVELOP.tonemap
     """Global tone map: none (clip at white), reinhard (luminance, keeps hue), aces (filmic S-curve)."""
-    tonemap_white: float = 4.0
+    tonemap_white: float = _DEVELOP.tonemap_white
     """For reinhard: the (exposed) luminance that becomes white."""
-    bit_depth: Literal[8, 16] = 8
+    bit_depth: Literal[8, 16] = _OUTPUT.png_bits
     """Bits per channel of PNG outputs (TIFF is always 16, JPEG 8)."""
-    jpeg_quality: int = 95
+    jpeg_quality: int = _OUTPUT.jpeg_quality
     """JPEG quality, 1-100."""
-    exr_pixel: Literal["half", "float"] = "half"
+    exr_pixel: Literal["half", "float"] = _OUTPUT.exr_pixel
     """EXR pixel type; half values beyond 65504 are written as float (with a warning)."""
     views: Literal["test", "train", "path"] = "test"
     """For a trained run: render the held-out views, the training views, or a camera path
@@ -222,7 +226,7 @@ def develop_job(job: Job, loaded: LoadedInput, params: DevelopParams, options: O
 def render_run(config: DevelopConfig) -> int:
     """Renders a trained run's views (``config.views``) to EXR, developed images and depth."""
     from ..nerf.outputs.export import ExportOptions, export_summary, export_views
-    from ..nerf.outputs.views import load_run
+    from ..nerf.rundir import load_run
 
     params = DevelopParams(
         white_balance="as-shot",
@@ -257,7 +261,7 @@ def run(config: DevelopConfig) -> int:
     )
 
     if len(config.inputs) == 1 and config.inputs[0].is_dir():
-        from ..nerf.outputs.views import is_run_dir
+        from ..nerf.rundir import is_run_dir
 
         if is_run_dir(config.inputs[0]):
             return render_run(config)

@@ -6,13 +6,15 @@ import dataclasses
 import sys
 import time
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated
 
 import tyro
 
+from ..nerf.training.config import RunConfig
+
 
 @dataclasses.dataclass(frozen=True)
-class TrainArgs:
+class TrainCommand:
     """Train a RawNeRF scene on a dataset made by rawnerf-ingest.
 
     The field is fitted to the noisy linear raw images directly with RawNeRF's
@@ -39,47 +41,10 @@ class TrainArgs:
     """Dataset directory written by rawnerf-ingest."""
     output: Annotated[Path, tyro.conf.arg(aliases=["-o"])]
     """Run directory (created; must be new unless --resume)."""
-    preset: Literal["fast", "balanced", "quality", "auto"] = "fast"
-    """Model size and sampling: fast (minutes), balanced, quality (longest), or auto: the
-    preset that the measurements of bench/tradeoff.py (shipped as nerf/training/preset_table.json)
-    say reaches the best held-out PSNR within --minutes (needs --minutes; the choice and
-    its reason are printed)."""
-    steps: int | None = None
-    """Training steps (default: the preset's, or what fits in --minutes)."""
-    minutes: float | None = None
-    """Train for about this long instead of a step count."""
+    run: Annotated[RunConfig, tyro.conf.OmitArgPrefixes] = RunConfig()
+    """How to train: rawnerf.nerf.training.config.RunConfig, the library's own config."""
     resume: bool = False
-    """Continue the run in --output from its newest valid checkpoint."""
-    seed: int = 0
-    """Seed of the initialisation and of the ray sampling."""
-    log_every: int = 100
-    """Print a progress line every N steps."""
-    checkpoint_every: int = 500
-    """Write a checkpoint every N steps (the last 3 are kept)."""
-    rays_per_step: int | None = None
-    """Rays per training step (default: the preset's)."""
-    sampler: Literal["uniform", "proposal"] | None = None  # rawnerf.nerf.training.config.Sampler (JAX loads after parsing)
-    """Where the samples go along each ray (default: the preset's; every preset uses
-    proposal): uniform (stratified), or proposal: a small density grid learns where the
-    surfaces are and the samples are drawn there (mip-NeRF 360's proposal sampling;
-    fewer rays per second, more quality per minute: see the README's bench/field.py row)."""
-    devices: int = 0
-    """Devices to split each step's rays over, parameters replicated (0: all local
-    devices; 1: no sharding). The rays per step must be a multiple of it."""
-    transients: Literal["auto", "on", "off"] = "auto"
-    """NeRF-W transient head (objects in some images only): auto = on when the probe
-    finds localised outliers in some frames; renders then show the static scene, and
-    rawnerf-develop --views train writes each image's transient mask."""
-    appearance: Literal["auto", "on", "off"] = "auto"
-    """Per-image colour gains: auto = on when frame brightness varies beyond the exposure."""
-    pose_refinement: Literal["auto", "on", "off"] = "auto"
-    """Learned correction of each training camera (auto: off; it has not paid for its
-    30 % cost on the captures measured). Held-out cameras with SfM poses are aligned
-    to their frames before scoring either way."""
-    lambda_u: float = 0.01
-    """Transient density regulariser (NeRF-W's lambda_u), with the transient head on."""
-    probe_steps: int = 200
-    """Steps of the static probe behind the auto decisions (at most a fifth of the run)."""
+    """Continue the run in --output from its newest valid checkpoint (with its saved settings)."""
     distributed: bool = False
     """Join a multi-host run through jax.distributed before training (see
     rawnerf.nerf.training.devices): every host runs the same command on the same dataset."""
@@ -90,33 +55,17 @@ def _fmt_time(s: float) -> str:
     return f"{int(s // 60)}m{int(s % 60):02d}s" if s >= 60 else f"{s:.0f}s"
 
 
-def run(args: TrainArgs) -> int:
+def run(args: TrainCommand) -> int:
     from ..nerf.outputs.evaluate import evaluate_run
     from ..nerf.outputs.report import describe_held_out
-    from ..nerf.training.config import RunConfig
-    from ..nerf.training.loop import LogLine, train
+    from ..nerf.rundir import LogLine
+    from ..nerf.training.loop import train
     from ..rawio import RawnerfError
 
     if args.distributed:
         from ..nerf.training.devices import initialize_distributed
 
         initialize_distributed()
-    run_cfg = RunConfig(
-        preset=args.preset,
-        steps=args.steps,
-        minutes=args.minutes,
-        seed=args.seed,
-        log_every=args.log_every,
-        checkpoint_every=args.checkpoint_every,
-        rays_per_step=args.rays_per_step,
-        sampler=args.sampler,
-        devices=args.devices,
-        transients=args.transients,
-        appearance=args.appearance,
-        pose_refinement=args.pose_refinement,
-        lambda_u=args.lambda_u,
-        probe_steps=args.probe_steps,
-    )
 
     def show(line: LogLine) -> None:
         print(
@@ -131,14 +80,14 @@ def run(args: TrainArgs) -> int:
 
     t0 = time.perf_counter()
     try:
-        result = train(args.dataset_dir, args.output, run_cfg, resume=args.resume, on_log=show,
+        result = train(args.dataset_dir, args.output, args.run, resume=args.resume, on_log=show,
                        on_note=lambda note: print(f"model: {note}", flush=True), on_warning=warn)  # fmt: skip
-        metrics = evaluate_run(result, args.dataset_dir)
+        metrics = evaluate_run(result)
     except RawnerfError as exc:
         print(f"rawnerf-train: error: {exc}", file=sys.stderr)
         return 1
     h = metrics["held_out"]
-    print(f"trained {result.steps} steps in {_fmt_time(result.train_seconds)} ({result.rays_per_s / 1000:.1f}k rays/s), "
+    print(f"trained {result.step} steps in {_fmt_time(result.train_seconds)} ({result.rays_per_s / 1000:.1f}k rays/s), "
           f"peak memory {metrics['peak_memory_mib']:.0f} MiB, total {_fmt_time(time.perf_counter() - t0)}")  # fmt: skip
     if "held_out_poses" in metrics:
         print(metrics["held_out_poses"]["note"])
@@ -152,7 +101,7 @@ def run(args: TrainArgs) -> int:
 
 
 def main(argv: list[str] | None = None) -> None:
-    sys.exit(run(tyro.cli(TrainArgs, args=argv, prog="rawnerf-train")))
+    sys.exit(run(tyro.cli(TrainCommand, args=argv, prog="rawnerf-train")))
 
 
 if __name__ == "__main__":

@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from ..rawio import RawnerfError, atomic_output
+from ..rawio import RawnerfError, atomic_output, write_json
 from .cameras import CameraPoses, Intrinsics, Similarity
 from .conventions import bounds_from_points, invert_rigid, llff_to_opengl, opencv_to_opengl, opengl_to_llff
 
@@ -306,8 +306,7 @@ def write_transforms_json(path: PathLike, poses: CameraPoses, file_paths: Sequen
             frame["rawnerf_near_far"] = poses.bounds[i].tolist()
         frames.append(frame)
     data["frames"] = frames
-    with atomic_output(path) as tmp:
-        tmp.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    write_json(path, data)
 
 
 # --- any of them ----------------------------------------------------------------------------------

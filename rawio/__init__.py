@@ -11,7 +11,7 @@
 Every failure on bad input is a :class:`RawnerfError` naming the file.
 """
 
-from .atomic import atomic_directory, atomic_output, sha256_of
+from .atomic import atomic_directory, atomic_output, sha256_of, write_json
 from .bayer import bin_bayer, cfa_to_binned_rgb
 from .dng import DngTags, read_dng_tags
 from .dng_write import write_dng
@@ -31,6 +31,7 @@ __all__ = [
     "RawnerfError",
     "atomic_directory",
     "atomic_output",
+    "write_json",
     "bin_bayer",
     "cfa_to_binned_rgb",
     "input_file_size",

@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import json
 import os
 import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 
 def _umask() -> int:
@@ -75,6 +77,17 @@ def atomic_directory(path: str | os.PathLike[str], *, overwrite: bool = False) -
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def write_json(path: str | os.PathLike[str], payload: Any, *, allow_nan: bool = False) -> None:
+    """``payload`` as indented JSON at ``path``, atomically (:func:`atomic_output`).
+
+    ``allow_nan``: write NaN/Infinity (not strict JSON; metrics of a failed view may be
+    NaN), else such a value raises ValueError before anything is written.
+    """
+    text = json.dumps(payload, indent=1, allow_nan=allow_nan) + "\n"
+    with atomic_output(path) as tmp:
+        tmp.write_text(text)
 
 
 def sha256_of(path: str | os.PathLike[str]) -> str:

@@ -136,7 +136,7 @@ def test_resume_falls_back_from_a_corrupt_newest_checkpoint_with_a_printed_warni
     notes: list[str] = []
     again = train(nano_dataset, run_dir, cfg, resume=True, on_warning=notes.append)
     assert len(notes) == 4 and "no usable checkpoint; training starts again from step 0" in notes[-1]
-    assert again.steps == 30 and newest.read_bytes() == original
+    assert again.step == 30 and newest.read_bytes() == original
 
 
 def test_ingest_clears_leftovers_of_killed_runs_and_restores_a_dataset_moved_aside(work: Path, tmp_path: Path) -> None:

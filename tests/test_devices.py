@@ -20,8 +20,9 @@ CHILD = textwrap.dedent(
     import jax, jax.numpy as jnp, numpy as np
     from rawnerf.nerf.training.devices import data_parallel_mesh, ray_sharding, replicate
     from rawnerf.nerf.model.field import FieldConfig
-    from rawnerf.nerf.model.loss import ModelConfig, TrainData, init_state, make_train_step
-    from rawnerf.nerf.training.optim import OptimConfig
+    from rawnerf.nerf.model.config import ModelConfig, OptimConfig
+    from rawnerf.nerf.model.loss import TrainData
+    from rawnerf.nerf.training.step import init_state, make_train_step
     from rawnerf.nerf.model.rays import Intrinsics
     from rawnerf.nerf.model.render import RenderConfig, SceneSpace
 

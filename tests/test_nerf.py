@@ -20,7 +20,8 @@ from rawnerf.nerf.training.step import init_state, make_train_step
 from rawnerf.nerf.training.data import mean_radiance
 from rawnerf.nerf.model.config import OptimConfig
 from rawnerf.nerf.training.optim import log_linear_schedule, schedule_of
-from rawnerf.nerf.model.rawloss import LossWeighting, expose, raw_loss, weighted_residual
+from rawnerf.nerf.model.camera import expose
+from rawnerf.nerf.model.rawloss import LossWeighting, raw_loss, weighted_residual
 from rawnerf.nerf.model.rays import Intrinsics, contract, pixel_rays, rays_to_ndc
 from rawnerf.nerf.model.render import (
     RenderConfig,

@@ -13,13 +13,9 @@ import numpy as np
 import pytest
 
 from rawnerf.dataset.ingest import IngestConfig, ingest
-from rawnerf.nerf.training.analysis import (
-    APPEARANCE_SPREAD,
-    FRAME_OUTLIER_SHARE,
-    decide_appearance,
-    decide_transients,
-    residual_statistics,
-)
+from rawnerf.nerf.model.appearance import APPEARANCE_SPREAD, decide_appearance
+from rawnerf.nerf.model.transient import decide_transients
+from rawnerf.nerf.training.analysis import FRAME_OUTLIER_SHARE, ResidualStats, residual_statistics
 from rawnerf.nerf.model.appearance import AppearanceConfig, apply_appearance, gains, init_appearance
 from rawnerf.nerf.model.field import FieldConfig
 from rawnerf.nerf.model.config import ModelConfig
@@ -216,6 +212,11 @@ def _frames(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     return images, renders
 
 
+def _outliers(stats: ResidualStats) -> tuple[np.ndarray, np.ndarray]:
+    """What the transient decision reads of the probe's statistics."""
+    return stats.localised(), stats.outlier_share
+
+
 def test_analysis_finds_a_localised_blob_in_few_frames() -> None:
     images, renders = _frames(10)
     images[3, 5:17, 10:22] = [0.9, 0.1, 0.1]  # a red bar in frame 3 only (9 % of its pixels)
@@ -224,23 +225,23 @@ def test_analysis_finds_a_localised_blob_in_few_frames() -> None:
     assert np.flatnonzero(stats.localised()).tolist() == [3, 7]
     assert stats.outlier_share[3] >= FRAME_OUTLIER_SHARE and stats.blob_share[3] > 0.9
     names = [f"IMG_{i}" for i in range(10)]
-    d = decide_transients(stats, names, "auto", 200)
+    d = decide_transients(*_outliers(stats), names, "auto", 200)
     assert d.on and "2 of 10" in d.reason and "IMG_3" in d.reason
     # Forced choices do not look at the data.
-    assert decide_transients(None, names, "off", 0).on is False
-    assert decide_transients(None, names, "on", 0).reason == "--transients on"
+    assert decide_transients(None, None, names, "off", 0).on is False
+    assert decide_transients(None, None, names, "on", 0).reason == "--transients on"
 
 
 def test_analysis_keeps_transients_off_for_noise_and_common_misfit() -> None:
     images, renders = _frames(10, seed=1)
     stats = residual_statistics(images, renders, np.zeros(images.shape[:3], bool), np.zeros(10, int))
     assert not stats.localised().any()
-    assert not decide_transients(stats, [str(i) for i in range(10)], "auto", 200).on
+    assert not decide_transients(*_outliers(stats), [str(i) for i in range(10)], "auto", 200).on
     # The same misfit in most frames (e.g. a lamp the short probe has not fitted): not transients.
     images[:, 2:12, 2:12] += 0.6
     stats = residual_statistics(images, renders, np.zeros(images.shape[:3], bool), np.zeros(10, int))
     assert stats.localised().sum() == 10
-    d = decide_transients(stats, [str(i) for i in range(10)], "auto", 200)
+    d = decide_transients(*_outliers(stats), [str(i) for i in range(10)], "auto", 200)
     assert not d.on and "misfit" in d.reason
     # Saturated pixels say nothing: a saturated blob is not an outlier.
     images, renders = _frames(10, seed=2)
@@ -254,7 +255,7 @@ def test_analysis_appearance_from_unexplained_gains() -> None:
     images, renders = _frames(12, seed=3)
     groups = np.repeat([0, 1, 2], 4)
     flat = residual_statistics(images, renders, np.zeros(images.shape[:3], bool), groups)
-    assert flat.appearance_spread() < 0.005 and not decide_appearance(flat, "auto", 200).on
+    assert flat.appearance_spread() < 0.005 and not decide_appearance(flat.appearance_spread(), "auto", 200).on
     # Per-group brightness is the exposure calibration's business, not appearance.
     by_group = images * np.float32(1.2) ** groups[:, None, None, None]
     stats = residual_statistics(by_group, renders, np.zeros(images.shape[:3], bool), groups)
@@ -264,7 +265,7 @@ def test_analysis_appearance_from_unexplained_gains() -> None:
     flicker = images * rng.uniform(0.9, 1.1, (12, 1, 1, 3)).astype(np.float32)
     stats = residual_statistics(flicker, renders, np.zeros(images.shape[:3], bool), groups)
     assert stats.appearance_spread() > APPEARANCE_SPREAD
-    assert decide_appearance(stats, "auto", 200).on
+    assert decide_appearance(stats.appearance_spread(), "auto", 200).on
 
 
 # --- through train, resume and develop ----------------------------------------------------------
@@ -284,10 +285,10 @@ def tiny_transients(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_forced_parts_train_resume_and_render(tiny_transients: Path, tmp_path: Path) -> None:
     from rawnerf.nerf.outputs.evaluate import evaluate_run
     from rawnerf.nerf.outputs.export import ExportOptions, export_views
-    from rawnerf.nerf.outputs.views import load_run
+    from rawnerf.nerf.rundir import load_run
 
     notes: list[str] = []
-    run = RunConfig(steps=20, log_every=10, checkpoint_every=10, rays_per_step=1024, transients="on", appearance="on", eval_every=0,
+    run = RunConfig(steps=20, log_every=10, checkpoint_every=10, rays_per_step=1024, transients="on", appearance="on",
                     sampler="uniform")  # the sampler is not what this tests; stratified samples compile faster
     result = train(tiny_transients, tmp_path / "run", run, on_note=notes.append)
     model = result.model
@@ -302,11 +303,11 @@ def test_forced_parts_train_resume_and_render(tiny_transients: Path, tmp_path: P
     assert model_from_json(saved["model"]) == model == model_from_json(model_to_json(model))
     half = train(tiny_transients, tmp_path / "part", run, stop_after=10)
     resumed = train(tiny_transients, tmp_path / "part", run, resume=True)
-    assert half.steps == 10 and resumed.steps == 20
+    assert half.step == 10 and resumed.step == 20
     for a, b in zip(jax.tree_util.tree_leaves(result.state.params), jax.tree_util.tree_leaves(resumed.state.params)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
 
-    metrics = evaluate_run(result, tiny_transients)
+    metrics = evaluate_run(result)
     assert 0.0 <= metrics["held_out"]["mask_iou"] <= 1.0
     assert [m["name"] for m in metrics["transient_masks"]]  # the synthetic bars of the training frames
     assert {d["part"] for d in metrics["analysis"]} >= {"transients", "appearance", "masks"}

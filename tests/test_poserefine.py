@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from rawnerf.nerf.training.analysis import decide_pose_refinement
+from rawnerf.nerf.model.poserefine import decide_pose_refinement
 from rawnerf.nerf.model.config import OptimConfig
 from rawnerf.nerf.training.optim import make_optimizer
 from rawnerf.nerf.model.poserefine import (

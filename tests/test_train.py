@@ -21,11 +21,12 @@ from rawnerf.nerf.model.images import align_frames
 from rawnerf.nerf.training.step import make_train_step
 from rawnerf.nerf.model.poserefine import AlignConfig, refine_poses
 from rawnerf.nerf.training.presets import preset
-from rawnerf.nerf.training.health import Health
+from rawnerf.nerf.training.health import Health, params_finite
 from rawnerf.nerf.training.config import RunConfig
 from rawnerf.nerf.training.loop import train
 from rawnerf.nerf.training.data import train_data
-from rawnerf.nerf.outputs.views import load_run, view_list
+from rawnerf.nerf.outputs.views import view_list
+from rawnerf.nerf.rundir import load_run
 from rawnerf.poses import rotation_angle_deg
 from rawnerf.rawio import RawnerfError, read_exr
 from rawnerf.synth.capture import make_capture, write_true_poses
@@ -55,9 +56,9 @@ def test_resume_after_interruption_matches_uninterrupted(tiny_dataset: Path, tmp
     run = RunConfig(preset="fast", steps=40, log_every=10, checkpoint_every=10, seed=3)
     full = train(tiny_dataset, tmp_path / "full", run)
     part = train(tiny_dataset, tmp_path / "part", run, stop_after=20)
-    assert part.steps == 20
+    assert part.step == 20
     resumed = train(tiny_dataset, tmp_path / "part", run, resume=True)
-    assert resumed.steps == 40
+    assert resumed.step == 40
     for a, b in zip(_leaves(full.state), _leaves(resumed.state)):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
     with pytest.raises(RawnerfError, match="already holds a run"):
@@ -200,10 +201,6 @@ def _events(run_dir: Path) -> list[dict]:
     return [r for r in map(json.loads, (run_dir / "log.jsonl").read_text().splitlines()) if "event" in r]
 
 
-def floats_finite(tree) -> bool:  # noqa: ANN001
-    return all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jax.tree_util.tree_leaves(tree))
-
-
 def test_consecutive_non_finite_steps_restore_the_last_good_state_at_half_the_rate(nano_dataset: Path, tmp_path: Path) -> None:
     # Stratified samples (the sampler is not what this tests) compile in less time.
     run = RunConfig(steps=80, log_every=10, checkpoint_every=20, rays_per_step=256, seed=1, max_consecutive_skips=10, sampler="uniform")
@@ -222,17 +219,17 @@ def test_consecutive_non_finite_steps_restore_the_last_good_state_at_half_the_ra
     assert "step 31-40: non-finite loss or gradients, skipped (10 so far)" in warnings[0]
     assert "restored the state of step 30 and cut the learning rate to 0.5x (restore 1 of at most 3)" in warnings[1]
     assert [h.step for h in result.history] == [10, 20, 30, 40, 50, 60, 70, 80]
-    assert result.history[-1].skipped == 10 and result.steps == 80
-    assert floats_finite(result.state.params)
+    assert result.history[-1].skipped == 10 and result.step == 80
+    assert params_finite(result.state.params)
     sidecar = json.loads((tmp_path / "run" / "checkpoints" / "ckpt_00000080.json").read_text())
     assert {k: sidecar["run"][k] for k in ("lr_scale", "restores", "skipped")} == {"lr_scale": 0.5, "restores": 1, "skipped": 10}
 
-    # Cut back to its checkpoint of step 60 (after the restore), the run resumes with its step rebuilt
-    # at the recorded rate: the same result.
+    # Cut back to its checkpoint of step 60 (after the restore), the run resumes with its step built
+    # at the recorded rate (only at it): the same result.
     (tmp_path / "run" / "checkpoints" / "ckpt_00000080.npz").unlink()
     built.clear()
     resumed = train(nano_dataset, tmp_path / "run", run, resume=True, make_step=_poisoned(30, built))
-    assert built == [FULL_LR, FULL_LR * 0.5] and resumed.health == result.health
+    assert built == [FULL_LR * 0.5] and resumed.health == result.health
     for a, b in zip(jax.tree_util.tree_leaves(result.state), jax.tree_util.tree_leaves(resumed.state)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert [h.step for h in resumed.history] == [10, 20, 30, 40, 50, 60, 70, 80]
@@ -283,7 +280,7 @@ def test_nan_pixels_in_the_dataset_skip_only_the_steps_that_sample_them(nano_dat
     assert 4 < len(skipped) < 24 and result.health.skipped == len(skipped) and result.health.restores == 0
     assert all(e["event"] == "skipped" for e in _events(tmp_path / "run"))
     assert result.history[-1].skipped == len(skipped)
-    assert floats_finite(result.state.params)
+    assert params_finite(result.state.params)
 
 
 def test_auto_preset_needs_minutes_and_says_why(nano_dataset: Path, tmp_path: Path) -> None:
@@ -292,7 +289,7 @@ def test_auto_preset_needs_minutes_and_says_why(nano_dataset: Path, tmp_path: Pa
     notes: list[str] = []
     result = train(nano_dataset, tmp_path / "b", RunConfig(preset="auto", minutes=0.05, log_every=5), on_note=notes.append)
     chosen = json.loads((tmp_path / "b" / "config.json").read_text())["run"]["preset"]
-    assert chosen in ("fast", "balanced", "quality") and result.steps >= 10
+    assert chosen in ("fast", "balanced", "quality") and result.step >= 10
     # The reason cites the shipped measurements, and the resolved preset is what --resume reuses.
     assert any(n.startswith("preset auto: ") and "dB" in n for n in notes), notes
 

@@ -24,7 +24,15 @@ from typing import Any
 
 import jax.numpy as jnp
 
+from .parts import Choice, Decision, Part, forced
+
 Params = dict[str, Any]
+
+
+#: Robust spread over frames (1.4826 x MAD, natural log units) of the unexplained brightness
+#: that turns on per-image appearance gains: 0.04 = 4 %. Measured: 2-3 % on captures with no
+#: per-frame change (a 200-step probe's own misfit), 5 % on hdr-bracket (+-5 % per frame).
+APPEARANCE_SPREAD = 0.04
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,11 +50,33 @@ def gains(params: Params) -> jnp.ndarray:
     return jnp.exp(g - jnp.mean(g, axis=0, keepdims=True))
 
 
+def frame_gains(params: Params, frame: jnp.ndarray) -> jnp.ndarray:
+    """(R, 3) the gain of each ray's image, ``frame`` (R,) int32 (:func:`rawnerf.nerf.model.camera.expose`'s ``gain``)."""
+    return jnp.take(gains(params), frame, axis=0)
+
+
 def apply_appearance(params: Params, rgb: jnp.ndarray, frame: jnp.ndarray) -> jnp.ndarray:
     """(R, 3) radiance seen by (R,) images -> with each image's gain."""
-    return rgb * jnp.take(gains(params), frame, axis=0)
+    return rgb * frame_gains(params, frame)
 
 
 def appearance_penalty(params: Params, cfg: AppearanceConfig) -> jnp.ndarray:
     g = params["log_gain"]
     return cfg.weight * jnp.mean(jnp.square(g - jnp.mean(g, axis=0, keepdims=True)))
+
+
+def decide_appearance(spread: float | None, choice: Choice, probe_steps: int) -> Decision:
+    """Per-image gains on or off: ``choice`` forces; "auto" turns them on when the frames'
+    brightness varies beyond the exposure by more than :data:`APPEARANCE_SPREAD`
+    (``spread``: :meth:`rawnerf.nerf.training.analysis.ResidualStats.appearance_spread`
+    after a ``probe_steps``-step probe; None: no probe was run)."""
+    if (d := forced(Part.APPEARANCE, choice, "--appearance", AppearanceConfig())) is not None:
+        return d
+    if spread is None:
+        return Decision(Part.APPEARANCE, False, "no probe (the run is too short for one)")
+    if spread > APPEARANCE_SPREAD:
+        return Decision(Part.APPEARANCE, True, f"frame brightness varies by {100 * spread:.3g} % (robust std over frames) "
+                        f"beyond what the exposure explains, after a {probe_steps}-step probe: a colour gain is learned "
+                        "per image", AppearanceConfig())  # fmt: skip
+    return Decision(Part.APPEARANCE, False, f"frame brightness varies by {100 * spread:.3g} % beyond the exposure "
+                    f"(under {100 * APPEARANCE_SPREAD:g} %)")  # fmt: skip

@@ -28,12 +28,13 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .appearance import appearance_penalty, apply_appearance
+from .appearance import appearance_penalty, frame_gains
+from .camera import expose
 from .config import ModelConfig
 from .field import total_variation
 from .maskhead import mask_logits, mask_loss, surface_mask
 from .poserefine import pose_penalty, refine_poses
-from .rawloss import expose, raw_loss, relative_residual
+from .rawloss import raw_loss, relative_residual
 from .rays import pixel_rays
 from .render import (
     SceneSpace,
@@ -159,9 +160,8 @@ def make_loss_fn(
             ``p``: the parameters holding the calibration (and appearance gains) to expose with;
             ``frames``: (R * K,) the frame of each site ray.
             """
-            if cfg.appearance is not None:
-                rgb = apply_appearance(p["appearance"], rgb, frames)
-            exposed = expose(rgb, data.relative_exposure[frames], p["calibration"], data.group[frames], reference_group, cfg.white)
+            gain = None if cfg.appearance is None else frame_gains(p["appearance"], frames)
+            exposed = expose(rgb, data.relative_exposure[frames], p["calibration"], data.group[frames], reference_group, cfg.white, gain)
             return sites.bin(exposed.reshape(-1, sites.count, 3))
 
         if cfg.transient is None:

@@ -29,6 +29,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from .parts import Decision, Part
+
 Params = dict[str, Any]
 
 
@@ -115,3 +117,12 @@ def mask_iou(probability: jnp.ndarray, truth: jnp.ndarray, threshold: float = 0.
     intersection = jnp.sum(predicted & truth, dtype=jnp.float32)
     union = jnp.sum(predicted | truth, dtype=jnp.float32)
     return jnp.where(union > 0, intersection / jnp.maximum(union, 1.0), jnp.float32(1.0))
+
+
+def decide_mask(mean_fraction: float | None) -> Decision:
+    """The mask head: on exactly when the dataset has object masks (``mean_fraction``: the
+    training masks' mean, the head's starting point; None: no masks)."""
+    if mean_fraction is None:
+        return Decision(Part.MASKS, False, "the dataset has no object masks (ingest --masks DIR adds them)")
+    return Decision(Part.MASKS, True, f"the dataset has object masks ({100 * mean_fraction:.3g} % of training pixels): "
+                    "a mask channel is trained and rendered", MaskConfig(mean_fraction=mean_fraction))  # fmt: skip

@@ -47,6 +47,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from .parts import Choice, Decision, Part
+
 Params = dict[str, Any]
 
 
@@ -135,3 +137,21 @@ def align_poses(
     for k in range(cfg.steps):
         delta, state = step(delta, state, fixed, jnp.asarray(k, jnp.int32))
     return delta
+
+
+def decide_pose_refinement(choice: Choice) -> Decision:
+    """Learned camera corrections: only when asked for.
+
+    Measured on the demo capture (SfM poses, 0.74-0.77 px reprojection error, fast
+    preset, 1500 steps, both runs scored at aligned held-out cameras): refining cost
+    30 % of the step and gained +0.4 dB sRGB and -0.1 dB raw with the focal length
+    solved, +0.3 dB in both with it held from the metadata, so at equal time it does
+    not pay; "auto" leaves it off until a capture shows otherwise.
+    """
+    if choice == "on":
+        return Decision(Part.POSE_REFINEMENT, True, "--pose-refinement on: each training camera is corrected with the field",
+                        PoseRefineConfig())  # fmt: skip
+    why = "--pose-refinement off" if choice == "off" else (
+        "poses used as given (--pose-refinement on corrects each camera with the field: on the demo's SfM poses it "
+        "cost 30 % of the step for at most +0.4 dB)")  # fmt: skip
+    return Decision(Part.POSE_REFINEMENT, False, why)

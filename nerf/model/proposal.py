@@ -47,6 +47,7 @@ import jax
 import jax.numpy as jnp
 
 from .field import interpolate_level
+from .parts import Decision, Part
 
 Params = dict[str, Any]
 
@@ -141,3 +142,17 @@ def interlevel_loss(edges: jnp.ndarray, weights: jnp.ndarray, edges_p: jnp.ndarr
     bound = jnp.take_along_axis(cum_p, hi, axis=-1) - jnp.take_along_axis(cum_p, lo, axis=-1)
     excess = jnp.maximum(w - bound, 0.0)
     return jnp.mean(jnp.sum(jnp.square(excess) / (w + 1e-7), axis=-1))
+
+
+def describe_proposal(render: Any, sampler: str | None) -> Decision:
+    """Where the samples go along each ray, and who chose it (``render``: the model's
+    :class:`rawnerf.nerf.model.render.RenderConfig`; ``sampler``: ``--sampler``, None: the preset's)."""
+    proposal = render.proposal
+    if proposal is not None:
+        asked = "--sampler proposal" if sampler == "proposal" else "the preset's"
+        why = (f"{asked}: a {proposal.resolution}^3 density grid, read at {proposal.samples} points "
+               f"per ray, places the field's {render.samples} samples on the surfaces")  # fmt: skip
+    else:
+        asked = "--sampler uniform" if sampler == "uniform" else "the preset's"
+        why = f"{asked}: {render.samples} stratified samples per ray (--sampler proposal draws them where surfaces are)"
+    return Decision(Part.PROPOSAL, proposal is not None, why)

@@ -1,18 +1,11 @@
-"""The RawNeRF observation model and loss.
+"""RawNeRF's weighted raw loss.
 
-Names and shapes (R rays, G exposure groups):
+Names and shapes (R rays): ``prediction`` (R, 3) float32, the raw values the camera
+would have recorded (:func:`rawnerf.nerf.model.camera.expose`: exposed, calibrated
+and clipped at white); ``target`` (R, 3) float32 noisy binned raw values, 0 black,
+1 white.
 
-- ``rgb``: (R, 3) float32 rendered linear radiance (camera RGB, unbounded).
-- ``relative_exposure``: (R,) float32, the ray's frame exposure over the reference
-  group's (shutter x ISO gain / f-number^2; see :mod:`rawnerf.dataset.exposure`).
-- ``calibration``: (G, 3) float32 learned per-channel shutter corrections
-  ``delta``; a frame of group g sees ``rgb * exposure * (1 + delta[g])``. They start
-  at 0 and the reference group's row is held at 0 (otherwise the field's brightness
-  and the corrections would trade off freely).
-- ``target``: (R, 3) float32 noisy binned raw values, 0 black, 1 white.
-
-The prediction is clipped at 1, where the sensor saturated, before the loss; the
-loss is a weighted L2 whose weight follows the prediction (:class:`LossWeighting`):
+The loss is a weighted L2 whose weight follows the prediction (:class:`LossWeighting`):
 
     L = mean( w * (y_hat - y)^2 ),  w = (level + eps)^(p - 2) / (sg(y_hat) + eps)^p,
 
@@ -52,22 +45,6 @@ class LossWeighting:
 
 
 RAWNERF_WEIGHTING = LossWeighting()
-
-
-def expose(
-    rgb: jnp.ndarray,
-    relative_exposure: jnp.ndarray,
-    calibration: jnp.ndarray,
-    group: jnp.ndarray,
-    reference_group: int,
-    white: float | None = 1.0,
-) -> jnp.ndarray:
-    """Radiance -> expected raw values of each ray's frame, clipped at ``white`` (None: not clipped): (R, 3)."""
-    is_reference = (jnp.arange(calibration.shape[0]) == reference_group)[:, None]
-    delta = jnp.where(is_reference, 0.0, calibration)
-    scale = relative_exposure[:, None] * (1.0 + jnp.take(delta, group, axis=0))
-    exposed = rgb * scale
-    return exposed if white is None else jnp.minimum(exposed, white)
 
 
 def relative_residual(prediction: jnp.ndarray, target: jnp.ndarray, eps: float = RAW_LOSS_EPS) -> jnp.ndarray:

@@ -65,12 +65,13 @@ import numpy as np
 
 from ..training.optim import make_optimizer
 from ..training.step import TrainState, make_guarded_step
+from .camera import expose
 from .config import OptimConfig
 from .field import RADIANCE_SHIFT
 from .images import render_in_chunks
 from .loss import TrainData, sample_training_rays
 from .proposal import resample_edges
-from .rawloss import expose, raw_loss
+from .rawloss import raw_loss
 from .rays import pixel_rays
 from .render import SceneSpace, composite, ray_points, sample_edges
 

@@ -14,6 +14,8 @@ import dataclasses
 
 import jax.numpy as jnp
 
+from .parts import Decision, Part
+
 
 @dataclasses.dataclass(frozen=True)
 class SiteLayout:
@@ -66,3 +68,18 @@ class SiteLayout:
     def bin(self, site_values: jnp.ndarray) -> jnp.ndarray:
         """(..., K, 3) per-site values -> (..., 3) binned values."""
         return jnp.einsum("...kc,kc->...c", site_values, self.weights_array())
+
+
+def decide_sites(patterns: set[str]) -> Decision:
+    """One ray per CFA site when the training frames share a Bayer pattern (``patterns``:
+    their distinct CFA patterns, "" for frames not binned from a mosaic)."""
+    if len(patterns) > 1:
+        return Decision(Part.SENSOR_SITES, False, "one ray per pixel centre (frames have different CFA patterns)", SiteLayout())
+    (pattern,) = patterns
+    try:
+        sites = SiteLayout.from_cfa(pattern)
+    except ValueError:
+        return Decision(Part.SENSOR_SITES, False, "one ray per pixel centre (the frames were not binned from a Bayer mosaic)",
+                        SiteLayout())  # fmt: skip
+    return Decision(Part.SENSOR_SITES, True, f"one ray per CFA site ({pattern}): a binned pixel's R, G and B were measured "
+                    "a quarter pixel apart, each clipped at white on its own", sites)  # fmt: skip

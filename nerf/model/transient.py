@@ -89,6 +89,7 @@ static scene (NeRF-W uses 0.01).
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from typing import Any
 
 import jax
@@ -96,6 +97,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .field import interpolate_level
+from .parts import Choice, Decision, Part, forced
 from .rawloss import RAW_LOSS_EPS, RAWNERF_WEIGHTING, LossWeighting, weighted_residual
 from .render import transmittance
 
@@ -242,3 +244,34 @@ def masked_raw_loss(
     """
     keep = (jax.lax.stop_gradient(opacity_t) <= cfg.mask_threshold).astype(jnp.float32)
     return jnp.mean(keep[:, None] * jnp.square(weighted_residual(prediction, target, weighting)))
+
+
+def decide_transients(
+    localised: np.ndarray | None, outlier_share: np.ndarray | None, names: Sequence[str], choice: Choice, probe_steps: int,
+    lambda_u: float = TransientConfig.lambda_u,
+) -> Decision:
+    """The transient head on or off: ``choice`` forces; "auto" turns it on when some frames,
+    but not most, have localised outliers after a ``probe_steps``-step probe.
+
+    ``localised``, ``outlier_share``: (N,) bool and (N,) float per training frame
+    (:class:`rawnerf.nerf.training.analysis.ResidualStats`), None when no probe ran;
+    ``names``: the N frames' names, for the reason; ``lambda_u``: the head's density regulariser.
+    """
+    config = TransientConfig(lambda_u=lambda_u)
+    if (d := forced(Part.TRANSIENTS, choice, "--transients", config)) is not None:
+        return d
+    if localised is None or outlier_share is None:
+        return Decision(Part.TRANSIENTS, False, "no probe (the run is too short for one)")
+    flagged = np.flatnonzero(localised)
+    n = len(names)
+    worst = int(np.argmax(outlier_share))
+    if flagged.size == 0:
+        return Decision(Part.TRANSIENTS, False, f"no frame has localised outliers after a {probe_steps}-step probe "
+                        f"(most: {names[worst]}, {100 * outlier_share[worst]:.2g} % of its pixels)")  # fmt: skip
+    if flagged.size > n // 2:
+        return Decision(Part.TRANSIENTS, False, f"{flagged.size} of {n} frames have outliers after a {probe_steps}-step "
+                        "probe: a misfit common to most frames, not objects that come and go")  # fmt: skip
+    listed = ", ".join(f"{names[i]} {100 * outlier_share[i]:.2g} %" for i in flagged[:4])
+    more = ", ..." if flagged.size > 4 else ""
+    return Decision(Part.TRANSIENTS, True, f"{flagged.size} of {n} training frames have localised outliers the static "
+                    f"scene cannot explain after a {probe_steps}-step probe ({listed}{more} of their pixels)", config)  # fmt: skip

@@ -10,10 +10,10 @@ from typing import Any
 import jax
 import numpy as np
 
-from ...dataset.format import Dataset, load_dataset
+from ...dataset.format import Dataset
 from ...rawio import RawnerfError, read_exr
 from ..model.maskhead import mask_iou
-from ..training.loop import TrainResult
+from ..rundir import TrainedRun
 from .report import (
     depth_to_colour,
     exposed_render,
@@ -65,17 +65,7 @@ def _display(raw_rgb: np.ndarray, frame: dict[str, Any], gain: float) -> np.ndar
     return (np.asarray(linear_to_srgb(lin)) * 255.0 + 0.5).astype(np.uint8)
 
 
-def _saved_analysis(run_dir: Path) -> list[dict[str, Any]]:
-    """The model decisions ``train`` saved in config.json (see :mod:`.analysis`)."""
-    import json
-
-    try:
-        return list(json.loads((Path(run_dir) / "config.json").read_text()).get("analysis", []))
-    except (OSError, ValueError):
-        return []
-
-
-def transient_mask_scores(result: TrainResult, dataset: Dataset) -> list[dict[str, Any]]:
+def transient_mask_scores(result: TrainedRun, dataset: Dataset) -> list[dict[str, Any]]:
     """Per training frame with a synthetic transient (``NAME_transient_mask.png``): IoU of the
     rendered transient mask (opacity > 0.5) with it, and how binary the opacity is."""
     from PIL import Image
@@ -101,9 +91,9 @@ def transient_mask_scores(result: TrainResult, dataset: Dataset) -> list[dict[st
     return scores
 
 
-def evaluate_run(result: TrainResult, dataset_dir: str | Path, *, max_sheet_rows: int = 4) -> dict[str, Any]:
+def evaluate_run(result: TrainedRun, *, max_sheet_rows: int = 4) -> dict[str, Any]:
     """Renders every held-out view, scores it, writes metrics.json, plots and the contact sheet."""
-    dataset = load_dataset(dataset_dir)
+    dataset = result.dataset
     ref_group = int(dataset.manifest["exposure"]["reference_group"])
     calibration = np.asarray(jax.device_get(result.state.params["calibration"]))
     render = renderer_for(result)
@@ -116,7 +106,7 @@ def evaluate_run(result: TrainResult, dataset_dir: str | Path, *, max_sheet_rows
         frame = dataset.frames[i]
         out = render(result.state.params["field"], poses[k])
         est = exposed_render(out["rgb"], frame, calibration, ref_group, site_rgb=out.get("site_rgb"),
-                             site_weights=result.model.sites.weights)  # fmt: skip
+                             site_weights=result.model.sites.weights, white=result.model.white)  # fmt: skip
         m = view_metrics(est, held.noisy[k], held.clean[k], frame)
         # A field that stays a translucent haze fits each ray without the scene's geometry:
         # the opacity of its surfaces (in front of the far end) is the first thing to check.
@@ -140,14 +130,13 @@ def evaluate_run(result: TrainResult, dataset_dir: str | Path, *, max_sheet_rows
     summary = summarise(numbers) if numbers else {}
     labels = (["clean truth"] if held.clean and held.clean[0] is not None else []) + ["noisy input", "render", "depth"]
     if sheet:
-        write_contact_sheet(result.run_dir / "plots" / "contact_sheet.png", sheet, labels)
-    evals = [(h.step, h.elapsed_s, h.psnr) for h in result.history][:0]
-    write_plots(result.run_dir, result.history, evals)
+        write_contact_sheet(result.files.plots / "contact_sheet.png", sheet, labels)
+    write_plots(result.files.plots, result.history)
     groups = dataset.manifest["exposure"]["groups"]
     payload = {
         "held_out": summary,
         "per_view": per_view,
-        "steps": result.steps,
+        "steps": result.step,
         "train_seconds": result.train_seconds,
         "rays_per_s": result.rays_per_s,
         "render_seconds_per_view": render_s / max(len(held.indices), 1),
@@ -158,7 +147,7 @@ def evaluate_run(result: TrainResult, dataset_dir: str | Path, *, max_sheet_rows
             for g in range(len(groups))
         ],  # fmt: skip
         "devices": [str(d) for d in jax.devices()],
-        "analysis": _saved_analysis(result.run_dir),
+        "analysis": list(result.saved.analysis),
     }
     if pose_note is not None:
         # rawnerf-develop renders the held-out views at these poses too, without aligning again.
@@ -166,5 +155,5 @@ def evaluate_run(result: TrainResult, dataset_dir: str | Path, *, max_sheet_rows
         payload["held_out_poses"] = {"note": pose_note, "world_from_cam": {n: poses[k].tolist() for k, n in enumerate(names)}}
     if result.model.transient is not None:
         payload["transient_masks"] = transient_mask_scores(result, dataset)
-    write_metrics(result.run_dir, payload)
+    write_metrics(result.files.metrics, payload)
     return payload

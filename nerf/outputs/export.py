@@ -37,8 +37,9 @@ from ...isp.develop import DevelopParams, DevelopPlan, plan_develop
 from ...isp.output import OutputOptions, write_developed, write_display_image
 from ...rawio import Metadata, write_exr
 from ..model.images import make_transient_renderer
+from ..rundir import TrainedRun
 from .report import depth_to_colour
-from .views import LoadedRun, ViewSet, renderer, view_list
+from .views import ViewSet, renderer_for, view_list
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,11 +66,11 @@ def colour_of(frame: dict[str, Any]) -> ColourTransform:
 
 
 def export_views(
-    run: LoadedRun, out_dir: Path, options: ExportOptions = ExportOptions(), progress: Callable[[int, int], None] = lambda d, t: None
+    run: TrainedRun, out_dir: Path, options: ExportOptions = ExportOptions(), progress: Callable[[int, int], None] = lambda d, t: None
 ) -> list[dict[str, Any]]:
     """Renders and writes every view of ``options.views``; returns one record per view (name, files, seconds)."""
     views = view_list(run, options.views, options.path_frames)
-    render = renderer(run)
+    render = renderer_for(run)
     out_dir.mkdir(parents=True, exist_ok=True)
     plan: DevelopPlan | None = None
     records = []

@@ -16,7 +16,6 @@ estimate and the frame's noisy raw are in the same units. Metrics per view
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -25,6 +24,8 @@ from typing import Any
 import numpy as np
 
 from ...dataset.format import Dataset
+from ...rawio import write_json
+from ..model.camera import expose
 from .metrics import raw_psnr, srgb_protocol
 
 CleanLoader = Callable[[dict[str, Any]], np.ndarray | None]
@@ -38,20 +39,20 @@ def exposed_render(
     *,
     site_rgb: np.ndarray | None = None,
     site_weights: Any = None,
+    white: float | None = 1.0,
 ) -> np.ndarray:
-    """(H, W, 3) rendered radiance -> the frame's expected raw values, clipped at 1.
+    """(H, W, 3) rendered radiance -> the frame's expected raw values: the camera model the
+    field was trained through (:func:`rawnerf.nerf.model.camera.expose`), clipped at ``white``
+    (the model's; None: not clipped).
 
     With ``site_rgb`` (H, W, K, 3) per-site radiance and ``site_weights`` (K, 3), array-like
     (:class:`rawnerf.nerf.model.sites.SiteLayout` ``weights``), each site is clipped at white before
     binning, as the sensor clips; ``rgb`` is then unused.
     """
-    g = int(frame["exposure_group"])
-    delta = np.zeros(3, np.float32) if g == reference_group else np.asarray(calibration[g], np.float32)
-    scale = np.float32(frame["relative_exposure"]) * (np.float32(1.0) + delta)
+    seen = (np.float32(frame["relative_exposure"]), calibration, int(frame["exposure_group"]), reference_group, white)
     if site_rgb is None:
-        return np.minimum(rgb * scale[None, None, :], np.float32(1.0))
-    clipped = np.minimum(site_rgb * scale, np.float32(1.0))
-    return np.einsum("hwkc,kc->hwc", clipped, np.asarray(site_weights, np.float32))
+        return expose(np.asarray(rgb, np.float32), *seen)
+    return np.einsum("hwkc,kc->hwc", expose(np.asarray(site_rgb, np.float32), *seen), np.asarray(site_weights, np.float32))
 
 
 def rec709_from_raw(frame: dict[str, Any]) -> np.ndarray:
@@ -101,11 +102,11 @@ def describe_held_out(h: dict[str, float]) -> list[str]:
     return lines
 
 
-def write_plots(run_dir: Path, history: Sequence[Any], evals: Sequence[tuple[int, float, float]]) -> list[Path]:
-    """loss.png and psnr.png (training batch PSNR, and held-out raw PSNR at eval steps) over time."""
+def write_plots(plots: Path, history: Sequence[Any]) -> list[Path]:
+    """``plots``/loss.png and psnr.png: the training batch's loss and PSNR over time
+    (``history``: the run's :class:`rawnerf.nerf.rundir.LogLine` s)."""
     plt = pyplot()
 
-    plots = run_dir / "plots"
     plots.mkdir(parents=True, exist_ok=True)
     paths = []
     if history:
@@ -119,8 +120,6 @@ def write_plots(run_dir: Path, history: Sequence[Any], evals: Sequence[tuple[int
         paths.append(save_figure(fig, plots / "loss.png"))
         fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
         ax.plot(t, [h.psnr for h in history], label="train batch (vs noisy)")
-        if evals:
-            ax.plot([e[1] for e in evals], [e[2] for e in evals], "o-", label="held-out raw PSNR (vs noisy)")
         ax.set_xlabel("seconds")
         ax.set_ylabel("PSNR (dB)")
         ax.legend()
@@ -180,11 +179,9 @@ def write_contact_sheet(path: Path, rows: Sequence[Sequence[np.ndarray]], labels
     return save_figure(fig, path)
 
 
-def write_metrics(run_dir: Path, payload: dict[str, Any]) -> Path:
-    path = run_dir / "metrics.json"
-    tmp = path.with_name(".metrics.json.tmp")
-    tmp.write_text(json.dumps(payload, indent=1, allow_nan=True) + "\n")
-    os.replace(tmp, path)
+def write_metrics(path: Path, payload: dict[str, Any]) -> Path:
+    """``payload`` as ``path`` (a run's metrics.json), atomically; a view that failed may score NaN."""
+    write_json(path, payload, allow_nan=True)
     return path
 
 

@@ -18,70 +18,24 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
-from pathlib import Path
 from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ...dataset.format import Dataset, load_dataset
+from ...dataset.format import Dataset
 from ...poses.conventions import rotation_angle_deg
 from ...rawio import RawnerfError
-from ..model.config import ModelConfig, model_from_json
+from ..model.config import ModelConfig
 from ..model.images import align_frames, make_image_renderer
 from ..model.poserefine import AlignConfig, refine_poses
 from ..model.render import SceneSpace
+from ..rundir import TrainedRun
 from ..training.analysis import SFM_POSE_SOURCES
-from ..training.checkpoint import load_latest_checkpoint
-from ..training.data import space_from_manifest, train_data
-from ..training.loop import TrainResult
-from ..training.step import init_state
+from ..training.data import train_data
 
 ViewSet = Literal["test", "train", "path"]
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class LoadedRun:
-    run_dir: Path
-    model: ModelConfig
-    space: SceneSpace
-    field_params: Any
-    calibration: np.ndarray  # (G, 3)
-    params: Any  # every parameter (field, calibration and the optional parts)
-    step: int
-    dataset: Dataset
-
-
-def is_run_dir(path: Path) -> bool:
-    return (path / "config.json").is_file() and (path / "checkpoints").is_dir()
-
-
-def load_run(run_dir: str | Path) -> LoadedRun:
-    """The newest valid checkpoint of a run directory, with its model and dataset."""
-    run_dir = Path(run_dir)
-    if not is_run_dir(run_dir):
-        raise RawnerfError(run_dir, "not a rawnerf run directory (no config.json and checkpoints/)")
-    saved = json.loads((run_dir / "config.json").read_text())
-    model = model_from_json(saved["model"])
-    dataset = load_dataset(saved["dataset"])
-    space = space_from_manifest(dataset.manifest)
-    num_groups = len(dataset.manifest["exposure"]["groups"])
-    template = init_state(jax.random.PRNGKey(0), model, num_groups, num_frames=len(dataset.indices("train")))
-    loaded = load_latest_checkpoint(run_dir / "checkpoints", template)
-    if loaded is None:
-        raise RawnerfError(run_dir / "checkpoints", "no usable checkpoint")
-    state, _, step = loaded
-    return LoadedRun(
-        run_dir=run_dir,
-        model=model,
-        space=space,
-        field_params=state.params["field"],
-        calibration=np.asarray(state.params["calibration"]),
-        params=state.params,
-        step=step,
-        dataset=dataset,
-    )
 
 
 def _look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
@@ -131,7 +85,7 @@ def orbit_path(world_from_cam: np.ndarray, n: int = 60) -> np.ndarray:
     return np.stack(out)
 
 
-def view_list(run: LoadedRun, views: ViewSet, path_frames: int = 60) -> list[tuple[str, np.ndarray, dict[str, Any]]]:
+def view_list(run: TrainedRun, views: ViewSet, path_frames: int = 60) -> list[tuple[str, np.ndarray, dict[str, Any]]]:
     """(name, world_from_cam (4, 4), reference frame) of each view to render."""
     ds = run.dataset
     poses = ds.world_from_cam()
@@ -157,27 +111,24 @@ def view_list(run: LoadedRun, views: ViewSet, path_frames: int = 60) -> list[tup
     return [(f"path_{k:04d}", p, ref) for k, p in enumerate(path)]
 
 
-def _scored_poses(run: LoadedRun, names: list[str]) -> np.ndarray | None:
+def _scored_poses(run: TrainedRun, names: list[str]) -> np.ndarray | None:
     """(K, 4, 4) the held-out poses the run's evaluation aligned (metrics.json), or None."""
     try:
-        saved = json.loads((run.run_dir / "metrics.json").read_text())["held_out_poses"]["world_from_cam"]
+        saved = json.loads(run.files.metrics.read_text())["held_out_poses"]["world_from_cam"]
         return np.asarray([saved[n] for n in names], np.float32)
     except (OSError, ValueError, KeyError, TypeError):
         return None
 
 
-def renderer(run: LoadedRun):
-    return make_image_renderer(run.model, run.space)
 
-
-
-def renderer_for(result: TrainResult, downscale: int = 1):
-    """A full-image renderer for the trained scene at 1/``downscale`` resolution."""
-    space = result.space
+def renderer_for(run: TrainedRun, downscale: int = 1):
+    """A full-image renderer of the trained scene (:func:`rawnerf.nerf.model.images.make_image_renderer`)
+    at 1/``downscale`` resolution."""
+    space = run.space
     if downscale > 1:
         k = space.intrinsics
         space = dataclasses.replace(space, intrinsics=k.rescaled(k.width // downscale, k.height // downscale))
-    return make_image_renderer(result.model, space)
+    return make_image_renderer(run.model, space)
 
 
 def view_poses(

@@ -1,9 +1,11 @@
-"""Scene analysis: which optional parts of the model a dataset needs, and why.
+"""Scene analysis: the evidence in the data behind each optional part of the model.
 
 "Model only what a scene requires": every optional part of :class:`ModelConfig`
-is switched on here from evidence in the data (or because the user forced it), and
-each decision carries a sentence saying what was seen. ``rawnerf-train`` prints
-them and saves them in the run's ``config.json`` and ``metrics.json``.
+is switched on from evidence in the data (or because the user forced it), and
+each decision carries a sentence saying what was seen. The decisions themselves
+live with their parts (:mod:`rawnerf.nerf.model.parts` lists them); this module
+measures what they decide on. ``rawnerf-train`` prints the decisions and saves
+them in the run's ``config.json`` and ``metrics.json``.
 
 Decided from the dataset alone (:func:`analyse_dataset`):
 
@@ -13,10 +15,10 @@ Decided from the dataset alone (:func:`analyse_dataset`):
 - **saturation**: on when training pixels saturated; predictions are then clipped
   at white before the loss, so a saturated pixel only says "at least white";
 - **sensor sampling**: one ray per CFA site when the frames share a Bayer
-  pattern (:func:`rawnerf.nerf.training.data.sensor_sites`);
+  pattern (:func:`rawnerf.nerf.model.sites.decide_sites`);
 - **parameterisation** and **model size** are reported from the manifest and the
   preset fit (:func:`rawnerf.nerf.training.presets.fit_to_images`);
-- **pose refinement** (:func:`decide_pose_refinement`): only when asked for; it
+- **pose refinement** (:func:`rawnerf.nerf.model.poserefine.decide_pose_refinement`): only when asked for; it
   has not paid for its cost on the captures measured (its docstring).
 
 Decided from a short probe (:func:`residual_statistics` on renders of the training
@@ -30,8 +32,8 @@ them on "auto":
 - **appearance**: on when frames' brightness differs, per channel, from the static
   model's by more than the metadata's exposure (and its per-group calibration)
   explains: the spread over frames of log(observed / rendered), each exposure
-  group's mean removed, above ``APPEARANCE_SPREAD`` (a robust spread: 1.4826 x the
-  median absolute deviation).
+  group's mean removed (a robust spread: 1.4826 x the median absolute deviation),
+  above :data:`rawnerf.nerf.model.appearance.APPEARANCE_SPREAD`.
 
 Shapes: images, renders (N, h, w, 3) float32 binned raw at the probe's
 resolution; saturated (N, h, w) bool; groups (N,) int.
@@ -46,7 +48,8 @@ from typing import Any
 import numpy as np
 from scipy import ndimage
 
-from .config import Choice
+from ..model.camera import decide_calibration, decide_saturation
+from ..model.parts import Decision, Part
 
 #: A pixel is an outlier when its smoothed relative residual exceeds median + OUTLIER_MADS x MAD
 #: of all frames' (robust: transients are a small share of all pixels).
@@ -57,25 +60,6 @@ OUTLIER_MADS = 10.0
 #: most 1.6 % (static room, orbit, dark room) and 3 % (the noisiest frames of hdr-bracket).
 FRAME_OUTLIER_SHARE = 0.04
 BLOB_SHARE = 0.4
-#: Robust spread over frames (1.4826 x MAD, natural log units) of the unexplained brightness
-#: that turns on per-image appearance gains: 0.04 = 4 %. Measured: 2-3 % on captures with no
-#: per-frame change (a 200-step probe's own misfit), 5 % on hdr-bracket (+-5 % per frame).
-APPEARANCE_SPREAD = 0.04
-
-
-@dataclasses.dataclass(frozen=True)
-class Decision:
-    """One optional part: on or off, and what in the data decided it."""
-
-    part: str
-    on: bool
-    reason: str
-
-    def line(self) -> str:
-        return f"{self.part}: {'on' if self.on else 'off'} ({self.reason})"
-
-    def to_json(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,22 +87,12 @@ def analyse_dataset(dataset: Any, indices: Sequence[int]) -> list[Decision]:
     frames = [dataset.frames[i] for i in indices]
     groups = sorted({int(f["exposure_group"]) for f in frames})
     settings = dataset.manifest["exposure"]["groups"]
-    if len(groups) > 1:
-        exposures = [float(f["relative_exposure"]) for f in frames]
-        stops = np.log2(max(exposures) / min(exposures))
-        calib = Decision("exposure calibration", True, f"{len(groups)} exposure groups over {stops:.1f} stops: "
-                         "a per-channel shutter correction is learned for each but the reference")  # fmt: skip
-    else:
-        calib = Decision("exposure calibration", False, f"one exposure group ({settings[groups[0]]}): nothing to calibrate against")
-    saturated = float(np.mean(np.asarray(dataset.saturated[list(indices)], dtype=np.float32)))
-    if saturated > 0:
-        sat = Decision("saturation", True, f"{100 * saturated:.3g} % of training pixels saturated: predictions clip at white before the loss")
-    else:
-        sat = Decision("saturation", False, "no training pixel saturated: predictions are not clipped")
+    calib = decide_calibration(groups, [float(f["relative_exposure"]) for f in frames], settings[groups[0]])
+    sat = decide_saturation(float(np.mean(np.asarray(dataset.saturated[list(indices)], dtype=np.float32))))
     scene = dataset.manifest["scene"]
     kinds = {"ndc": "normalised device coordinates", "contract": "unbounded, contracted", "box": "a bounded box"}
     rig = dataset.manifest.get("rig", "unknown")
-    param = Decision("parameterisation", True, f"{kinds.get(scene['parameterisation'], scene['parameterisation'])}: "
+    param = Decision(Part.PARAMETERISATION, True, f"{kinds.get(scene['parameterisation'], scene['parameterisation'])}: "
                      f"the ingest found a {rig} rig")  # fmt: skip
     return [calib, sat, param]
 
@@ -126,23 +100,6 @@ def analyse_dataset(dataset: Any, indices: Sequence[int]) -> list[Decision]:
 #: Pose sources that are SfM estimates (good to about a pixel): their held-out cameras are
 #: aligned to their frames before scoring (:func:`rawnerf.nerf.outputs.views.view_poses`).
 SFM_POSE_SOURCES = ("sfm", "colmap")
-
-
-def decide_pose_refinement(choice: Choice) -> Decision:
-    """Learned camera corrections (:mod:`.poserefine`): only when asked for.
-
-    Measured on the demo capture (SfM poses, 0.74-0.77 px reprojection error, fast
-    preset, 1500 steps, both runs scored at aligned held-out cameras): refining cost
-    30 % of the step and gained +0.4 dB sRGB and -0.1 dB raw with the focal length
-    solved, +0.3 dB in both with it held from the metadata, so at equal time it does
-    not pay; "auto" leaves it off until a capture shows otherwise.
-    """
-    if choice == "on":
-        return Decision("pose refinement", True, "--pose-refinement on: each training camera is corrected with the field")
-    why = "--pose-refinement off" if choice == "off" else (
-        "poses used as given (--pose-refinement on corrects each camera with the field: on the demo's SfM poses it "
-        "cost 30 % of the step for at most +0.4 dB)")  # fmt: skip
-    return Decision("pose refinement", False, why)
 
 
 def _box_mean(images: np.ndarray, factor: int) -> np.ndarray:
@@ -190,36 +147,3 @@ def residual_statistics(images: np.ndarray, renders: np.ndarray, saturated: np.n
     for g in np.unique(groups):
         log_gain[groups == g] -= log_gain[groups == g].mean(axis=0)
     return ResidualStats(outlier_share=share, blob_share=blob, log_gain=log_gain)
-
-
-def decide_transients(stats: ResidualStats | None, names: Sequence[str], choice: Choice, probe_steps: int) -> Decision:
-    """Transient head on or off (``choice`` "on"/"off" forces it; "auto" needs ``stats``)."""
-    if choice != "auto":
-        return Decision("transients", choice == "on", f"--transients {choice}")
-    assert stats is not None
-    flagged = np.flatnonzero(stats.localised())
-    n = len(names)
-    worst = int(np.argmax(stats.outlier_share))
-    if flagged.size == 0:
-        return Decision("transients", False, f"no frame has localised outliers after a {probe_steps}-step probe "
-                        f"(most: {names[worst]}, {100 * stats.outlier_share[worst]:.2g} % of its pixels)")  # fmt: skip
-    if flagged.size > n // 2:
-        return Decision("transients", False, f"{flagged.size} of {n} frames have outliers after a {probe_steps}-step "
-                        "probe: a misfit common to most frames, not objects that come and go")  # fmt: skip
-    listed = ", ".join(f"{names[i]} {100 * stats.outlier_share[i]:.2g} %" for i in flagged[:4])
-    more = ", ..." if flagged.size > 4 else ""
-    return Decision("transients", True, f"{flagged.size} of {n} training frames have localised outliers the static "
-                    f"scene cannot explain after a {probe_steps}-step probe ({listed}{more} of their pixels)")  # fmt: skip
-
-
-def decide_appearance(stats: ResidualStats | None, choice: Choice, probe_steps: int) -> Decision:
-    """Per-image appearance gains on or off (``choice`` forces; "auto" needs ``stats``)."""
-    if choice != "auto":
-        return Decision("appearance", choice == "on", f"--appearance {choice}")
-    assert stats is not None
-    spread = stats.appearance_spread()
-    if spread > APPEARANCE_SPREAD:
-        return Decision("appearance", True, f"frame brightness varies by {100 * spread:.3g} % (robust std over frames) beyond "
-                        f"what the exposure explains, after a {probe_steps}-step probe: a colour gain is learned per image")  # fmt: skip
-    return Decision("appearance", False, f"frame brightness varies by {100 * spread:.3g} % beyond the exposure "
-                    f"(under {100 * APPEARANCE_SPREAD:g} %)")  # fmt: skip

@@ -18,7 +18,6 @@ from ...dataset.format import Dataset
 from ..model.loss import TrainData
 from ..model.rays import Intrinsics
 from ..model.render import CONTRACT_RADIUS, SceneSpace
-from ..model.sites import SiteLayout
 
 
 def space_from_manifest(manifest: dict[str, Any], downscale: int = 1) -> SceneSpace:
@@ -67,18 +66,10 @@ def noise_profiles(frames: list[dict[str, Any]]) -> jnp.ndarray | None:
     return jnp.asarray(np.stack(out)) if out else None
 
 
-def sensor_sites(dataset: Dataset, indices: list[int]) -> tuple[SiteLayout, str]:
-    """The :class:`SiteLayout` of the training frames' CFA, with the reason (for people)."""
-    patterns = {str(dataset.frames[i].get("cfa_pattern") or "") for i in indices}
-    if len(patterns) > 1:
-        return SiteLayout(), "one ray per pixel centre (frames have different CFA patterns)"
-    (pattern,) = patterns
-    try:
-        sites = SiteLayout.from_cfa(pattern)
-    except ValueError:
-        return SiteLayout(), "one ray per pixel centre (the frames were not binned from a Bayer mosaic)"
-    return sites, (f"one ray per CFA site ({pattern}): a binned pixel's R, G and B were measured "
-                   "a quarter pixel apart, each clipped at white on its own")  # fmt: skip
+def cfa_patterns(dataset: Dataset, indices: list[int]) -> set[str]:
+    """The distinct CFA patterns of the frames ``indices`` ("" for frames not binned from a mosaic),
+    what :func:`rawnerf.nerf.model.sites.decide_sites` decides on."""
+    return {str(dataset.frames[i].get("cfa_pattern") or "") for i in indices}
 
 
 def starting_radiance(dataset: Dataset, indices: list[int], data: TrainData, on_warning: Callable[[str], None]) -> np.ndarray:

@@ -44,14 +44,19 @@ def with_lr_scale(model: ModelConfig, scale: float) -> ModelConfig:
     return dataclasses.replace(model, optim=optim)
 
 
-@jax.jit
-def tree_finite(tree: Any) -> jnp.ndarray:
-    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)]))
+def all_finite(tree: Any) -> jnp.ndarray:
+    """() bool: every floating-point leaf of ``tree`` is finite, no NaN or Inf (traceable:
+    the train step checks its gradients with it; integer leaves such as counters are skipped)."""
+    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree) if jnp.issubdtype(x.dtype, jnp.floating)]
+    return jnp.all(jnp.stack(leaves)) if leaves else jnp.asarray(True)
+
+
+_all_finite = jax.jit(all_finite)
 
 
 def params_finite(params: Any) -> bool:
-    """True when every parameter is finite (no NaN, no Inf)."""
-    return bool(tree_finite(params))
+    """True when every floating-point leaf (every parameter) is finite, checked on the device."""
+    return bool(_all_finite(params))
 
 
 def skip_runs(flags: np.ndarray, consecutive: int) -> tuple[int, int]:

@@ -1,10 +1,20 @@
-"""Planning a run: the preset and its overrides, devices, the optional parts the data
-calls for (each with its reason), and how many steps fit a time budget.
+"""Planning a run before its first step: new or resumed, one typed :class:`RunPlan`.
+
+A new run takes its model from the preset (sized to the images, with the run's
+overrides), decides each optional part from the data with its reason
+(:mod:`.analysis`, :mod:`.probe`), and under ``--minutes`` times its own compiled
+step to set the length of its schedule. A resumed run takes all of that from its
+``config.json`` and its state from the newest valid checkpoint. Planning writes
+nothing: the loop (:mod:`.loop`) starts by writing the config (new runs) or cutting
+the log back to the checkpoint (resumed ones).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import json
+import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -14,30 +24,197 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh
 
-from ...dataset.format import Dataset
+from ...dataset.format import Dataset, load_dataset
 from ...rawio import RawnerfError
-from ..model.appearance import AppearanceConfig
+from ..model.appearance import decide_appearance
 from ..model.config import ModelConfig
 from ..model.loss import TrainData
-from ..model.maskhead import MaskConfig
-from ..model.poserefine import PoseRefineConfig
-from ..model.proposal import ProposalConfig
+from ..model.maskhead import decide_mask
+from ..model.parts import Decision, Part, with_parts
+from ..model.poserefine import decide_pose_refinement
+from ..model.proposal import ProposalConfig, describe_proposal
 from ..model.render import SceneSpace
-from ..model.sites import SiteLayout
-from ..model.transient import TransientConfig
-from .analysis import (
-    Decision,
-    analyse_dataset,
-    decide_appearance,
-    decide_pose_refinement,
-    decide_transients,
-)
+from ..model.sites import decide_sites
+from ..model.transient import decide_transients
+from ..rundir import LogLine, RunDir, SavedRun, space_summary
+from .analysis import analyse_dataset
+from .checkpoint import latest_checkpoint, list_checkpoints
 from .config import RunConfig
-from .devices import data_parallel_mesh, replicate
-from .step import TrainState
+from .data import cfa_patterns, space_from_manifest, starting_radiance, train_data
+from .devices import data_parallel_mesh, ray_sharding, replicate
+from .health import Health
+from .presets import fit_to_images, preset
+from .step import StepFn, TrainState, init_state, make_train_step
+
+#: Builds the jitted step of a model config for a scene space and reference group
+#: (:func:`.step.make_train_step`'s signature); tests pass a wrapper of the real one.
+MakeStep = Callable[..., StepFn]
 
 
-def steps_for_minutes(step_fn: Callable, state: TrainState, data: TrainData, key: jax.Array, minutes: float) -> int:
+@dataclasses.dataclass(frozen=True, eq=False)
+class RunPlan:
+    """What the loop runs: the saved config, the frames, the step and where it starts.
+
+    ``saved``: the run and model config (every optional part decided), the total steps
+    and the decisions with their reasons, as ``config.json`` holds them. ``make_step``
+    builds the compiled step of a model config (bound to this scene, reference group
+    and devices). ``state``/``start``/``health``/``history``: where the loop starts,
+    with ``source`` saying from what (for people); ``log_bytes``: the length
+    ``log.jsonl`` is cut back to (None for a new run, whose log starts empty).
+    """
+
+    files: RunDir
+    saved: SavedRun
+    decisions: tuple[Decision, ...]
+    dataset: Dataset
+    space: SceneSpace
+    data: TrainData
+    mesh: Mesh | None
+    make_step: Callable[[ModelConfig], StepFn]
+    base_key: jax.Array
+    state: TrainState
+    start: int
+    health: Health
+    history: tuple[LogLine, ...]
+    log_bytes: int | None
+    source: str
+
+    @property
+    def model(self) -> ModelConfig:
+        return self.saved.model
+
+    @property
+    def run(self) -> RunConfig:
+        return self.saved.run
+
+
+def plan_run(
+    dataset_dir: str | os.PathLike[str],
+    run_dir: str | os.PathLike[str],
+    run: RunConfig = RunConfig(),
+    *,
+    resume: bool = False,
+    on_note: Callable[[str], None] = lambda note: None,
+    on_warning: Callable[[str], None] = lambda message: None,
+    make_step: MakeStep = make_train_step,
+) -> RunPlan:
+    """The plan of a new run (``run``) or of resuming the one in ``run_dir``.
+
+    Raises:
+        RawnerfError: an unusable dataset, a run directory in the way (or nothing to
+            resume), an impossible device split or ``--preset auto`` without ``--minutes``.
+    """
+    dataset = load_dataset(dataset_dir)
+    files = RunDir(Path(run_dir))
+    if run.rays_per_step is not None and run.rays_per_step < 1:
+        raise RawnerfError(files.root, f"rays per step must be positive, not {run.rays_per_step}")
+    train_idx = dataset.indices("train")
+    if not train_idx:
+        raise RawnerfError(dataset_dir, "the dataset has no posed training frame")
+    space = space_from_manifest(dataset.manifest)
+    data = train_data(dataset, train_idx)
+    num_groups = len(dataset.manifest["exposure"]["groups"])
+    reference_group = int(dataset.manifest["exposure"]["reference_group"])
+    if resume:
+        saved = files.read_config() if files.config.is_file() else None
+        if saved is None:
+            raise RawnerfError(files.root, "nothing to resume (no config.json); start without --resume")
+        run, model, size_why = saved.run, saved.model, ""
+    else:
+        if files.checkpoints.is_dir() and any(files.checkpoints.iterdir()):
+            raise RawnerfError(files.root, "already holds a run; pass --resume to continue it or choose another directory")
+        if run.preset == "auto":
+            run = dataclasses.replace(run, preset=auto_preset(run, files.root, on_note))
+        model, size_why = fit_to_images(preset(run.preset, run.steps), space.intrinsics.width)
+        model = model_for_run(model, run)
+    mesh = device_mesh(run, model, files.root, on_note)
+    if mesh is not None:
+        make_step = functools.partial(make_step, ray_sharding=ray_sharding(mesh))
+        data = replicate(data, mesh)
+    init_key, step_key = jax.random.split(jax.random.PRNGKey(run.seed))
+    radiance = starting_radiance(dataset, train_idx, data, on_warning)
+
+    def step_of(cfg: ModelConfig) -> StepFn:
+        return make_step(cfg, space, reference_group)
+
+    def fresh_state(cfg: ModelConfig) -> TrainState:
+        return placed(init_state(init_key, cfg, num_groups, radiance, len(train_idx)), mesh)
+
+    common = dict(files=files, dataset=dataset, space=space, data=data, mesh=mesh, make_step=step_of, base_key=step_key)
+    if resume:
+        return _resumed(saved, fresh_state(saved.model), on_warning, **common)
+    total = run.steps or model.optim.total_steps
+    decisions = decide_parts(dataset, train_idx, data, space, model, reference_group, radiance, run, total, size_why)
+    model = with_parts(model, decisions)
+    for d in decisions:
+        on_note(d.line())
+    state = fresh_state(model)
+    if run.minutes is not None and run.steps is None:
+        total = steps_for_minutes(step_of(model), state, data, step_key, run.minutes)
+        # Only the schedule changes (the step compiled for timing is reused, the fresh state stands).
+        model = dataclasses.replace(model, optim=preset(run.preset, total).optim)
+    saved = SavedRun(
+        run=run,
+        model=model,
+        total_steps=total,
+        dataset=Path(dataset_dir).resolve(),
+        space=space_summary(space),
+        devices=tuple(str(d) for d in jax.devices()),
+        analysis=tuple(d.to_json() for d in decisions),
+    )
+    return RunPlan(saved=saved, decisions=tuple(decisions), state=state, start=0, health=Health(), history=(), log_bytes=None,
+                   source="a fresh state", **common)  # fmt: skip
+
+
+def _resumed(saved: SavedRun, fresh: TrainState, on_warning: Callable[[str], None], **common) -> RunPlan:
+    """The plan of a resumed run: the newest valid checkpoint's state, or a fresh one."""
+    files: RunDir = common["files"]
+    found = latest_checkpoint(files.checkpoints, fresh, on_skip=on_warning)
+    if found is None and list_checkpoints(files.checkpoints):
+        on_warning(f"{files.checkpoints}: no usable checkpoint; training starts again from step 0")
+    start = 0 if found is None else found.step
+    history, log_bytes = resumed_log(files.log, found.run.get("log_bytes") if found else 0, start)
+    decisions = tuple(Decision.from_json(d) for d in saved.analysis)
+    return RunPlan(
+        saved=saved,
+        decisions=decisions,
+        state=fresh if found is None else placed(found.state, common["mesh"]),
+        start=start,
+        health=Health() if found is None else Health.from_json(found.run),
+        history=history,
+        log_bytes=log_bytes,
+        source="a fresh state" if found is None else f"{found.path.name} (step {start})",
+        **common,
+    )
+
+
+def resumed_log(path: Path, log_bytes: int | None, start: int) -> tuple[tuple[LogLine, ...], int]:
+    """The progress lines of ``log.jsonl`` up to the checkpoint resumed from, and the
+    length the log is cut back to (its valid lines up to there).
+
+    ``log_bytes``: the log's length when that checkpoint was written (None for
+    checkpoints that did not record it: lines after ``start`` are dropped).
+    """
+    if not path.is_file():
+        return (), 0
+    data = path.read_bytes()
+    if log_bytes is not None:
+        data = data[:log_bytes]
+    kept, history = 0, []
+    for raw in data.splitlines(keepends=True):
+        try:
+            record = json.loads(raw)
+        except ValueError:
+            break  # a line cut short by the interruption
+        if not raw.endswith(b"\n") or (log_bytes is None and int(record.get("step", 0)) > start):
+            break
+        kept += len(raw)
+        if "event" not in record:
+            history.append(LogLine.from_json(record))
+    return tuple(history), kept
+
+
+def steps_for_minutes(step_fn: StepFn, state: TrainState, data: TrainData, key: jax.Array, minutes: float) -> int:
     """Times a few steps (after compiling) to turn a time budget into a step count."""
     s, m = step_fn(state, data, key)
     jax.block_until_ready(m["loss"])
@@ -98,40 +275,22 @@ def decide_parts(
     run: RunConfig,
     total: int,
     size_why: str,
-    sites: tuple[SiteLayout, str],
 ) -> list[Decision]:
-    """Every optional part on or off, with its reason (:mod:`.analysis`); probes if "auto" asks.
-
-    ``sites``: :func:`sensor_sites` of the training frames.
-    """
+    """Every optional part on or off, with its reason (:mod:`rawnerf.nerf.model.parts`); probes if "auto" asks."""
     from .probe import probe_scene
 
     decisions = analyse_dataset(dataset, train_idx)
-    decisions.append(Decision("model size", True, size_why))
-    decisions.append(Decision("sensor sampling", sites[0].count > 1, sites[1]))
+    decisions.append(Decision(Part.MODEL_SIZE, True, size_why))
+    decisions.append(decide_sites(cfa_patterns(dataset, train_idx)))
     if model.loss.power != 2.0:
-        decisions.append(Decision("loss weighting", True, f"pixels weigh (y + {model.loss.eps:g})^-{model.loss.power:g}, "
+        decisions.append(Decision(Part.LOSS_WEIGHTING, True, f"pixels weigh (y + {model.loss.eps:g})^-{model.loss.power:g}, "
                                   "so the bright ones linear PSNR is made of are fitted too (RawNeRF's is ^-2)"))  # fmt: skip
     if model.far_end_weight:
-        decisions.append(Decision("background", True, f"light left on the opaque far end costs {model.far_end_weight:g} a unit "
+        decisions.append(Decision(Part.BACKGROUND, True, f"light left on the opaque far end costs {model.far_end_weight:g} a unit "
                                   "in the loss, so the field places dark surfaces instead of leaving them to the background"))  # fmt: skip
-    proposal = model.render.proposal
-    if proposal is not None:
-        asked = "--sampler proposal" if run.sampler == "proposal" else "the preset's"
-        why = (f"{asked}: a {proposal.resolution}^3 density grid, read at {proposal.samples} points "
-               f"per ray, places the field's {model.render.samples} samples on the surfaces")
-    else:
-        asked = "--sampler uniform" if run.sampler == "uniform" else "the preset's"
-        why = f"{asked}: {model.render.samples} stratified samples per ray (--sampler proposal draws them where surfaces are)"
-    decisions.append(Decision("proposal sampling", proposal is not None, why))
+    decisions.append(describe_proposal(model.render, run.sampler))
     decisions.append(decide_pose_refinement(run.pose_refinement))
-    if data.masks is not None:
-        share = float(jnp.mean(data.masks.astype(jnp.float32)))
-        decisions.append(Decision("masks", True, f"the dataset has object masks ({100 * share:.3g} % of training pixels): "
-                                  "a mask channel is trained and rendered"))  # fmt: skip
-    else:
-        decisions.append(Decision("masks", False, "the dataset has no object masks (ingest --masks DIR adds them)"))
-    names = [dataset.frames[i]["name"] for i in train_idx]
+    decisions.append(decide_mask(None if data.masks is None else float(jnp.mean(data.masks.astype(jnp.float32)))))
     stats, steps = None, 0
     if "auto" in (run.transients, run.appearance):
         # A fraction of a short run, at most probe_steps: the probe must not cost more than the run.
@@ -139,34 +298,11 @@ def decide_parts(
         if steps >= 10:
             key = jax.random.fold_in(jax.random.PRNGKey(run.seed), 7)
             stats = probe_scene(dataset, train_idx, data, space, model, reference_group, radiance, key, steps)
-    if stats is None and "auto" in (run.transients, run.appearance):
-        why = "no probe (the run is too short for one)"
-        if run.transients == "auto":
-            decisions.append(Decision("transients", False, why))
-        if run.appearance == "auto":
-            decisions.append(Decision("appearance", False, why))
-    if stats is not None or run.transients != "auto":
-        decisions.append(decide_transients(stats, names, run.transients, steps))
-    if stats is not None or run.appearance != "auto":
-        decisions.append(decide_appearance(stats, run.appearance, steps))
+    names = [dataset.frames[i]["name"] for i in train_idx]
+    decisions.append(decide_transients(None if stats is None else stats.localised(), None if stats is None else stats.outlier_share,
+                                       names, run.transients, steps, run.lambda_u))  # fmt: skip
+    decisions.append(decide_appearance(None if stats is None else stats.appearance_spread(), run.appearance, steps))
     return decisions
-
-
-def with_parts(
-    model: ModelConfig, decisions: list[Decision], run: RunConfig, sites: SiteLayout, masks: jnp.ndarray | None
-) -> ModelConfig:
-    """``model`` with the optional parts ``decisions`` switched on (the rest None); ``masks``:
-    the training frames' (N, H, W) masks (``TrainData.masks``), when the dataset has them."""
-    on = {d.part: d.on for d in decisions}
-    return dataclasses.replace(
-        model,
-        sites=sites if on.get("sensor sampling") else SiteLayout(),
-        white=1.0 if on.get("saturation", True) else None,
-        transient=TransientConfig(lambda_u=run.lambda_u) if on.get("transients") else None,
-        appearance=AppearanceConfig() if on.get("appearance") else None,
-        poses=PoseRefineConfig() if on.get("pose refinement") else None,
-        mask=MaskConfig(mean_fraction=float(jnp.mean(masks.astype(jnp.float32)))) if masks is not None else None,
-    )
 
 
 def placed(state: TrainState, mesh: Mesh | None) -> TrainState:

@@ -17,12 +17,12 @@ from collections.abc import Sequence
 import jax
 import numpy as np
 
+from ..model.camera import expose
 from ..model.config import ModelConfig
 from ..model.images import make_image_renderer
 from ..model.loss import TrainData
 from ..model.render import SceneSpace
 from ..model.sites import SiteLayout
-from ..outputs.report import exposed_render
 from .analysis import ResidualStats, downscale_frames, residual_statistics
 from .step import init_state, make_train_step
 
@@ -71,7 +71,8 @@ def probe_scene(
     calibration = np.asarray(jax.device_get(params["calibration"]))
     poses = np.asarray(jax.device_get(data.world_from_cam))
     renders = np.stack(
-        [exposed_render(render(params["field"], poses[n])["rgb"], f, calibration, reference_group) for n, f in enumerate(frames)]
+        [expose(render(params["field"], poses[n])["rgb"], np.float32(f["relative_exposure"]), calibration, int(f["exposure_group"]),
+                reference_group) for n, f in enumerate(frames)]  # fmt: skip
     )
     images, saturated = downscale_frames(
         np.asarray(dataset.images[list(indices)]), np.asarray(dataset.saturated[list(indices)]), downscale  # type: ignore[attr-defined]

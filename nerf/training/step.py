@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
@@ -35,6 +36,7 @@ from ..model.render import SceneSpace
 from ..model.transient import (
     init_transient,
 )
+from .health import all_finite
 from .optim import Schedule, make_optimizer, schedule_of, without_schedule
 
 
@@ -42,6 +44,10 @@ class TrainState(NamedTuple):
     params: dict[str, Any]
     opt_state: Any
     step: jnp.ndarray  # () int32
+
+
+#: ``step(state, data, base_key) -> (state, metrics)``: one jitted train step.
+StepFn = Callable[[TrainState, TrainData, jax.Array], tuple[TrainState, dict[str, jnp.ndarray]]]
 
 
 def optimiser_field_groups(cfg: ModelConfig) -> tuple[str, ...]:
@@ -80,18 +86,13 @@ def init_state(
     return TrainState(params=params, opt_state=opt_state, step=jnp.zeros((), jnp.int32))
 
 
-def floats_finite(tree: Any) -> jnp.ndarray:
-    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree) if jnp.issubdtype(x.dtype, jnp.floating)]
-    return jnp.all(jnp.stack(leaves))
-
-
 def guarded_update(
     loss_fn: LossFn, optimizer: optax.GradientTransformation, state: TrainState, data: TrainData, base_key: jax.Array
 ) -> tuple[TrainState, dict[str, jnp.ndarray]]:
     """One optimiser step on ``loss_fn`` (traceable; see :func:`make_guarded_step`)."""
     key = jax.random.fold_in(base_key, state.step)
     (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, data, key)
-    ok = jnp.logical_and(jnp.isfinite(loss), floats_finite(grads))
+    ok = jnp.logical_and(jnp.isfinite(loss), all_finite(grads))
     # optax's Adam bias correction raises a float to an int32 count, which strict
     # promotion (on in our tests to catch our own mistakes) refuses.
     with jax.numpy_dtype_promotion("standard"):
