@@ -34,14 +34,13 @@ scores that run's renders the same way, on its held-out views *and* on a few of 
 training views: a model whose training views score no better than its held-out ones
 is limited by how well it fits, not by how it generalises to new views.
 
-Run: ``.venv/bin/python bench/ceiling.py [--run RUN]`` (about a minute, plus a few
+Run: ``.venv/bin/python -m bench.ceiling [--run RUN]`` (about a minute, plus a few
 seconds a rendered view). Writes ``bench/results/ceiling.json``.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import sys
 import tempfile
 from pathlib import Path
 
@@ -49,9 +48,8 @@ import numpy as np
 import tyro
 from scipy.ndimage import gaussian_filter
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import print_table, write_json
-from scoring import BM3D_SIGMA_GRID, NLM_H_GRID, denoise_bm3d_oracle, denoise_nlm_oracle
+from .common import print_table, write_json
+from .scoring import BM3D_SIGMA_GRID, NLM_H_GRID, denoise_bm3d_oracle, denoise_nlm_oracle
 from rawnerf.dataset.format import load_dataset
 from rawnerf.dataset.ingest import IngestConfig, ingest
 from rawnerf.nerf.outputs.evaluate import synthetic_clean_loader

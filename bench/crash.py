@@ -35,7 +35,7 @@ is measured first from uninterrupted runs.
 The JAX compilation cache (in the work directory) makes restarts quicker; cached
 and fresh compilations give the same bits (the reference compiles fresh).
 
-Run: ``.venv/bin/python bench/crash.py`` (``--kills 10``, ``--seed 0``); results in
+Run: ``.venv/bin/python -m bench.crash`` (``--kills 10``, ``--seed 0``); results in
 ``bench/results/crash.json``. ``tests/test_crash.py`` runs the same code with 3 kills.
 """
 
@@ -60,8 +60,7 @@ from typing import Any
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import print_table, write_json  # noqa: E402
+from .common import print_table, write_json
 
 BIN = Path(sys.executable).parent
 #: The environment variable that marks every process this script starts (and their children).

@@ -1,6 +1,6 @@
 """Benchmark: the damaged-input corpus through every entry point, counted per category (issue 9, "Bad input").
 
-The corpus (``tests/damaged.py``: truncations, bit flips, removed and garbage tags,
+The corpus (:mod:`bench.damaged_corpus`: truncations, bit flips, removed and garbage tags,
 wrong extensions, empty files, huge declared sizes, JPEG XL and LinearRaw DNGs,
 NaN/Inf and truncated EXRs, symlink loops, unreadable entries) is built in a
 temporary folder and run through:
@@ -20,7 +20,7 @@ of memory, unnamed error (not one line naming the file), wrong reason, wrong
 success (fatal damage unnoticed), refused (harmless damage refused), bad output,
 modified input. The target is 0 failures over at least 500 damaged files.
 
-Run: ``.venv/bin/python bench/damaged.py`` (``--per-category 2`` is the default).
+Run: ``.venv/bin/python -m bench.damaged`` (``--per-category 2`` is the default).
 """
 
 from __future__ import annotations
@@ -28,16 +28,14 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
-import sys
 import time
 from collections import Counter
 from pathlib import Path
 
+from . import damaged_corpus as damaged
+from .common import print_table, write_json
+
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
-sys.path.insert(0, str(HERE.parent / "tests"))
-import damaged  # noqa: E402
-from common import print_table, write_json  # noqa: E402
 
 SHARED_ARW = HERE.parent.parent / "shared" / "data" / "sony_ilce7rm3.arw"
 COLUMNS = ("files", damaged.CLEAN_ERROR, damaged.HARMLESS_SUCCESS, "crash", "uncaught", "hang", "partial output", "other failures")

@@ -30,7 +30,7 @@ The printed notes give each preset's mean NeRF opacity over the held-out
 pixels: a field that is still a translucent haze (opacity well below 1) has no
 surface for its depths to find.
 
-Run: ``.venv/bin/python bench/depth.py`` (both presets at their own size and
+Run: ``.venv/bin/python -m bench.depth`` (both presets at their own size and
 view count, 800 steps: about 9 minutes on 2 cores); ``--quick`` for a tiny run
 (about a minute and a half); ``--sampler uniform`` trains with stratified samples
 instead of the preset's proposal grid.
@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -51,9 +50,8 @@ from typing import Any
 import jax
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import print_table, write_json
-from scoring import make_dataset
+from .common import print_table, write_json
+from .scoring import make_dataset
 from rawnerf.dataset.format import Dataset, load_dataset
 from rawnerf.nerf.outputs.depth import (
     NERF_DEPTHS,

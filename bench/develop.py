@@ -52,7 +52,7 @@ with Bradford in XYZ (not a diagonal in camera space), the ColorMatrix is
 interpolated for the white's temperature, and ForwardMatrix is used when
 present. Both are exact for a D65 white with a D65 matrix (``syn-d65``).
 
-Run: ``.venv/bin/python bench/develop.py`` (writes bench/results/develop.json).
+Run: ``.venv/bin/python -m bench.develop`` (writes bench/results/develop.json).
 """
 
 from __future__ import annotations
@@ -70,10 +70,9 @@ from typing import Any
 import numpy as np
 import rawpy
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import print_table, write_json  # noqa: E402
+from .common import print_table, write_json
 
-from rawnerf.isp import (  # noqa: E402
+from rawnerf.isp import (
     DevelopParams,
     OutputOptions,
     colour_transform_from_matrix,
@@ -82,9 +81,9 @@ from rawnerf.isp import (  # noqa: E402
     srgb_to_linear,
     write_developed,
 )
-from rawnerf.isp.colour_dng import D65_XY, neutral_from_white_xy, profile_from_metadata  # noqa: E402
-from rawnerf.isp.synthetic import colour_chart, load_colour, raw_from_rec709  # noqa: E402
-from rawnerf.rawio import Metadata, bin_bayer, read_raw, write_dng  # noqa: E402
+from rawnerf.isp.colour_dng import D65_XY, neutral_from_white_xy, profile_from_metadata
+from rawnerf.isp.synthetic import colour_chart, load_colour, raw_from_rec709
+from rawnerf.rawio import Metadata, bin_bayer, read_raw, write_dng
 
 DEFAULT = Path(__file__).resolve().parents[2] / "shared" / "data" / "sony_ilce7rm3.arw"
 LIBRAW_ARGS = dict(half_size=True, use_camera_wb=True, no_auto_bright=True, gamma=(2.4, 12.92), output_bps=16)

@@ -29,7 +29,7 @@ points of one run:
 The seed alone moves a 1200-step run's raw PSNR on ``dark-room`` by up to 1 dB
 (the few lamp-edge pixels that dominate it), so ``--seeds`` averages several runs.
 
-Run: ``.venv/bin/python bench/field.py [--steps N] [--scenes dark-room dark-room-quarter hdr-bracket orbit transients]
+Run: ``.venv/bin/python -m bench.field [--steps N] [--scenes dark-room dark-room-quarter hdr-bracket orbit transients]
 [--variants preset rawnerf-loss before open no-tv centre-rays two-levels free-far uniform refine-poses] [--seeds 0 1] [--clean]
 [--train-views N] [--poses true sfm] [--quick]``
 (writes bench/results/field.json).
@@ -38,7 +38,6 @@ Run: ``.venv/bin/python bench/field.py [--steps N] [--scenes dark-room dark-room
 from __future__ import annotations
 
 import dataclasses
-import sys
 import tempfile
 import time
 from collections.abc import Callable
@@ -50,11 +49,10 @@ import jax.numpy as jnp
 import numpy as np
 import tyro
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import machine, print_table, write_json  # noqa: E402
-from scoring import log, make_dataset  # noqa: E402
+from .common import machine, print_table, write_json
+from .scoring import log, make_dataset
 
-from rawnerf.dataset.format import Dataset, load_dataset  # noqa: E402
+from rawnerf.dataset.format import Dataset, load_dataset
 from rawnerf.nerf.outputs.evaluate import synthetic_clean_loader
 from rawnerf.nerf.outputs.metrics import raw_psnr, srgb_protocol
 from rawnerf.nerf.model.config import ModelConfig
@@ -67,7 +65,7 @@ from rawnerf.nerf.model.rawloss import LossWeighting
 from rawnerf.nerf.outputs.report import exposed_render, rec709_from_raw
 from rawnerf.nerf.training.data import sensor_sites, space_from_manifest, starting_radiance, train_data
 from rawnerf.nerf.outputs.views import view_poses
-from rawnerf.rawio import read_exr  # noqa: E402
+from rawnerf.rawio import read_exr
 
 R = dataclasses.replace
 

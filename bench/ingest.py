@@ -14,7 +14,7 @@ storage), then
 A second, smaller run (``--sfm-views``, default 40) ingests with SfM on the
 proxies, to show what the pose stage costs.
 
-Run: ``.venv/bin/python bench/ingest.py`` (``--views 40`` for a quick run).
+Run: ``.venv/bin/python -m bench.ingest`` (``--views 40`` for a quick run).
 """
 
 from __future__ import annotations
@@ -24,19 +24,17 @@ import dataclasses
 import os
 import resource
 import shutil
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import rawpy
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import print_table, write_json  # noqa: E402
+from .common import print_table, write_json
 
-from rawnerf.dataset.ingest import IngestConfig, ingest  # noqa: E402
-from rawnerf.synth.capture import make_capture, write_true_poses  # noqa: E402
-from rawnerf.synth.presets import preset_by_name  # noqa: E402
+from rawnerf.dataset.ingest import IngestConfig, ingest
+from rawnerf.synth.capture import make_capture, write_true_poses
+from rawnerf.synth.presets import preset_by_name
 
 
 def _capture(root: Path, views: int, jpeg: bool) -> Path:

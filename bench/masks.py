@@ -10,29 +10,27 @@ in raw PSNR and time.
 Defaults: the ``orbit`` capture (360 degrees around the tabletop) with the ``cube``
 and ``ball`` masked, and the ``dark-room`` one with the ``table`` and ``globe``.
 
-Run: ``.venv/bin/python bench/masks.py [--steps N] [--quick]`` (writes
+Run: ``.venv/bin/python -m bench.masks [--steps N] [--quick]`` (writes
 bench/results/masks.json).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import tyro
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import machine, print_table, write_json  # noqa: E402
+from .common import machine, print_table, write_json
 
-from rawnerf.dataset.ingest import IngestConfig, ingest  # noqa: E402
+from rawnerf.dataset.ingest import IngestConfig, ingest
 from rawnerf.nerf.outputs.evaluate import evaluate_run
 from rawnerf.nerf.training.config import RunConfig
 from rawnerf.nerf.training.loop import train
-from rawnerf.synth.capture import make_capture, write_object_masks, write_true_poses  # noqa: E402
-from rawnerf.synth.presets import preset_by_name  # noqa: E402
+from rawnerf.synth.capture import make_capture, write_object_masks, write_true_poses
+from rawnerf.synth.presets import preset_by_name
 
 SCENES = {"orbit": ("cube", "ball"), "dark-room": ("table", "globe")}
 

@@ -22,13 +22,12 @@ mosaics, 256x192 binned). Every frame goes through the ingest route: raw mosaic
 Alignment for the errors: see :mod:`rawnerf.poses.evaluate` (robust mean rotation
 offset, then least-squares scale and translation of the centres).
 
-Run: ``.venv/bin/python bench/poses.py`` (about 2-4 minutes on 2 cores).
+Run: ``.venv/bin/python -m bench.poses`` (about 2-4 minutes on 2 cores).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import sys
 import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -37,10 +36,9 @@ from typing import Any
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import print_table, write_json  # noqa: E402
+from .common import print_table, write_json
 
-from rawnerf.poses import (  # noqa: E402
+from rawnerf.poses import (
     CameraPoses,
     Intrinsics,
     SfmConfig,
@@ -51,11 +49,11 @@ from rawnerf.poses import (  # noqa: E402
     white_balance_gains,
     write_proxy,
 )
-from rawnerf.rawio import RawnerfError, bin_bayer  # noqa: E402
-from rawnerf.synth.camera import focal_length_mm, frame_metadata, raw_image_from_dn  # noqa: E402
-from rawnerf.synth.capture import plan_capture, simulate_frame  # noqa: E402
-from rawnerf.synth.geometry import binned_camera  # noqa: E402
-from rawnerf.synth.presets import preset_by_name  # noqa: E402
+from rawnerf.rawio import RawnerfError, bin_bayer
+from rawnerf.synth.camera import focal_length_mm, frame_metadata, raw_image_from_dn
+from rawnerf.synth.capture import plan_capture, simulate_frame
+from rawnerf.synth.geometry import binned_camera
+from rawnerf.synth.presets import preset_by_name
 
 SEED = 0
 DARK_EVERY = 4  # a quarter of the frames

@@ -12,7 +12,7 @@ Variants, interleaved, median of several rounds, on ../shared/data/sony_ilce7rm3
 Targets (issue 2): open+bin within 1.3x of the decode floor and faster than the
 half-size develop; peak memory under 3x (mosaic + binned image); no float64.
 
-Run: ``.venv/bin/python bench/rawio.py``
+Run: ``.venv/bin/python -m bench.rawio``
 """
 
 from __future__ import annotations
@@ -24,10 +24,9 @@ from pathlib import Path
 import numpy as np
 import rawpy
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import peak_rss_of, print_table, time_interleaved, write_json  # noqa: E402
+from .common import peak_rss_of, print_table, time_interleaved, write_json
 
-from rawnerf.rawio import bin_bayer, read_raw  # noqa: E402
+from rawnerf.rawio import bin_bayer, read_raw
 
 DEFAULT = Path(__file__).resolve().parents[2] / "shared" / "data" / "sony_ilce7rm3.arw"
 

@@ -24,7 +24,7 @@ log-log); ``k`` says how the cost grows: about 0 flat, below ~0.85 sub-linear,
 - **Ingest time** against the capture size (frames of a fixed mosaic size, true
   poses imported, one process), with the raw bytes.
 
-Run: ``.venv/bin/python bench/scaling.py`` (``--quick`` for a few minutes);
+Run: ``.venv/bin/python -m bench.scaling`` (``--quick`` for a few minutes);
 ``bench/tradeoff.py`` calls :func:`measure`. Writes ``bench/results/scaling.json``
 (``scaling_quick.json``).
 """
@@ -35,7 +35,6 @@ import dataclasses
 import json
 import math
 import shutil
-import sys
 import tempfile
 import time
 from collections.abc import Callable, Sequence
@@ -47,13 +46,12 @@ import jax.numpy as jnp
 import numpy as np
 import tyro
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import print_table, time_interleaved, write_json  # noqa: E402
-from scoring import HeldOutSet, exposed_sample, log, make_dataset, make_sample_renderer, sample_scores  # noqa: E402
-from trade_worker import status_mib  # noqa: E402
+from .common import print_table, time_interleaved, write_json
+from .scoring import HeldOutSet, exposed_sample, log, make_dataset, make_sample_renderer, sample_scores
+from .trade_worker import status_mib
 
-from rawnerf.dataset.format import Dataset, load_dataset  # noqa: E402
-from rawnerf.dataset.ingest import IngestConfig, ingest  # noqa: E402
+from rawnerf.dataset.format import Dataset, load_dataset
+from rawnerf.dataset.ingest import IngestConfig, ingest
 from rawnerf.nerf.outputs.evaluate import read_clean_truth
 from rawnerf.nerf.model.config import ModelConfig
 from rawnerf.nerf.model.loss import TrainData
@@ -65,9 +63,9 @@ from rawnerf.nerf.model.field import level_resolutions
 from rawnerf.nerf.model.render import SceneSpace, render_rays
 from rawnerf.nerf.outputs.report import rec709_from_raw
 from rawnerf.nerf.training.data import space_from_manifest, train_data
-from rawnerf.poses.cameras import Intrinsics, Similarity  # noqa: E402
-from rawnerf.synth.capture import make_capture, write_true_poses  # noqa: E402
-from rawnerf.synth.presets import preset_by_name  # noqa: E402
+from rawnerf.poses.cameras import Intrinsics, Similarity
+from rawnerf.synth.capture import make_capture, write_true_poses
+from rawnerf.synth.presets import preset_by_name
 
 
 @dataclasses.dataclass(frozen=True)

@@ -5,14 +5,13 @@ machine, including the DNG, preview and ground-truth writes. Each preset is run
 ``rounds`` times, interleaved, after a small warm-up capture (lazy imports); the
 median is reported. A second table breaks one view down into its stages.
 
-Run: ``.venv/bin/python bench/synth.py [--rounds 3] [--presets dark-room orbit]``
+Run: ``.venv/bin/python -m bench.synth [--rounds 3] [--presets dark-room orbit]``
 """
 
 from __future__ import annotations
 
 import dataclasses
 import shutil
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -20,8 +19,7 @@ from pathlib import Path
 import numpy as np
 import tyro
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import print_table, time_interleaved, write_json
+from .common import print_table, time_interleaved, write_json
 from rawnerf.rawio import write_dng, write_exr
 from rawnerf.synth import make_capture, make_scene, plan_capture, preset_by_name
 from rawnerf.synth.camera import digitise, exposure_scale, frame_metadata, mosaic_from_radiance, raw_image_from_dn

@@ -43,10 +43,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from scoring import HeldOutSet, exposed_sample, held_out_set, log, make_sample_renderer, sample_scores  # noqa: E402
+from .scoring import HeldOutSet, exposed_sample, held_out_set, log, make_sample_renderer, sample_scores
 
-from rawnerf.dataset.format import Dataset, load_dataset  # noqa: E402
+from rawnerf.dataset.format import Dataset, load_dataset
 from rawnerf.nerf.model.config import ModelConfig
 from rawnerf.nerf.model.loss import TrainData, sample_training_rays
 from rawnerf.nerf.training.step import (

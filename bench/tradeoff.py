@@ -24,7 +24,7 @@ One run on this machine:
 Outputs: ``bench/results/tradeoff.json``, plots in ``docs/bench/``, ``BENCHMARKS.md``
 (from ``bench/BENCHMARKS.template.md``) and ``nerf/training/preset_table.json``.
 
-Run: ``.venv/bin/python bench/tradeoff.py`` (the full run: two to three hours on
+Run: ``.venv/bin/python -m bench.tradeoff`` (the full run: two to three hours on
 2 cores) or ``--quick`` (tiny captures, 15-second budgets, a subset of the methods
 off dark-room, two or three points a scaling sweep: about 10 minutes on 2 cores
 shared with other work, most of it jit compilation). ``--from-json FILE`` only
@@ -48,22 +48,22 @@ from typing import Any
 import numpy as np
 import tyro
 
-BENCH = Path(__file__).resolve().parent
-REPO = BENCH.parent
-sys.path.insert(0, str(BENCH))
-import extremes as extremes_bench  # noqa: E402
-import scaling as scaling_bench  # noqa: E402
-from common import machine, print_table, write_json  # noqa: E402
-from scoring import NLM_H_GRID, baselines, held_out_set, log, make_dataset  # noqa: E402
-from trade_worker import Job, jpeg_input_scores  # noqa: E402
+from . import extremes as extremes_bench
+from . import scaling as scaling_bench
+from .common import machine, print_table, write_json
+from .scoring import NLM_H_GRID, baselines, held_out_set, log, make_dataset
+from .trade_worker import Job, jpeg_input_scores
 
-from rawnerf.dataset.format import load_dataset  # noqa: E402
+from rawnerf.dataset.format import load_dataset
 from rawnerf.nerf.training.auto import TOLERANCE_DB, choose_preset, table_from_json
 from rawnerf.nerf.training.presets import PRESETS
 from rawnerf.nerf.outputs.report import pyplot, save_figure
-from rawnerf.rawio import atomic_output  # noqa: E402
+from rawnerf.rawio import atomic_output
 
-WORKER = BENCH / "trade_worker.py"
+BENCH = Path(__file__).resolve().parent
+REPO = BENCH.parent
+#: The training worker, run as a module from the repository root (``python -m bench.trade_worker``).
+WORKER = "bench.trade_worker"
 DOCS = REPO / "docs" / "bench"
 TEMPLATE = BENCH / "BENCHMARKS.template.md"
 BENCHMARKS = REPO / "BENCHMARKS.md"
@@ -208,7 +208,7 @@ def run_worker(job: Job, work: Path, name: str) -> dict[str, Any]:
     work.mkdir(parents=True, exist_ok=True)
     spec, out = work / f"{name}.job.json", work / f"{name}.result.json"
     spec.write_text(json.dumps(dataclasses.asdict(job), indent=1) + "\n")
-    rc = subprocess.run([sys.executable, str(WORKER), str(spec), str(out)], cwd=REPO).returncode
+    rc = subprocess.run([sys.executable, "-m", WORKER, str(spec), str(out)], cwd=REPO).returncode
     if rc != 0 or not out.is_file():
         raise SystemExit(f"{spec}: the training worker failed (exit {rc}); its output is above")
     return json.loads(out.read_text())
@@ -574,18 +574,19 @@ def write_documents(result: dict[str, Any]) -> dict[str, str]:
         caveats.insert(0, "**This is a `--quick` run** (tiny captures, short budgets, a subset of the methods off dark-room): "
                           "it checks the machinery; the full run is the measurement.")  # fmt: skip
     fields = {
-        "mode_note": ("> **Quick run.** These numbers come from `bench/tradeoff.py --quick`: tiny captures and budgets "
+        "mode_note": ("> **Quick run.** These numbers come from `python -m bench.tradeoff --quick`: tiny captures and budgets "
                       "of seconds. Regenerate with the full run before quoting them.") if quick else
-                     ("Full run of `bench/tradeoff.py`." if result["command"].strip().endswith("tradeoff.py") else
+                     # Commands recorded before bench became a package ran the script by path.
+                     ("Full run of `bench/tradeoff.py`." if result["command"].strip().endswith(("bench.tradeoff", "bench/tradeoff.py")) else
                       "Run of `bench/tradeoff.py` with the settings in the command below (the defaults take longer)."),
         "command": result["command"],
         "date": result["date"],
         "bench_minutes": f"{result['bench_seconds'] / 60:.1f}",
         "commands": "\n".join([
             "python3 -m venv .venv && .venv/bin/pip install -q -e '.[test]' --config-settings editable_mode=strict",
-            ".venv/bin/python bench/tradeoff.py            # the full run (all of the below)",
-            ".venv/bin/python bench/tradeoff.py --quick    # a few minutes: tiny captures, a subset",
-            ".venv/bin/python bench/scaling.py [--quick]   # the scaling sweeps alone",
+            ".venv/bin/python -m bench.tradeoff            # the full run (all of the below)",
+            ".venv/bin/python -m bench.tradeoff --quick    # a few minutes: tiny captures, a subset",
+            ".venv/bin/python -m bench.scaling [--quick]   # the scaling sweeps alone",
             ".venv/bin/python -m pytest tests/test_extremes.py tests/test_auto.py",
         ]),
         "machine_table": _machine_table(result),
@@ -658,7 +659,7 @@ def main(cfg: TradeoffConfig) -> None:
         load["end"] = os.getloadavg()
         result = {
             "mode": "quick" if s.quick else "full",
-            "command": " ".join([".venv/bin/python", "bench/tradeoff.py", *sys.argv[1:]]),
+            "command": " ".join([".venv/bin/python", "-m", "bench.tradeoff", *sys.argv[1:]]),
             "date": time.strftime("%Y-%m-%d %H:%M %Z"),
             "settings": dataclasses.asdict(s),
             "presets": list(PRESETS),

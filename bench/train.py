@@ -40,7 +40,7 @@ Targets: fast trains at >= 20k rays/s; held-out raw PSNR beats the noisy input b
 >= 10 dB and the NLM baseline by >= 2 dB; fast reaches the reference's best
 (sampled) raw PSNR at least 100x sooner than the reference did.
 
-Run: ``.venv/bin/python bench/train.py`` (about 15-20 minutes on 2 cores) or
+Run: ``.venv/bin/python -m bench.train`` (about 15-20 minutes on 2 cores) or
 ``--quick`` (about 5). Writes ``bench/results/train.json`` (``train_quick.json``)
 and the curves as ``train.png`` (``train_quick.png``).
 """
@@ -51,7 +51,6 @@ import dataclasses
 import os
 import shutil
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -61,9 +60,8 @@ import jax
 import numpy as np
 import tyro
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import RESULTS, print_table, write_json
-from scoring import (
+from .common import RESULTS, print_table, write_json
+from .scoring import (
     DARK,
     NLM_H_GRID,
     HeldOutSet,
@@ -74,8 +72,8 @@ from scoring import (
     sample_scores,
     time_to_reach,
 )
-from scoring import exposed_sample as _exposed
-from scoring import log as _log
+from .scoring import exposed_sample as _exposed
+from .scoring import log as _log
 from rawnerf.dataset.format import load_dataset
 from rawnerf.nerf.training.checkpoint import list_checkpoints, load_latest_checkpoint
 from rawnerf.nerf.outputs.evaluate import evaluate_run

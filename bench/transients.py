@@ -22,14 +22,13 @@ forced on (on ``transients`` also with lambda_u 0.03 instead of 0.01). Reported:
 Targets: on ``transients`` the head beats no head; on ``static`` forcing the head
 on costs under 0.2 dB raw PSNR.
 
-Run: ``.venv/bin/python bench/transients.py [--steps N] [--quick]`` (writes
+Run: ``.venv/bin/python -m bench.transients [--steps N] [--quick]`` (writes
 bench/results/transients.json).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -38,11 +37,10 @@ from typing import Any
 import numpy as np
 import tyro
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import machine, print_table, write_json  # noqa: E402
-from scoring import make_dataset  # noqa: E402
+from .common import machine, print_table, write_json
+from .scoring import make_dataset
 
-from rawnerf.dataset.format import load_dataset  # noqa: E402
+from rawnerf.dataset.format import load_dataset
 from rawnerf.nerf.outputs.evaluate import evaluate_run, read_clean_truth
 from rawnerf.nerf.outputs.metrics import raw_psnr, srgb_protocol
 from rawnerf.nerf.outputs.report import exposed_render, rec709_from_raw

@@ -28,10 +28,8 @@ from rawnerf.nerf.training.step import init_state
 from rawnerf.nerf.training.config import RunConfig
 from rawnerf.nerf.training.loop import train
 from rawnerf.rawio import RawnerfError
-from bench_module import load_bench
 
-
-crash = load_bench("crash")
+from bench import crash
 
 
 @pytest.fixture(scope="module")

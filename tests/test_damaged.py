@@ -1,6 +1,6 @@
 """Damaged inputs (issue 9): the corpus through every entry point, configurable input limits, safe manifest paths, no pickle.
 
-The corpus and the harness live in ``tests/damaged.py``; ``bench/damaged.py`` reports
+The corpus and the harness live in ``bench/damaged_corpus.py``; ``bench/damaged.py`` reports
 the same counts as a table. Here every case goes through the library's develop and
 ingest paths (in worker processes, so a crash or a hang is counted, not fatal), one
 case of each category through the real command lines, and a folder of damaged and
@@ -15,10 +15,10 @@ import os
 from collections import Counter
 from pathlib import Path
 
-import damaged
 import numpy as np
 import pytest
 
+from bench import damaged_corpus as damaged
 from rawnerf.cli.develop import main as develop_main
 from rawnerf.cli.ingest import main as ingest_main
 from rawnerf.dataset.format import load_dataset

@@ -12,10 +12,9 @@ from typing import Any
 
 import numpy as np
 import pytest
-from bench_module import load_bench
 
+from bench import extremes
 
-extremes = load_bench("extremes")
 NAMES = [e.name for e in extremes.EXTREMES]
 #: Steps the guarded step may skip (non-finite loss or gradients) in a case; none were seen.
 MAX_SKIPPED = 2

@@ -69,7 +69,7 @@ refused), bad output and modified input. Whatever the libraries print while a
 worker runs lands in its log (:func:`worker_output`): a command line would show it
 as stray lines, so it must stay empty.
 
-Run ``python tests/damaged.py --worker`` only through the harness.
+Run ``python -m bench.damaged_corpus --worker`` only through the harness.
 """
 
 from __future__ import annotations
@@ -1181,10 +1181,12 @@ class _Worker:
 
 
 def _start_worker(log: Path) -> _Worker:
-    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", PYTHONFAULTHANDLER="1")
+    # The worker runs in the log's folder, so the repository root (the folder above bench/) goes on its path.
+    path = os.pathsep.join([str(Path(__file__).resolve().parents[1]), *filter(None, [os.environ.get("PYTHONPATH")])])
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", PYTHONFAULTHANDLER="1", PYTHONPATH=path)
     with open(log, "ab") as err:
         proc = subprocess.Popen(
-            [sys.executable, str(Path(__file__).resolve()), "--worker"],
+            [sys.executable, "-m", "bench.damaged_corpus", "--worker"],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err, env=env, cwd=str(log.parent),
         )  # fmt: skip
     return _Worker(proc, log)

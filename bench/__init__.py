@@ -1,0 +1,17 @@
+"""rawnerf's benchmarks: scripts that measure the library, and the baselines and oracles only they need.
+
+Nothing here is installed with rawnerf: ``bench`` is a package of the repository,
+imported from its root. Each script (``bench/NAME.py``) prints a table and writes
+``bench/results/NAME.json``; its docstring says what it measures, its options and
+how long it takes. The modules without a ``__main__`` are shared by the scripts
+(``common``, ``scoring``) or are the baselines and oracles they compare against.
+
+The dependencies only the benchmarks need are rawnerf's ``bench`` extra. From the
+repository root::
+
+    .venv/bin/pip install -e '.[bench]' --config-settings editable_mode=strict
+    .venv/bin/python -m bench.NAME [--help]
+
+Scripts run as modules (``python -m bench.NAME``) so that they import each other
+as one package; the tests import them the same way (``import bench.extremes``).
+"""
