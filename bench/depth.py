@@ -7,9 +7,9 @@ against its true z depth (``ground_truth/train/NAME_depth_z.exr``, metres; the
 held-out frames are train frames of the capture) by:
 
 - **NeRF expected / median / first-surface**: the renderer's ``depth``,
-  ``median_depth`` and ``first_depth`` (:mod:`rawnerf.nerf.outputs.depth`), turned from
+  ``median_depth`` and ``first_depth`` (:mod:`bench.depth_maps`), turned from
   scene units into metres with the manifest's normalisation scale;
-- **SGM**: OpenCV semi-global matching (:func:`rawnerf.nerf.outputs.depth.stereo_depth_sgm`)
+- **SGM**: OpenCV semi-global matching (:func:`bench.depth_maps.stereo_depth_sgm`)
   with the held-out frame as the left image and, as its partner, the nearest
   training camera at least ``baseline_ratio`` x the frame's near depth away.
   Both are the dataset's noisy binned camera RGB developed to 8-bit sRGB alike:
@@ -53,7 +53,7 @@ import numpy as np
 from .common import print_table, write_json
 from .scoring import make_dataset
 from rawnerf.dataset.format import Dataset, load_dataset
-from rawnerf.nerf.outputs.depth import (
+from .depth_maps import (
     NERF_DEPTHS,
     SgmConfig,
     depth_errors,

@@ -15,7 +15,7 @@ given as the first argument; output 16-bit sRGB arrays of the same size:
 Agreement with LibRaw (mean and 95th-percentile CIEDE2000 and PSNR of the sRGB
 images, Lab under D65, colour's ``delta_E``), for the real ARW and three
 synthetic DNGs written with ``write_dng`` from a colour chart
-(:mod:`rawnerf.isp.synthetic`):
+(:mod:`bench.colour_oracle`):
 
 - ``syn-d65``: one ColorMatrix (the ARW's LibRaw table matrix, D65), D65 white;
 - ``syn-dual-3200K``: ColorMatrix1 for illuminant A (a made-up variation of the
@@ -82,7 +82,7 @@ from rawnerf.isp import (
     write_developed,
 )
 from rawnerf.isp.colour_dng import D65_XY, neutral_from_white_xy, profile_from_metadata
-from rawnerf.isp.synthetic import colour_chart, load_colour, raw_from_rec709
+from .colour_oracle import colour_chart, load_colour, raw_from_rec709
 from rawnerf.rawio import Metadata, bin_bayer, read_raw, write_dng
 
 DEFAULT = Path(__file__).resolve().parents[2] / "shared" / "data" / "sony_ilce7rm3.arw"

@@ -11,7 +11,7 @@ Methods (``Job.method``):
   ``fit_to_images``) with the library's train step; ``calibration_lr_scale``
   replaces the preset's ``OptimConfig.calibration_lr_scale`` (0 freezes the
   per-group exposure calibration: "RawNeRF without exposure calibration").
-- ``reference``: the paper's model (:mod:`rawnerf.nerf.model.reference`).
+- ``reference``: the paper's model (:mod:`bench.reference`).
 - ``ldr``: "LDR NeRF", the paper's baseline: the ``fast`` field trained on the
   capture's 8-bit camera JPEG previews (resized to the binned resolution) with a
   plain L2 loss in the JPEG's sRGB space and no exposure model. Its renders are
@@ -58,7 +58,7 @@ from rawnerf.nerf.training.step import (
 from rawnerf.nerf.training.data import mean_radiance
 from rawnerf.nerf.training.optim import make_optimizer
 from rawnerf.nerf.training.presets import fit_to_images, preset
-from rawnerf.nerf.model.reference import (
+from .reference import (
     ReferenceConfig,
     init_reference,
     make_reference_step,

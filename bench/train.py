@@ -16,7 +16,7 @@ One run on this machine (issue 6's targets):
    includes the jit compilation and the checkpoint writes (both count against the
    fast preset) and excludes the evaluation. Final held-out metrics come from
    :func:`rawnerf.nerf.outputs.evaluate.evaluate_run` (full images).
-3. **reference**: :mod:`rawnerf.nerf.model.reference` (8x256 MLP, 64 + 64 samples by
+3. **reference**: :mod:`bench.reference` (8x256 MLP, 64 + 64 samples by
    default, ``--reference-rays`` rays a step), trained by a loop here for the same
    training wall-clock as the fast run (its clock likewise includes its
    compilation; a probe of a few steps first sizes its lr schedule, uncounted),
@@ -79,7 +79,7 @@ from rawnerf.nerf.training.checkpoint import list_checkpoints, load_latest_check
 from rawnerf.nerf.outputs.evaluate import evaluate_run
 from rawnerf.nerf.training.step import init_state
 from rawnerf.nerf.training.data import mean_radiance
-from rawnerf.nerf.model.reference import (
+from .reference import (
     ReferenceConfig,
     init_reference,
     make_reference_step,

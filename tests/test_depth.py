@@ -1,4 +1,4 @@
-"""Depth scoring and the semi-global-matching stereo baseline (rawnerf.nerf.outputs.depth)."""
+"""Depth scoring and the semi-global-matching stereo baseline (bench.depth_maps)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from skimage.metrics import structural_similarity
 
 from rawnerf.dataset.ingest import IngestConfig, ingest
 from rawnerf.isp.stages import linear_to_display_codes
-from rawnerf.nerf.outputs.depth import (
+from bench.depth_maps import (
     depth_errors,
     developed_8bit,
     exposure_for,

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bench.colour_oracle import raw_from_rec709
 from rawnerf.cli.develop import DevelopConfig, main, plan_jobs, run
 from rawnerf.isp.colour_dng import D65_XY, neutral_from_white_xy, profile_from_metadata
-from rawnerf.isp.synthetic import raw_from_rec709
 from rawnerf.rawio import Metadata, RawnerfError, read_exr, write_dng, write_exr
 
 CM_D65 = np.array([[0.664, -0.1847, -0.0503], [-0.5238, 1.301, 0.2474], [-0.0993, 0.1673, 0.6527]], np.float32)

@@ -2,7 +2,7 @@
 
 Oracles: colour-hdri's DNG functions for the matrix maths, colour's sRGB
 functions for the transfer curves, rawpy/LibRaw for the develop of the real
-camera file, and exact round trips through synthetic DNGs.
+camera file, and exact round trips through synthetic DNGs (:mod:`bench.colour_oracle`).
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from bench.colour_oracle import camera_from_rec709, colour_chart, load_colour, raw_from_rec709
 from rawnerf.isp import (
     ColourTransform,
     DevelopParams,
@@ -66,7 +67,6 @@ from rawnerf.isp.colour_dng import (
     xyz_from_rec709,
 )
 from rawnerf.isp.stages import linear_to_display_codes
-from rawnerf.isp.synthetic import camera_from_rec709, colour_chart, load_colour, raw_from_rec709
 from rawnerf.rawio import Metadata, RawnerfError, bin_bayer, read_exr, read_raw, write_dng
 
 colour = load_colour()

@@ -12,7 +12,7 @@ import pytest
 from rawnerf.nerf.model.loss import TrainData
 from rawnerf.nerf.model.proposal import resample_edges, stratified_edges
 from rawnerf.nerf.model.rays import Intrinsics, pixel_rays
-from rawnerf.nerf.model.reference import (
+from bench.reference import (
     PAPER_REFERENCE,
     ReferenceConfig,
     encoding_width,

@@ -10,7 +10,7 @@ For each view ``NAME`` (a source image's name, or ``path_0007``) in the output f
   depth along the camera's -z axis) and ``NAME_depth.png`` (inverse depth, turbo);
   ``NAME_depth_median.exr`` (where the accumulated weight passes one half) and
   ``NAME_depth_first.exr`` (the first sample dense enough to be a surface, 0 where
-  none is), the same units (:mod:`rawnerf.nerf.outputs.depth` scores all three).
+  none is), the same units (``bench/depth_maps.py`` scores all three).
 - With a mask head (a dataset ingested with ``--masks``): ``NAME_mask.exr`` (the
   object probability, 1 channel) and ``NAME_mask.png`` (255 where it is >= 0.5).
 - With a transient head (:mod:`rawnerf.nerf.model.transient`), the renders are of the

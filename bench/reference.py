@@ -46,7 +46,7 @@ Names and shapes: R rays, Sc / Sf coarse / fine samples per ray.
 - ``edges``: (R, S + 1) float32 interval edges in the ray parameter u that
   :func:`rawnerf.nerf.model.render.composite` integrates over (NDC depth, between the
   scene's start and far; disparity-warped distance; or the near-far fraction; see
-  :mod:`.render`), spanning :func:`parameter_range`.
+  :mod:`rawnerf.nerf.model.render`), spanning :func:`~rawnerf.nerf.model.render.parameter_range`.
 - ``weights``: (R, S) float32 compositing weights, ``rgb`` (R, 3) float32 linear
   camera RGB, ``depth`` and ``acc`` (R,) float32 (camera depth, world units; opacity).
 
@@ -63,16 +63,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..training.optim import make_optimizer
-from ..training.step import TrainState, make_guarded_step
-from .config import OptimConfig
-from .field import RADIANCE_SHIFT
-from .images import render_in_chunks
-from .loss import TrainData, sample_training_rays
-from .proposal import resample_edges
-from .rawloss import expose, raw_loss
-from .rays import pixel_rays
-from .render import SceneSpace, composite, ray_points, sample_edges
+from rawnerf.nerf.model.config import OptimConfig
+from rawnerf.nerf.model.field import RADIANCE_SHIFT
+from rawnerf.nerf.model.images import render_in_chunks
+from rawnerf.nerf.model.loss import TrainData, sample_training_rays
+from rawnerf.nerf.model.proposal import resample_edges
+from rawnerf.nerf.model.rawloss import expose, raw_loss
+from rawnerf.nerf.model.rays import pixel_rays
+from rawnerf.nerf.model.render import SceneSpace, composite, ray_points, sample_edges
+from rawnerf.nerf.training.optim import make_optimizer
+from rawnerf.nerf.training.step import TrainState, make_guarded_step
 
 Params = dict[str, Any]
 

@@ -26,8 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from ..rawio import Metadata, RawImage
-from .colour_dng import D50_XY, D65_XY, ColourTransform, bradford, colour_transform_from_neutral, xyz_from_rec709
+from rawnerf.isp.colour_dng import D50_XY, D65_XY, ColourTransform, bradford, colour_transform_from_neutral, xyz_from_rec709
+from rawnerf.rawio import Metadata, RawImage
 
 
 def load_colour() -> Any:

@@ -4,7 +4,7 @@ Names, shapes and units for the whole module:
 
 - A *depth map* is (H, W) float32 **z depth**: distance along the camera's optical
   axis (OpenGL -z), positive in front of the camera, NaN where a method has no
-  estimate. The renderer's three depths (:mod:`.render`) are such maps:
+  estimate. The renderer's three depths (:mod:`rawnerf.nerf.model.render`) are such maps:
   ``depth`` (expected depth, the weight-averaged sample depth), ``median_depth``
   (where the accumulated weight passes one half) and ``first_depth`` (the first
   sample whose density passes a threshold, as Dex-NeRF does).
@@ -36,12 +36,12 @@ from typing import Any
 
 import numpy as np
 
-from ...isp.stages import auto_exposure_gain, camera_to_rec709, linear_to_display_codes
-from ...poses.cameras import Intrinsics
-from ...poses.conventions import invert_rigid, opengl_to_opencv
-from ...rawio import RawnerfError
+from rawnerf.isp.stages import auto_exposure_gain, camera_to_rec709, linear_to_display_codes
+from rawnerf.poses.cameras import Intrinsics
+from rawnerf.poses.conventions import invert_rigid, opengl_to_opencv
+from rawnerf.rawio import RawnerfError
 
-#: The renderer's depth outputs (keys of :func:`.model.make_image_renderer`'s result).
+#: The renderer's depth outputs (keys of :func:`rawnerf.nerf.model.images.make_image_renderer`'s result).
 NERF_DEPTHS = ("depth", "median_depth", "first_depth")
 #: skimage's default SSIM window (pixels a side); maps must be at least this large.
 SSIM_WINDOW = 7
