@@ -583,7 +583,7 @@ def write_documents(result: dict[str, Any]) -> dict[str, str]:
         "date": result["date"],
         "bench_minutes": f"{result['bench_seconds'] / 60:.1f}",
         "commands": "\n".join([
-            "python3 -m venv .venv && .venv/bin/pip install -q -e '.[test]' --config-settings editable_mode=strict",
+            "python3 -m venv .venv && .venv/bin/pip install -q -e '.[test,bench]' --config-settings editable_mode=strict",
             ".venv/bin/python -m bench.tradeoff            # the full run (all of the below)",
             ".venv/bin/python -m bench.tradeoff --quick    # a few minutes: tiny captures, a subset",
             ".venv/bin/python -m bench.scaling [--quick]   # the scaling sweeps alone",
