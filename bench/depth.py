@@ -7,9 +7,9 @@ against its true z depth (``ground_truth/train/NAME_depth_z.exr``, metres; the
 held-out frames are train frames of the capture) by:
 
 - **NeRF expected / median / first-surface**: the renderer's ``depth``,
-  ``median_depth`` and ``first_depth`` (:mod:`rawnerf.nerf.outputs.depth`), turned from
+  ``median_depth`` and ``first_depth`` (:mod:`bench.depth_maps`), turned from
   scene units into metres with the manifest's normalisation scale;
-- **SGM**: OpenCV semi-global matching (:func:`rawnerf.nerf.outputs.depth.stereo_depth_sgm`)
+- **SGM**: OpenCV semi-global matching (:func:`bench.depth_maps.stereo_depth_sgm`)
   with the held-out frame as the left image and, as its partner, the nearest
   training camera at least ``baseline_ratio`` x the frame's near depth away.
   Both are the dataset's noisy binned camera RGB developed to 8-bit sRGB alike:
@@ -30,7 +30,7 @@ The printed notes give each preset's mean NeRF opacity over the held-out
 pixels: a field that is still a translucent haze (opacity well below 1) has no
 surface for its depths to find.
 
-Run: ``.venv/bin/python bench/depth.py`` (both presets at their own size and
+Run: ``.venv/bin/python -m bench.depth`` (both presets at their own size and
 view count, 800 steps: about 9 minutes on 2 cores); ``--quick`` for a tiny run
 (about a minute and a half); ``--sampler uniform`` trains with stratified samples
 instead of the preset's proposal grid.
@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -51,11 +50,10 @@ from typing import Any
 import jax
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import print_table, write_json
-from scoring import make_dataset
+from .common import print_table, write_json
+from .scoring import make_dataset
 from rawnerf.dataset.format import Dataset, load_dataset
-from rawnerf.nerf.outputs.depth import (
+from .depth_maps import (
     NERF_DEPTHS,
     SgmConfig,
     depth_errors,

@@ -11,7 +11,7 @@ Methods (``Job.method``):
   ``fit_to_images``) with the library's train step; ``calibration_lr_scale``
   replaces the preset's ``OptimConfig.calibration_lr_scale`` (0 freezes the
   per-group exposure calibration: "RawNeRF without exposure calibration").
-- ``reference``: the paper's model (:mod:`rawnerf.nerf.model.reference`).
+- ``reference``: the paper's model (:mod:`bench.reference`).
 - ``ldr``: "LDR NeRF", the paper's baseline: the ``fast`` field trained on the
   capture's 8-bit camera JPEG previews (resized to the binned resolution) with a
   plain L2 loss in the JPEG's sRGB space and no exposure model. Its renders are
@@ -43,10 +43,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from scoring import HeldOutSet, exposed_sample, held_out_set, log, make_sample_renderer, sample_scores  # noqa: E402
+from .scoring import HeldOutSet, exposed_sample, held_out_set, log, make_sample_renderer, sample_scores
 
-from rawnerf.dataset.format import Dataset, load_dataset  # noqa: E402
+from rawnerf.dataset.format import Dataset, load_dataset
 from rawnerf.nerf.model.config import ModelConfig
 from rawnerf.nerf.model.loss import TrainData, sample_training_rays
 from rawnerf.nerf.training.step import (
@@ -60,7 +59,7 @@ from rawnerf.nerf.training.data import mean_radiance
 from rawnerf.nerf.training.health import params_finite
 from rawnerf.nerf.training.optim import make_optimizer
 from rawnerf.nerf.training.presets import fit_to_images, preset
-from rawnerf.nerf.model.reference import (
+from .reference import (
     ReferenceConfig,
     init_reference,
     make_reference_step,
