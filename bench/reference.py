@@ -72,6 +72,8 @@ from rawnerf.nerf.model.proposal import resample_edges
 from rawnerf.nerf.model.rawloss import raw_loss
 from rawnerf.nerf.model.rays import pixel_rays
 from rawnerf.nerf.model.render import SceneSpace, composite, ray_points, sample_edges
+from rawnerf.nerf.training.optim import make_optimizer
+from rawnerf.nerf.training.step import TrainState, make_guarded_step
 
 Params = dict[str, Any]
 
