@@ -10,7 +10,12 @@ from typing import Annotated, Literal
 
 import tyro
 
+from ..dataset.ingest import IngestConfig
 from ..rawio.limits import Limits
+
+# The library's defaults, so the options cannot drift from them; the flags keep the units and
+# names people type (MiB, megapixels, --strict) and map one to one onto IngestConfig.
+_INGEST = IngestConfig()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -31,21 +36,21 @@ class IngestArgs:
     """Folder with the raw files (or a raw/ sub-folder)."""
     output: Annotated[Path, tyro.conf.arg(aliases=["-o"])]
     """Dataset directory to create."""
-    holdout_every: int = 8
+    holdout_every: int = _INGEST.holdout_every
     """Every Nth posed frame is held out for testing (0: no test split)."""
-    poses: Literal["auto", "sfm", "file"] = "auto"
+    poses: Literal["auto", "sfm", "file"] = _INGEST.poses
     """auto: use a pose file when the folder has one, else SfM; sfm: always SfM; file: require a pose file."""
-    exposure_time: float | None = None
+    exposure_time: float | None = _INGEST.exposure_time_s
     """Shutter time in seconds for files whose metadata lacks it."""
-    workers: int = 0
+    workers: int = _INGEST.workers
     """Decoding processes (0: one per CPU)."""
-    min_registered: float = 0.5
+    min_registered: float = _INGEST.min_registered
     """Fail unless SfM poses at least this fraction of the frames."""
-    proxy_size: int = 1024
+    proxy_size: int = _INGEST.proxy_max_side
     """Longest side of the SfM proxy images, pixels."""
-    strict: bool = False
+    strict: bool = _INGEST.on_bad_file == "fail"
     """Fail on the first unreadable file instead of skipping it with a warning."""
-    overwrite: bool = False
+    overwrite: bool = _INGEST.overwrite
     """Replace an existing output directory (only once the new one is complete)."""
     max_megapixels: float = Limits().max_pixels / 1e6
     """Refuse images declaring more pixels than this (a damaged header can declare billions), before decoding."""
@@ -73,7 +78,7 @@ def run(args: IngestArgs) -> int:
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
     from rich.table import Table
 
-    from ..dataset.ingest import IngestConfig, ingest
+    from ..dataset.ingest import ingest
     from ..rawio import RawnerfError
 
     console = Console(stderr=True)
