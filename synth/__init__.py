@@ -17,11 +17,23 @@ before they shoot, so this package simulates captures end to end:
 - :mod:`~rawnerf.synth.presets` and :mod:`~rawnerf.synth.capture`: named
   presets (``dark-room``, ``hdr-bracket``, ``orbit``, ``transients``) written
   as DNGs plus ground truth by :func:`make_capture` (``rawnerf-synth`` on the
-  command line).
+  command line); :mod:`~rawnerf.synth.files` names every file of a capture, for
+  the writer and its readers (:func:`capture_files`).
 """
 
 from .camera import Exposure, Sensor
-from .capture import CapturePlan, CaptureSummary, FramePlan, make_capture, plan_capture, simulate_frame
+from .capture import (
+    CapturePlan,
+    CaptureSummary,
+    FramePlan,
+    TrueCameras,
+    TrueView,
+    make_capture,
+    plan_capture,
+    read_true_cameras,
+    simulate_frame,
+)
+from .files import CaptureFiles, ViewTruth, capture_files
 from .geometry import PinholeCamera, binned_camera, camera_from_fov, look_at
 from .presets import PRESET_NAMES, PRESETS, Preset, preset_by_name
 from .scenes import SCENE_NAMES, Scene, make_scene
@@ -30,6 +42,7 @@ __all__ = [
     "PRESETS",
     "PRESET_NAMES",
     "SCENE_NAMES",
+    "CaptureFiles",
     "CapturePlan",
     "CaptureSummary",
     "Exposure",
@@ -38,12 +51,17 @@ __all__ = [
     "Preset",
     "Scene",
     "Sensor",
+    "TrueCameras",
+    "TrueView",
+    "ViewTruth",
     "binned_camera",
     "camera_from_fov",
+    "capture_files",
     "look_at",
     "make_capture",
     "make_scene",
     "plan_capture",
     "preset_by_name",
+    "read_true_cameras",
     "simulate_frame",
 ]

@@ -15,6 +15,9 @@ into a directory (written under a temporary name and renamed when complete):
         train/IMG_0000_*           per train frame, see below
         test/TEST_0000_*           per held-out view (not in raw/), see below
 
+Every one of these names is defined in :mod:`.files`; readers ask
+:func:`~rawnerf.synth.files.capture_files` for them instead of spelling them.
+
 Per view, every ground-truth image is at the *binned* (half) resolution, the
 resolution of ``bin_bayer(read_raw(dng))``:
 
@@ -67,6 +70,7 @@ from typing import Any
 
 import numpy as np
 
+from ..poses.cameras import Intrinsics
 from ..rawio import RawnerfError, atomic_directory, atomic_output, write_dng, write_exr
 from .camera import (
     Exposure,
@@ -83,6 +87,7 @@ from .camera import (
     raw_image_from_dn,
     relative_exposure,
 )
+from .files import CaptureFiles, capture_files
 from .geometry import PinholeCamera, binned_camera, camera_from_fov
 from .presets import Preset, check_preset
 from .preview import preview_from_dn, write_jpeg
@@ -248,16 +253,17 @@ def _write_frame(root: Path, plan: CapturePlan, frame: FramePlan) -> dict[str, A
     images = simulate_frame(plan, frame)
     sensor = plan.preset.sensor
     exp = frame.exposure
-    written: dict[str, str] = {}
+    files = capture_files(root)
+    truth = files.view(frame.name, "test" if frame.held_out else "train")
+    written: dict[str, str] = {}  # kind -> file relative to the capture, for capture.json
     if images.dn is not None:
         meta = frame_metadata(sensor, exp, focal_length_mm(sensor, frame.camera.fx, frame.camera.width),
                               (frame.camera.width, frame.camera.height))
-        written["raw"] = f"raw/{frame.name}.dng"
-        write_dng(root / written["raw"], raw_image_from_dn(images.dn, sensor, meta), margins=sensor.margins)
+        written["raw"] = files.relative(files.raw(frame.name))
+        write_dng(files.raw(frame.name), raw_image_from_dn(images.dn, sensor, meta), margins=sensor.margins)
         if plan.preset.jpeg:
-            written["jpg"] = f"jpg/{frame.name}.jpg"
-            write_jpeg(root / written["jpg"], preview_from_dn(images.dn, sensor, exp.iso))
-    stem = f"ground_truth/{'test' if frame.held_out else 'train'}/{frame.name}"
+            written["jpg"] = files.relative(files.jpeg(frame.name))
+            write_jpeg(files.jpeg(frame.name), preview_from_dn(images.dn, sensor, exp.iso))
     # An empty DateTime keeps OpenImageIO from stamping the wall-clock time: same seed, same bytes.
     common = {
         "DateTime": "",
@@ -269,9 +275,9 @@ def _write_frame(root: Path, plan: CapturePlan, frame: FramePlan) -> dict[str, A
         ("camera_rgb", images.camera_rgb, "binned raw expectation"),
         ("camera_rgb_clipped", images.camera_rgb_clipped, "sites clipped at white, binned raw expectation"),
     ):
-        written[key] = f"{stem}_{key}.exr"
+        written[key] = files.relative(truth.file(key))
         write_exr(
-            root / written[key],
+            truth.file(key),
             image,
             pixel_type="float",
             chromaticities=camera_chromaticities(sensor),
@@ -281,28 +287,28 @@ def _write_frame(root: Path, plan: CapturePlan, frame: FramePlan) -> dict[str, A
                 "rawnerf:miscalibration": list(exp.miscalibration),
             },
         )
-    written["rec709"] = f"{stem}_rec709.exr"
+    written["rec709"] = files.relative(truth.rec709)
     write_exr(
-        root / written["rec709"],
+        truth.rec709,
         images.rec709,
         pixel_type="float",
         attributes={**common, "rawnerf:space": "scene-linear Rec.709 x nominal exposure scale"},
     )
     geo = images.geometry
     for key, depth, what in (("depth_z", geo.z, "z depth along -z, m"), ("depth_ray", geo.distance, "ray distance, m")):
-        written[key] = f"{stem}_{key}.exr"
+        written[key] = files.relative(truth.file(key))
         write_exr(
-            root / written[key],
+            truth.file(key),
             depth[..., None],
             pixel_type="float",
             attributes={"DateTime": "", "rawnerf:quantity": what},
         )
-    written["object_ids"] = f"{stem}_object_ids.png"
-    _write_png(root / written["object_ids"], geo.object_id)
+    written["object_ids"] = files.relative(truth.object_ids)
+    _write_png(truth.object_ids, geo.object_id)
     if frame.transient is not None:
-        written["transient_mask"] = f"{stem}_transient_mask.png"
+        written["transient_mask"] = files.relative(truth.transient_mask)
         mask = geo.object_id == frame.transient.object_id
-        _write_png(root / written["transient_mask"], np.where(mask, 255, 0).astype(np.uint8))
+        _write_png(truth.transient_mask, np.where(mask, 255, 0).astype(np.uint8))
     return {
         "name": frame.name,
         "split": "test" if frame.held_out else "train",
@@ -323,14 +329,14 @@ def _write_frame(root: Path, plan: CapturePlan, frame: FramePlan) -> dict[str, A
     }
 
 
-def _cameras_json(plan: CapturePlan) -> dict[str, Any]:
+def _cameras_json(plan: CapturePlan, files: CaptureFiles) -> dict[str, Any]:
     first = (plan.frames + plan.test_frames)[0].camera
 
     def entry(f: FramePlan) -> dict[str, Any]:
         return {
             "name": f.name,
             "split": "test" if f.held_out else "train",
-            "raw": None if f.held_out else f"raw/{f.name}.dng",
+            "raw": None if f.held_out else files.relative(files.raw(f.name)),
             "camera_to_world": f.camera.world_from_cam.tolist(),
         }
 
@@ -422,17 +428,19 @@ def make_capture(
     views = plan.frames + plan.test_frames
     threads = threads or min(os.cpu_count() or 1, 4)
     with atomic_directory(out, overwrite=overwrite) as root:
-        for sub in ("raw", "ground_truth/train", "ground_truth/test") + (("jpg",) if preset.jpeg else ()):
-            (root / sub).mkdir(parents=True, exist_ok=True)
+        files = capture_files(root)
+        folders = (files.raw_folder, files.truth_folder("train"), files.truth_folder("test"))
+        for folder in folders + ((files.jpeg_folder,) if preset.jpeg else ()):
+            folder.mkdir(parents=True, exist_ok=True)
         if threads == 1:
             entries = [_write_frame(root, plan, f) for f in views]
         else:
             with ThreadPoolExecutor(threads) as pool:
                 entries = list(pool.map(lambda f: _write_frame(root, plan, f), views))
         train, tests = entries[: len(plan.frames)], entries[len(plan.frames) :]
-        _dump_json(root / "ground_truth" / "cameras.json", _cameras_json(plan))
+        _dump_json(files.cameras, _cameras_json(plan, files))
         _dump_json(
-            root / "ground_truth" / "miscalibration.json",
+            files.miscalibration,
             {
                 "meaning": "true multiplier of each train frame's exposure per channel (R, G, B); the DNGs carry "
                 "only the nominal exposure",
@@ -440,9 +448,51 @@ def make_capture(
                 "frames": {e["name"]: e["miscalibration"] for e in train},
             },
         )
-        _dump_json(root / "capture.json", _manifest(plan, train, tests))
-        files = sum(len(fs) for _, _, fs in os.walk(root))
-    return CaptureSummary(out, len(plan.frames), len(plan.test_frames), files, out / "capture.json")
+        _dump_json(files.manifest, _manifest(plan, train, tests))
+        count = sum(len(fs) for _, _, fs in os.walk(root))
+    return CaptureSummary(out, len(plan.frames), len(plan.test_frames), count, capture_files(out).manifest)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class TrueView:
+    """One view of ``ground_truth/cameras.json``: ``world_from_cam`` (4, 4) float64 OpenGL, metres."""
+
+    name: str
+    split: str  # "train" (a raw frame) or "test" (a held-out view)
+    world_from_cam: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class TrueCameras:
+    """A capture's exact cameras (``ground_truth/cameras.json``): intrinsics at both sizes, every pose."""
+
+    mosaic: Intrinsics  # of the raw active area (read_raw)
+    binned: Intrinsics  # of bin_bayer and every ground-truth image: exactly half
+    frames: tuple[TrueView, ...]  # the train frames, in raw/ order
+    test_frames: tuple[TrueView, ...]
+
+
+def read_true_cameras(capture_dir: str | os.PathLike[str]) -> TrueCameras:
+    """Reads ``ground_truth/cameras.json`` of a capture made by :func:`make_capture`.
+
+    Raises:
+        RawnerfError: no readable cameras.json (not a synthetic capture).
+    """
+    path = capture_files(capture_dir).cameras
+    try:
+        cams = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise RawnerfError(capture_dir, "not a synthetic capture (no ground_truth/cameras.json)") from None
+    except (OSError, ValueError) as exc:
+        raise RawnerfError(path, f"unreadable cameras file ({exc})") from None
+
+    def intrinsics(d: dict[str, Any]) -> Intrinsics:
+        return Intrinsics(fx=d["fx"], fy=d["fy"], cx=d["cx"], cy=d["cy"], width=d["width"], height=d["height"])
+
+    def views(entries: list[dict[str, Any]]) -> tuple[TrueView, ...]:
+        return tuple(TrueView(e["name"], e["split"], np.asarray(e["camera_to_world"], dtype=np.float64)) for e in entries)
+
+    return TrueCameras(intrinsics(cams["mosaic"]), intrinsics(cams["binned"]), views(cams["frames"]), views(cams["test_frames"]))
 
 
 def write_true_poses(capture_dir: str | os.PathLike[str]) -> Path:
@@ -452,26 +502,22 @@ def write_true_poses(capture_dir: str | os.PathLike[str]) -> Path:
     imports these poses (``poses="auto"`` finds the file). Near/far per frame are the
     0.1 and 99.9 percentiles of the true z depth, as sparse points would give.
     """
-    from ..poses.cameras import CameraPoses, Intrinsics
+    from ..poses.cameras import CameraPoses
     from ..poses.formats import write_transforms_json
     from ..rawio import read_exr
 
-    root = Path(capture_dir)
-    cams = json.loads((root / "ground_truth" / "cameras.json").read_text())
-    b = cams["binned"]
-    k = Intrinsics(fx=b["fx"], fy=b["fy"], cx=b["cx"], cy=b["cy"], width=b["width"], height=b["height"])
-    frames = cams["frames"]
-    truth = root / "ground_truth" / "train"
-    bounds = np.array([np.percentile(read_exr(truth / f"{f['name']}_depth_z.exr")[0], [0.1, 99.9]) for f in frames])
+    files = capture_files(capture_dir)
+    cams = read_true_cameras(capture_dir)
+    frames = cams.frames
+    bounds = np.array([np.percentile(read_exr(files.view(f.name).depth_z)[0], [0.1, 99.9]) for f in frames])
     poses = CameraPoses(
-        tuple(f"raw/{f['name']}.dng" for f in frames),
-        np.stack([np.asarray(f["camera_to_world"], dtype=np.float64) for f in frames]),
-        (k,) * len(frames),
+        tuple(files.relative(files.raw(f.name)) for f in frames),
+        np.stack([f.world_from_cam for f in frames]),
+        (cams.binned,) * len(frames),
         bounds=bounds,
     )
-    path = root / "transforms.json"
-    write_transforms_json(path, poses)
-    return path
+    write_transforms_json(files.true_poses, poses)
+    return files.true_poses
 
 
 def object_mask(capture_dir: str | os.PathLike[str], view: str, objects: Sequence[str]) -> np.ndarray:
@@ -485,11 +531,11 @@ def object_mask(capture_dir: str | os.PathLike[str], view: str, objects: Sequenc
             (the known ones are listed).
     """
     root = Path(capture_dir)
-    manifest = _read_capture_manifest(root)
-    ids = _object_ids(root / "capture.json", manifest, objects)
-    entries = {f["name"]: f for f in manifest.get("frames", []) + manifest.get("test_frames", [])}
+    described = _read_capture_manifest(root)
+    ids = _object_ids(capture_files(root).manifest, described, objects)
+    entries = {e["name"]: e for e in described.get("frames", []) + described.get("test_frames", [])}
     if view not in entries:
-        raise RawnerfError(root / "capture.json", f"no view {view!r} (views are {', '.join(sorted(entries)[:4])}, ...)")
+        raise RawnerfError(capture_files(root).manifest, f"no view {view!r} (views are {', '.join(sorted(entries)[:4])}, ...)")
     return _view_mask(root, entries[view], ids)
 
 
@@ -521,15 +567,15 @@ def write_object_masks(
             ``out_dir`` exists and is not empty without ``overwrite``.
     """
     root = Path(capture_dir)
-    manifest = _read_capture_manifest(root)
-    ids = _object_ids(root / "capture.json", manifest, objects)  # before anything is written
-    out = root / "masks" if out_dir is None else Path(out_dir)
+    described = _read_capture_manifest(root)
+    ids = _object_ids(capture_files(root).manifest, described, objects)  # before anything is written
+    out = capture_files(root).masks_folder if out_dir is None else Path(out_dir)
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
         raise RawnerfError(out, "exists and is not empty; choose another folder or pass overwrite=True")
     with atomic_directory(out, overwrite=overwrite) as tmp:
-        for frame in manifest["frames"]:
-            mask = _view_mask(root, frame, ids)
-            _write_png(tmp / f"{frame['name']}.png", np.where(mask, 255, 0).astype(np.uint8))
+        for entry in described["frames"]:
+            mask = _view_mask(root, entry, ids)
+            _write_png(tmp / f"{entry['name']}.png", np.where(mask, 255, 0).astype(np.uint8))
     return out
 
 
@@ -547,7 +593,7 @@ def _view_mask(root: Path, entry: dict[str, Any], ids: Sequence[int]) -> np.ndar
 
 
 def _read_capture_manifest(root: Path) -> dict[str, Any]:
-    path = root / "capture.json"
+    path = capture_files(root).manifest
     try:
         return json.loads(path.read_text())
     except FileNotFoundError:
@@ -556,10 +602,10 @@ def _read_capture_manifest(root: Path) -> dict[str, Any]:
         raise RawnerfError(path, f"unreadable capture manifest ({exc})") from None
 
 
-def _object_ids(source: Path, manifest: dict[str, Any], names: Sequence[str]) -> tuple[int, ...]:
-    """The ids of the objects called ``names`` in a capture manifest's "objects"."""
+def _object_ids(source: Path, described: dict[str, Any], names: Sequence[str]) -> tuple[int, ...]:
+    """The ids of the objects called ``names`` in a capture.json's "objects"."""
     by_name: dict[str, list[int]] = {}
-    for o in manifest.get("objects", []):
+    for o in described.get("objects", []):
         by_name.setdefault(o["name"], []).append(int(o["id"]))
     check_object_names(names, list(by_name), source, "")
     return tuple(i for n in names for i in by_name[n])

@@ -24,11 +24,13 @@ from rawnerf.synth import (
     Exposure,
     Sensor,
     camera_from_fov,
+    capture_files,
     look_at,
     make_capture,
     make_scene,
     plan_capture,
     preset_by_name,
+    read_true_cameras,
     simulate_frame,
 )
 from rawnerf.synth.camera import (
@@ -79,7 +81,7 @@ def captures(tmp_path_factory, scenes) -> dict[str, Path]:
 
 
 def _manifest(path: Path) -> dict:
-    return json.loads((path / "capture.json").read_text())
+    return json.loads(capture_files(path).manifest.read_text())
 
 
 def _flat_scene(objects: list[SceneObject]) -> Scene:
@@ -321,18 +323,24 @@ def test_capture_writes_every_documented_file(captures):
     for entry in m["frames"] + m["test_frames"]:
         for rel in entry["files"].values():
             assert (root / rel).is_file(), rel
-    assert sorted(p.name for p in (root / "raw").iterdir()) == ["IMG_0000.dng", "IMG_0001.dng", "IMG_0002.dng"]
-    assert Image.open(root / "jpg" / "IMG_0001.jpg").size == (64, 48)
-    cams = json.loads((root / "ground_truth" / "cameras.json").read_text())
-    assert cams["mosaic"]["width"] == 128 and cams["binned"]["width"] == 64
-    assert cams["binned"]["fx"] == pytest.approx(cams["mosaic"]["fx"] / 2)
-    assert not any((root / "raw").glob("TEST_*"))  # held-out views have no raw
-    depth, _ = read_exr(root / "ground_truth" / "test" / "TEST_0000_depth_z.exr")
+    files = capture_files(root)
+    # The layout the rawnerf.synth.capture docstring documents (every reader asks capture_files for it).
+    assert files.view("TEST_0000", "test").depth_z == root / "ground_truth" / "test" / "TEST_0000_depth_z.exr"
+    assert files.view("IMG_0002").transient_mask == root / "ground_truth" / "train" / "IMG_0002_transient_mask.png"
+    assert (files.manifest, files.cameras, files.raw("IMG_0001")) == (root / "capture.json", root / "ground_truth" / "cameras.json", root / "raw" / "IMG_0001.dng")
+    assert sorted(p.name for p in files.raw_folder.iterdir()) == ["IMG_0000.dng", "IMG_0001.dng", "IMG_0002.dng"]
+    assert Image.open(files.jpeg("IMG_0001")).size == (64, 48)
+    cams = read_true_cameras(root)
+    assert cams.mosaic.width == 128 and cams.binned.width == 64
+    assert cams.binned.fx == pytest.approx(cams.mosaic.fx / 2)
+    assert [v.split for v in cams.frames + cams.test_frames] == ["train"] * 3 + ["test"]
+    assert not any(files.raw_folder.glob("TEST_*"))  # held-out views have no raw
+    depth, _ = read_exr(files.view("TEST_0000", "test").depth_z)
     assert depth.shape == (48, 64, 3) and depth.min() > 0.5
-    ids = np.asarray(Image.open(root / "ground_truth" / "train" / "IMG_0000_object_ids.png"))
+    ids = np.asarray(Image.open(files.view("IMG_0000").object_ids))
     names = {o["id"]: o["name"] for o in m["objects"]}
     assert ids.shape == (48, 64) and set(np.unique(ids).tolist()) <= set(names)
-    miscal = json.loads((root / "ground_truth" / "miscalibration.json").read_text())
+    miscal = json.loads(files.miscalibration.read_text())
     assert miscal["frames"]["IMG_0000"] == [1.0, 1.0, 1.0]
 
 
@@ -341,7 +349,7 @@ def test_raw_metadata_round_trips_through_rawio(captures, scenes):
     plan = plan_capture(_small("transients", views=6, transients=2), seed=7, scene=scenes["room"])
     sensor = plan.preset.sensor
     frame = plan.frames[1]
-    raw = read_raw(root / "raw" / f"{frame.name}.dng")
+    raw = read_raw(capture_files(root).raw(frame.name))
     assert np.array_equal(raw.cfa, simulate_frame(plan, frame).dn)  # margins cropped exactly
     assert raw.cfa_pattern == sensor.cfa_pattern == "GBRG"
     np.testing.assert_array_equal(raw.black_level, np.asarray(sensor.black_level, dtype=np.float32))
@@ -462,9 +470,9 @@ def test_hdr_bracket_spans_the_stops_and_only_long_frames_saturate_at_the_lights
 
 
 def test_orbit_views_circle_the_scene_over_360_degrees_looking_at_its_centre(captures):
-    cams = json.loads((captures["orbit"] / "ground_truth" / "cameras.json").read_text())
+    cams = read_true_cameras(captures["orbit"])
     centre = np.array([0.0, 0.45, 0.0])
-    poses = np.array([f["camera_to_world"] for f in cams["frames"]])
+    poses = np.array([v.world_from_cam for v in cams.frames])
     eyes = poses[:, :3, 3] - centre
     angles = np.sort(np.degrees(np.arctan2(eyes[:, 0], eyes[:, 2])) % 360)
     gaps = np.diff(np.concatenate([angles, angles[:1] + 360]))
@@ -473,7 +481,7 @@ def test_orbit_views_circle_the_scene_over_360_degrees_looking_at_its_centre(cap
         forward = -pose[:3, 2]
         miss = np.linalg.norm(np.cross(forward, -eye)) / np.linalg.norm(eye)
         assert miss < 1e-9  # the optical axis passes through the centre
-    test_eyes = np.array([f["camera_to_world"] for f in cams["test_frames"]])[:, :3, 3]
+    test_eyes = np.array([v.world_from_cam for v in cams.test_frames])[:, :3, 3]
     assert np.min(np.linalg.norm(test_eyes[:, None] - poses[None, :, :3, 3], axis=-1)) > 0.1
 
 
@@ -560,9 +568,9 @@ def test_cli_writes_a_capture_and_refuses_a_non_empty_directory(tmp_path, capsys
         synth_main(args)
     assert exit_info.value.code == 0
     assert "wrote" in capsys.readouterr().out
-    raw = read_raw(out / "raw" / "IMG_0001.dng")
+    raw = read_raw(capture_files(out).raw("IMG_0001"))
     assert (raw.cfa.shape, raw.cfa_pattern, raw.metadata.iso) == ((24, 32), "GRBG", 1600)
-    assert not (out / "jpg").exists()
+    assert not capture_files(out).jpeg_folder.exists()
     with pytest.raises(SystemExit) as exit_info:
         synth_main(args)
     assert exit_info.value.code == 1
@@ -571,7 +579,7 @@ def test_cli_writes_a_capture_and_refuses_a_non_empty_directory(tmp_path, capsys
     with pytest.raises(SystemExit) as exit_info:
         synth_main([*args, "--overwrite", "--views", "1"])
     assert exit_info.value.code == 0
-    assert sorted(p.name for p in (out / "raw").iterdir()) == ["IMG_0000.dng"]
+    assert sorted(p.name for p in capture_files(out).raw_folder.iterdir()) == ["IMG_0000.dng"]
 
 
 @pytest.mark.parametrize(
