@@ -129,7 +129,7 @@ def run_scores(run_dir: Path, train_views: int) -> dict[str, dict[str, float]]:
     dataset = run.dataset
     clean_of = synthetic_clean_loader(dataset)
     render = renderer(run)
-    ref = int(dataset.manifest["exposure"]["reference_group"])
+    ref = dataset.manifest.exposure.reference_group
     out: dict[str, dict[str, float]] = {}
     for split, indices in (("held-out", dataset.indices("test")), ("training", dataset.indices("train")[:train_views])):
         rows = []
@@ -137,7 +137,7 @@ def run_scores(run_dir: Path, train_views: int) -> dict[str, dict[str, float]]:
             frame = dataset.frames[i]
             clean = clean_of(frame)
             if clean is None:
-                raise SystemExit(f"{run_dir}: its dataset has no synthetic clean truth for {frame['name']}")
+                raise SystemExit(f"{run_dir}: its dataset has no synthetic clean truth for {frame.name}")
             r = render(run.field_params, dataset.world_from_cam()[i])
             est = exposed_render(r["rgb"], frame, run.calibration, ref, site_rgb=r.get("site_rgb"),
                                  site_weights=run.model.sites.weights)  # fmt: skip

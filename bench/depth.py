@@ -72,6 +72,8 @@ from rawnerf.nerf.training.data import space_from_manifest
 from rawnerf.nerf.training.loop import train
 from rawnerf.rawio import read_exr
 from rawnerf.synth.presets import preset_by_name
+from rawnerf.dataset.manifest import Frame
+from rawnerf.synth.files import capture_files
 
 METHODS = {"depth": "NeRF expected", "median_depth": "NeRF median", "first_depth": "NeRF first surface"}
 SGM, SGM_CLEAN = "SGM", "SGM, noise-free frames"
@@ -102,9 +104,9 @@ def prepare(root: Path, name: str, s: Settings) -> tuple[Path, Path]:
     return root / "capture", dataset
 
 
-def _clean_camera_rgb(capture: Path, frame: dict[str, Any]) -> np.ndarray:
+def _clean_camera_rgb(capture: Path, frame: Frame) -> np.ndarray:
     """The frame's noise-free binned camera RGB, clipped at white like the sensor."""
-    rgb, _ = read_exr(capture / "ground_truth" / "train" / f"{frame['name']}_camera_rgb.exr")
+    rgb, _ = read_exr(capture_files(capture).view(frame.name).camera_rgb)
     return np.minimum(rgb, np.float32(1.0))
 
 
@@ -112,10 +114,10 @@ def _developed_pair(dataset: Dataset, left: int, right: int, images: Any) -> tup
     """Both frames as 8-bit sRGB, developed alike (the left frame's exposure per unit exposure)."""
     fl, fr = dataset.frames[left], dataset.frames[right]
     a, b = np.asarray(images(left), np.float32), np.asarray(images(right), np.float32)
-    gain = exposure_for(a, rec709_from_raw(fl), fl["relative_exposure"])
+    gain = exposure_for(a, rec709_from_raw(fl), fl.relative_exposure)
     return (
-        developed_8bit(a, rec709_from_raw(fl), gain, fl["relative_exposure"]),
-        developed_8bit(b, rec709_from_raw(fr), gain, fr["relative_exposure"]),
+        developed_8bit(a, rec709_from_raw(fl), gain, fl.relative_exposure),
+        developed_8bit(b, rec709_from_raw(fr), gain, fr.relative_exposure),
     )
 
 
@@ -142,12 +144,12 @@ def run_preset(root: Path, name: str, s: Settings) -> dict[str, Any]:
     times["render_s"] = times["sgm_s"] = 0.0
     for i in test_idx:
         frame = dataset.frames[i]
-        truth = read_exr(capture / "ground_truth" / "train" / f"{frame['name']}_depth_z.exr")[0][..., 0]
+        truth = read_exr(capture_files(capture).view(frame.name).depth_z)[0][..., 0]
         t0 = time.perf_counter()
         out = render(field, poses[i])
         times["render_s"] += time.perf_counter() - t0
         estimates = {METHODS[k]: np.asarray(out[k], np.float32) / np.float32(scale) for k in NERF_DEPTHS}
-        near = float(frame["near_far"][0])
+        near = frame.near_far[0]  # type: ignore[index]  # posed with true bounds
         partner = stereo_partner(poses, i, train_idx, min_baseline=s.baseline_ratio * near)
         t0 = time.perf_counter()
         for label, images in ((SGM, noisy), (SGM_CLEAN, clean)):
@@ -162,7 +164,7 @@ def run_preset(root: Path, name: str, s: Settings) -> dict[str, Any]:
             fair = depth_errors(est, truth, on_sgm) if on_sgm.any() else {}
             scores[label] = {**{k: e[k] for k in METRICS}, **{f"{k}_on_sgm": fair.get(k, float("nan")) for k in METRICS[:3]}}
         baseline = float(np.linalg.norm(poses[i, :3, 3] - poses[partner, :3, 3])) / scale
-        per_view.append({"name": frame["name"], "partner": dataset.frames[partner]["name"], "baseline_m": baseline,
+        per_view.append({"name": frame.name, "partner": dataset.frames[partner].name, "baseline_m": baseline,
                          "near_m": near / scale, "nerf_mean_opacity": float(np.mean(out["acc"])), "scores": scores})  # fmt: skip
     labels = list(per_view[0]["scores"])
     keys = list(per_view[0]["scores"][labels[0]])
@@ -172,7 +174,7 @@ def run_preset(root: Path, name: str, s: Settings) -> dict[str, Any]:
         "train_views": len(train_idx),
         "held_out_views": len(test_idx),
         "image_size": [intr.width, intr.height],
-        "parameterisation": dataset.manifest["scene"]["parameterisation"],
+        "parameterisation": dataset.manifest.scene.parameterisation,
         "scene_scale": scale,
         "steps": result.steps,
         "rays_per_s": result.rays_per_s,

@@ -105,16 +105,16 @@ def make_extreme_dataset(root: Path, case: Extreme, views: int, width: int, seed
 def capture_stats(dataset: Dataset) -> dict[str, float]:
     """What makes the capture extreme, measured: mean signal, saturated fraction, stops, ISO and shutters."""
     frames = dataset.frames
-    exposure = dataset.manifest["exposure"]
+    exposure = dataset.manifest.exposure
     return {
         "mean_signal": float(np.mean([np.mean(np.asarray(dataset.images[i], np.float32)) for i in range(len(frames))])),
         "saturated_fraction": float(np.mean(np.asarray(dataset.saturated))),
-        "stops_spanned": float(exposure["stops_spanned"]),
-        "exposure_ratio": float(2.0 ** exposure["stops_spanned"]),
-        "groups": len(exposure["groups"]),
-        "iso": float(frames[0]["iso"]),
-        "shutter_min_s": float(min(f["exposure_time_s"] for f in frames)),
-        "shutter_max_s": float(max(f["exposure_time_s"] for f in frames)),
+        "stops_spanned": exposure.stops_spanned,
+        "exposure_ratio": float(2.0**exposure.stops_spanned),
+        "groups": len(exposure.groups),
+        "iso": float(frames[0].iso),  # type: ignore[arg-type]
+        "shutter_min_s": float(min(f.exposure_time_s for f in frames)),  # type: ignore[type-var]
+        "shutter_max_s": float(max(f.exposure_time_s for f in frames)),  # type: ignore[type-var]
     }
 
 
@@ -154,8 +154,8 @@ def fit_extreme(dataset_dir: Path, cfg: FitConfig, compiled: dict[Any, Any]) -> 
     space = space_from_manifest(dataset.manifest)
     train_idx = dataset.indices("train")
     data = train_data(dataset, train_idx)
-    ref_group = int(dataset.manifest["exposure"]["reference_group"])
-    groups = len(dataset.manifest["exposure"]["groups"])
+    ref_group = dataset.manifest.exposure.reference_group
+    groups = len(dataset.manifest.exposure.groups)
     model = _model(cfg, space.intrinsics.width)
     key = (model, space, ref_group, groups, data.images.shape)
     if key not in compiled:

@@ -68,6 +68,8 @@ from rawnerf.nerf.outputs.report import exposed_render, rec709_from_raw
 from rawnerf.nerf.training.data import sensor_sites, space_from_manifest, starting_radiance, train_data
 from rawnerf.nerf.outputs.views import view_poses
 from rawnerf.rawio import read_exr  # noqa: E402
+from rawnerf.dataset.manifest import Frame  # noqa: E402
+from rawnerf.synth.files import capture_files  # noqa: E402
 
 R = dataclasses.replace
 
@@ -135,16 +137,18 @@ def depth_absrel(estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]
     return float(np.mean(np.abs(e - t) / t)), float(np.mean(np.maximum(e / t, t / e) < 1.25))
 
 
-def _truth_depth(dataset: Dataset, frame: dict[str, Any]) -> np.ndarray:
-    root = Path(dataset.manifest["capture"]) / "ground_truth" / "train"
-    return read_exr(root / f"{frame['name']}_depth_z.exr")[0][..., 0]
+def _truth_depth(dataset: Dataset, frame: Frame) -> np.ndarray:
+    return read_exr(capture_files(dataset.manifest.capture).view(frame.name).depth_z)[0][..., 0]
 
 
 def score_views(dataset: Dataset, indices: list[int], model: ModelConfig, render: Any, params: Any) -> dict[str, float]:
     """Means over the views ``indices`` of the scores the module docstring lists."""
     loader = synthetic_clean_loader(dataset)
-    ref = int(dataset.manifest["exposure"]["reference_group"])
-    metres = 1.0 / float(dataset.manifest["scene"]["normalisation"]["scale"])
+    ref = dataset.manifest.exposure.reference_group
+    normalisation = dataset.manifest.scene.normalisation
+    if normalisation is None:
+        raise SystemExit(f"{dataset.root}: the manifest records no scene normalisation (re-run the ingest)")
+    metres = 1.0 / normalisation.scale
     space = space_from_manifest(dataset.manifest)
     poses, _ = view_poses(model, space, params, dataset, list(indices))
     rows = []
@@ -180,8 +184,8 @@ def run_variant(
         data = data._replace(images=jnp.asarray(np.stack([loader(dataset.frames[i]) for i in train_idx]).astype(np.float16)))
     base, _ = fit_to_images(preset("fast", steps), space.intrinsics.width)
     model = VARIANTS[name](R(base, sites=sensor_sites(dataset, train_idx)[0]))
-    groups = len(dataset.manifest["exposure"]["groups"])
-    ref = int(dataset.manifest["exposure"]["reference_group"])
+    groups = len(dataset.manifest.exposure.groups)
+    ref = dataset.manifest.exposure.reference_group
     init_key, step_key = jax.random.split(jax.random.PRNGKey(seed))
     state = init_state(init_key, model, groups, starting_radiance(dataset, train_idx, data, log), len(train_idx))
     step = make_train_step(model, space, ref)

@@ -37,6 +37,7 @@ from common import print_table, write_json  # noqa: E402
 from rawnerf.dataset.ingest import IngestConfig, ingest  # noqa: E402
 from rawnerf.synth.capture import make_capture, write_true_poses  # noqa: E402
 from rawnerf.synth.presets import preset_by_name  # noqa: E402
+from rawnerf.synth.files import capture_files  # noqa: E402
 
 
 def _capture(root: Path, views: int, jpeg: bool) -> Path:
@@ -69,7 +70,7 @@ def main() -> None:
         cap = _capture(work / "capture", args.views, jpeg=False)
         synth_s = time.perf_counter() - t0
         write_true_poses(cap)
-        files = sorted((cap / "raw").iterdir())
+        files = sorted(capture_files(cap).raw_folder.iterdir())
         raw_bytes = sum(p.stat().st_size for p in files)
         floor = min(_decode_floor(files) for _ in range(2))
         rows.append(["decode floor (1 process)", len(files), floor, len(files) / floor, "", "", ""])

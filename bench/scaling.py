@@ -32,7 +32,6 @@ Run: ``.venv/bin/python bench/scaling.py`` (``--quick`` for a few minutes);
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import shutil
 import sys
@@ -68,6 +67,8 @@ from rawnerf.nerf.training.data import space_from_manifest, train_data
 from rawnerf.poses.cameras import Intrinsics, Similarity  # noqa: E402
 from rawnerf.synth.capture import make_capture, write_true_poses  # noqa: E402
 from rawnerf.synth.presets import preset_by_name  # noqa: E402
+from rawnerf.synth.files import capture_files  # noqa: E402
+from rawnerf.synth.capture import read_true_cameras  # noqa: E402
 
 
 @dataclasses.dataclass(frozen=True)
@@ -333,24 +334,25 @@ def test_view_set(dataset: Dataset, pixels: int, seed: int) -> HeldOutSet:
     The normalisation the ingest applied (manifest ``scene.normalisation``) is
     checked on the train frames first: their true poses must land on the dataset's.
     """
-    capture = Path(dataset.manifest["capture"])
-    cams = json.loads((capture / "ground_truth" / "cameras.json").read_text())
-    n = dataset.manifest["scene"]["normalisation"]
-    sim = Similarity(n["scale"], np.asarray(n["rotation"]), np.asarray(n["translation"]))
-    by_name = {f["name"]: i for i, f in enumerate(dataset.frames)}
+    files = capture_files(dataset.manifest.capture)
+    cams = read_true_cameras(files.root)
+    sim: Similarity | None = dataset.manifest.scene.normalisation
+    if sim is None:
+        raise SystemExit(f"{dataset.root}: the manifest records no scene normalisation (re-run the ingest)")
+    by_name = {f.name: i for i, f in enumerate(dataset.frames)}
     ours = dataset.world_from_cam()
-    moved = sim.apply_to_poses(np.stack([np.asarray(f["camera_to_world"]) for f in cams["frames"]]))
-    err = max(float(np.max(np.abs(moved[k] - ours[by_name[f["name"]]]))) for k, f in enumerate(cams["frames"]))
+    moved = sim.apply_to_poses(np.stack([v.world_from_cam for v in cams.frames]))
+    err = max(float(np.max(np.abs(moved[k] - ours[by_name[v.name]]))) for k, v in enumerate(cams.frames))
     if err > 1e-3:
         raise SystemExit(f"{dataset.root}: the manifest's normalisation does not map the true poses onto the dataset's (error {err:.2g})")
-    tests = cams["test_frames"]
+    tests = cams.test_frames
     if not tests:
-        raise SystemExit(f"{capture}: the capture has no test views")
-    poses = sim.apply_to_poses(np.stack([np.asarray(f["camera_to_world"]) for f in tests])).astype(np.float32)
-    clean = np.stack([read_clean_truth(capture / "ground_truth" / "test", f["name"]) for f in tests])
+        raise SystemExit(f"{files.root}: the capture has no test views")
+    poses = sim.apply_to_poses(np.stack([v.world_from_cam for v in tests])).astype(np.float32)
+    clean = np.stack([read_clean_truth(files.view(v.name, "test")) for v in tests])
     # Test views are rendered at the reference exposure, with frame 0's develop.
-    ref = int(dataset.manifest["exposure"]["reference_group"])
-    frames = tuple({"name": f["name"], "relative_exposure": 1.0, "exposure_group": ref, "develop": dataset.frames[0].get("develop")} for f in tests)
+    ref = dataset.manifest.exposure.reference_group
+    frames = tuple(dataclasses.replace(dataset.frames[0], name=v.name, relative_exposure=1.0, exposure_group=ref) for v in tests)
     rec709 = np.stack([rec709_from_raw(f) for f in frames])
     gains = np.array([1.0 / np.percentile(c @ m.T, 97.0) for c, m in zip(clean, rec709)], np.float32)
     k, h, w = clean.shape[:3]
@@ -368,9 +370,9 @@ def quality_run(dataset_dir: Path, s: Settings, pixels: int) -> dict[str, Any]:
     data = train_data(dataset, dataset.indices("train"))
     held = test_view_set(dataset, pixels, s.seed)
     model = fit_to_images(preset(s.preset, s.quality_steps), space.intrinsics.width)[0]
-    ref = int(dataset.manifest["exposure"]["reference_group"])
+    ref = dataset.manifest.exposure.reference_group
     init_key, step_key = jax.random.split(jax.random.PRNGKey(s.seed))
-    state = init_state(init_key, model, len(dataset.manifest["exposure"]["groups"]), mean_radiance(data))
+    state = init_state(init_key, model, len(dataset.manifest.exposure.groups), mean_radiance(data))
     step = make_train_step(model, space, ref)
     render = make_sample_renderer(lambda p, o, d: render_rays(p, model.field, space, model.render, o, d, None)["rgb"], held, space.intrinsics, 4096)
 
@@ -432,7 +434,7 @@ def ingest_sweep(root: Path, s: Settings) -> dict[str, Any]:
         p = dataclasses.replace(preset_by_name("dark-room"), views=n, test_views=0, width=s.ingest_width, height=s.ingest_width * 3 // 4, jpeg=False)
         make_capture(capture, p, seed=s.seed)
         write_true_poses(capture)
-        raw_mib.append(sum(f.stat().st_size for f in (capture / "raw").iterdir()) / 2**20)
+        raw_mib.append(sum(f.stat().st_size for f in capture_files(capture).raw_folder.iterdir()) / 2**20)
         t0 = time.perf_counter()
         ingest(capture, root / f"ingest_{n}" / "dataset", IngestConfig(workers=1, holdout_every=0, poses="file"))
         seconds.append(time.perf_counter() - t0)

@@ -45,6 +45,7 @@ from rawnerf.nerf.outputs.report import held_out, rec709_from_raw
 from rawnerf.poses.cameras import Intrinsics
 from rawnerf.synth.capture import make_capture, write_true_poses
 from rawnerf.synth.presets import preset_by_name
+from rawnerf.dataset.manifest import Frame
 
 CROP = 16  # the sRGB protocol's border crop, px
 DARK = 0.2  # "dark" sampled pixels: every channel of the clean truth below this (raw, white = 1)
@@ -66,7 +67,7 @@ class HeldOutSet:
     """
 
     indices: tuple[int, ...]
-    frames: tuple[dict[str, Any], ...]
+    frames: tuple[Frame, ...]
     poses: np.ndarray
     noisy: np.ndarray
     clean: np.ndarray
@@ -170,8 +171,8 @@ def sample_scores(estimate: np.ndarray, held: HeldOutSet) -> dict[str, float]:
 
 def exposed_sample(rgb: np.ndarray, held: HeldOutSet, calibration: np.ndarray, reference_group: int) -> np.ndarray:
     """(N, 3) radiance -> each sampled pixel's frame's expected raw, clipped at white."""
-    exposure = np.array([f["relative_exposure"] for f in held.frames], np.float32)[held.view]
-    group = np.array([int(f["exposure_group"]) for f in held.frames])[held.view]
+    exposure = np.array([f.relative_exposure for f in held.frames], np.float32)[held.view]
+    group = np.array([f.exposure_group for f in held.frames])[held.view]
     delta = np.where((group == reference_group)[:, None], 0.0, np.asarray(calibration)[group]).astype(np.float32)
     return np.minimum(rgb * (exposure[:, None] * (1.0 + delta)), 1.0).astype(np.float32)
 

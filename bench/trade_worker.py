@@ -68,6 +68,7 @@ from rawnerf.nerf.model.reference import (
 )
 from rawnerf.nerf.model.render import SceneSpace, proposal_penalty, render_rays
 from rawnerf.nerf.training.data import space_from_manifest, train_data
+from rawnerf.synth.files import capture_files
 
 StepFn = Callable[[TrainState, TrainData, jax.Array], tuple[TrainState, dict[str, jnp.ndarray]]]
 
@@ -136,8 +137,8 @@ def floats_finite(tree: Any) -> bool:
 
 def preset_method(job: Job, dataset: Dataset, space: SceneSpace, held: HeldOutSet, key: jax.Array) -> Method:
     data = train_data(dataset, dataset.indices("train"))
-    ref_group = int(dataset.manifest["exposure"]["reference_group"])
-    groups = len(dataset.manifest["exposure"]["groups"])
+    ref_group = dataset.manifest.exposure.reference_group
+    groups = len(dataset.manifest.exposure.groups)
     radiance = mean_radiance(data)
 
     def model(total: int) -> ModelConfig:
@@ -168,8 +169,8 @@ def preset_method(job: Job, dataset: Dataset, space: SceneSpace, held: HeldOutSe
 
 def reference_method(job: Job, dataset: Dataset, space: SceneSpace, held: HeldOutSet, key: jax.Array) -> Method:
     data = train_data(dataset, dataset.indices("train"))
-    ref_group = int(dataset.manifest["exposure"]["reference_group"])
-    groups = len(dataset.manifest["exposure"]["groups"])
+    ref_group = dataset.manifest.exposure.reference_group
+    groups = len(dataset.manifest.exposure.groups)
     radiance = mean_radiance(data)
     base = ReferenceConfig(
         rays_per_step=job.reference_rays, coarse_samples=job.reference_samples[0], fine_samples=job.reference_samples[1]
@@ -210,11 +211,11 @@ def jpeg_previews(dataset: Dataset, indices: list[int]) -> np.ndarray:
     """(N, H, W, 3) float32 sRGB values in [0, 1] of the frames' camera JPEGs, at the binned resolution."""
     from PIL import Image
 
-    capture = Path(dataset.manifest["capture"])
+    files = capture_files(dataset.manifest.capture)
     h, w = dataset.images.shape[1:3]
     out = []
     for i in indices:
-        path = capture / "jpg" / f"{dataset.frames[i]['name']}.jpg"
+        path = files.jpeg(dataset.frames[i].name)
         if not path.is_file():
             raise SystemExit(f"{path}: no camera JPEG preview (make the capture with jpeg=True)")
         with Image.open(path) as img:
@@ -390,7 +391,7 @@ def run(job: Job) -> dict[str, Any]:
             "optimizer_state_bytes": opt_bytes,
         },
         "memory_mib": {"rss_after_imports": rss_imports, "rss_after_data": rss_data, "peak_rss": status_mib("VmHWM")},
-        "held_out_views": [f["name"] for f in held.frames],
+        "held_out_views": [f.name for f in held.frames],
         "devices": [str(d) for d in jax.devices()],
     }
 

@@ -224,12 +224,12 @@ def run_scene(scene: str, root: Path, s: Settings, step_s: dict[str, float]) -> 
     ds_dir, capture_s = make_dataset(root / scene, s.views, s.width, s.seed, "file", scene=scene, jpeg=True, holdout_every=s.holdout_every)
     dataset = load_dataset(ds_dir)
     held = held_out_set(dataset, s.eval_pixels, s.seed)
-    exposure = dataset.manifest["exposure"]
+    exposure = dataset.manifest.exposure
     log(f"{scene}: baselines on {len(held.indices)} held-out views")
     base = baselines(held, s.nlm_h)
     base["jpeg"] = {"sample": jpeg_input_scores(dataset, held)}
     runs = []
-    for k, p in enumerate(plan(scene, len(exposure["groups"]), s)):
+    for k, p in enumerate(plan(scene, len(exposure.groups), s)):
         steps = p.steps
         if steps is None and p.preset in step_s:
             steps = max(10, int(round(p.budget_s / step_s[p.preset])))
@@ -247,8 +247,8 @@ def run_scene(scene: str, root: Path, s: Settings, step_s: dict[str, float]) -> 
         "capture": {
             "preset": scene, "views": s.views, "mosaic": [s.width, s.width * 3 // 4],
             "binned": [int(dataset.images.shape[2]), int(dataset.images.shape[1])],
-            "train_views": len(dataset.indices("train")), "held_out": [f["name"] for f in held.frames],
-            "exposure_groups": len(exposure["groups"]), "stops_spanned": exposure["stops_spanned"],
+            "train_views": len(dataset.indices("train")), "held_out": [f.name for f in held.frames],
+            "exposure_groups": len(exposure.groups), "stops_spanned": exposure.stops_spanned,
             "capture_and_ingest_s": capture_s, "poses": "true (transforms.json)",
         },
         "baselines": base,

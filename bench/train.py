@@ -140,8 +140,8 @@ def run_fast(dataset_dir: Path, run_dir: Path, steps: int, every: int, seed: int
     result = train(dataset_dir, run_dir, run)
     _log(f"fast: trained in {result.train_seconds:.1f} s; scoring {len(list_checkpoints(run_dir / 'checkpoints'))} checkpoints")
     dataset = load_dataset(dataset_dir)
-    ref_group = int(dataset.manifest["exposure"]["reference_group"])
-    num_groups = len(dataset.manifest["exposure"]["groups"])
+    ref_group = dataset.manifest.exposure.reference_group
+    num_groups = len(dataset.manifest.exposure.groups)
     model = result.model
     init_key = jax.random.split(jax.random.PRNGKey(seed))[0]  # as train() does
     data = train_data(dataset, dataset.indices("train"))
@@ -193,8 +193,8 @@ def run_reference(
     dataset = load_dataset(dataset_dir)
     space = space_from_manifest(dataset.manifest)
     data = train_data(dataset, dataset.indices("train"))
-    ref_group = int(dataset.manifest["exposure"]["reference_group"])
-    num_groups = len(dataset.manifest["exposure"]["groups"])
+    ref_group = dataset.manifest.exposure.reference_group
+    num_groups = len(dataset.manifest.exposure.groups)
     radiance = mean_radiance(data)
     init_key, step_key = jax.random.split(jax.random.PRNGKey(seed))
     # Probe: the lr schedule needs the step count that fits in the budget (not timed).
@@ -342,7 +342,7 @@ def main(cfg: BenchConfig) -> None:
                 "posed_frames": len(sfm_ds.indices("train")) + len(sfm_ds.indices("test")),
                 "frames": len(sfm_ds.frames),
                 "steps": sfm_steps,
-                "held_out_frames": [sfm_ds.frames[i]["name"] for i in sfm_ds.indices("test")],
+                "held_out_frames": [sfm_ds.frames[i].name for i in sfm_ds.indices("test")],
                 "rays_per_s_median": statistics.median(h.rays_per_s for h in res.history),
                 "held_out": evaluate_run(res, sfm_dir)["held_out"],
             }
@@ -435,7 +435,7 @@ def main(cfg: BenchConfig) -> None:
             name,
             {
                 "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(cfg).items()},
-                "capture": {"preset": "dark-room", "views": views, "mosaic": [width, width * 3 // 4], "held_out": [f["name"] for f in held.frames],
+                "capture": {"preset": "dark-room", "views": views, "mosaic": [width, width * 3 // 4], "held_out": [f.name for f in held.frames],
                             "capture_and_ingest_s": capture_s, "poses": "true (transforms.json)"},
                 "eval_pixels": pixels,
                 "baselines": base,

@@ -49,6 +49,7 @@ from rawnerf.nerf.outputs.report import exposed_render, rec709_from_raw
 from rawnerf.nerf.training.config import RunConfig
 from rawnerf.nerf.outputs.views import renderer_for
 from rawnerf.nerf.training.loop import train
+from rawnerf.synth.files import capture_files
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,9 +76,9 @@ def _static_scores(result: Any, dataset_dir: Path) -> dict[str, float]:
     from PIL import Image
 
     ds = load_dataset(dataset_dir)
-    truth_dir = Path(ds.manifest["capture"]) / "ground_truth" / "train"
+    files = capture_files(ds.manifest.capture)
     render = renderer_for(result)
-    ref = int(ds.manifest["exposure"]["reference_group"])
+    ref = ds.manifest.exposure.reference_group
     cal = np.asarray(result.state.params["calibration"])
     raw, srgb = [], []
     for i in ds.indices("test"):
@@ -85,9 +86,9 @@ def _static_scores(result: Any, dataset_dir: Path) -> dict[str, float]:
         out = render(result.state.params["field"], ds.world_from_cam()[i])
         est = exposed_render(out["rgb"], f, cal, ref, site_rgb=out.get("site_rgb"),
                              site_weights=result.model.sites.weights)  # fmt: skip
-        clean = read_clean_truth(truth_dir, f["name"])
+        clean = read_clean_truth(files.view(f.name))
         keep = np.ones(clean.shape[:2], bool)
-        bar = truth_dir / f"{f['name']}_transient_mask.png"
+        bar = files.view(f.name).transient_mask
         if bar.is_file():
             keep = np.asarray(Image.open(bar)) <= 127
         est_k = np.where(keep[..., None], est, clean)

@@ -62,6 +62,7 @@ def run(args: DemoArgs) -> int:
     from ..nerf.training.loop import train
     from ..rawio import RawnerfError
     from ..synth.capture import make_capture
+    from ..synth.files import capture_files
     from ..synth.presets import preset_by_name
 
     out = args.output
@@ -73,7 +74,7 @@ def run(args: DemoArgs) -> int:
         make_capture(out / "capture", preset, seed=args.seed)
         _stage(f"synth: {args.views} raw frames of '{args.scene}' in {out / 'capture'}", t0)
 
-        first = sorted((out / "capture" / "raw").iterdir())[0]
+        first = sorted(capture_files(out / "capture").raw_folder.iterdir())[0]
         img = load_input(first)
         plan = plan_develop(img.rgb, img.metadata, DevelopParams(), saturated=img.saturated, source=str(first))
         for suffix in ("png", "exr"):

@@ -16,18 +16,62 @@ for that resolution. Arrays are ``.npy`` (no pickles: loaded with
 ``allow_pickle=False``). float16 keeps about 3 significant digits, far finer than
 the shot noise of any real pixel, and halves the size of float32.
 
-``manifest.json`` (``version`` 1) holds, per image: the name, the source file
-relative to the capture, its sha256, the split, exposure settings, relative exposure
-and exposure group, CFA pattern and levels, the develop matrix (camera RGB ->
-linear sRGB, white balance folded in) and, if posed, ``world_from_cam`` (4x4,
-OpenGL axes) and near/far bounds. Scene-wide: intrinsics, rig type, scene bounds,
-the normalisation applied to the poses, the dropped images with reasons, timings.
+``manifest.json`` (``version`` 1), read and written as the typed records of
+:mod:`.manifest` (:class:`~.manifest.Manifest` and its parts, named after the keys).
+Scene-wide keys:
+
+- ``format`` ``"rawnerf-dataset"``, ``version`` 1, ``created_by`` (``"rawnerf X.Y.Z"``);
+- ``capture``: the absolute path of the capture folder ingested; ``kind``: ``"raw"``
+  or ``"exr"``;
+- ``images_file``, ``saturated_file``: the arrays above (default ``images.npy``,
+  ``saturated.npy``); ``image_shape``: binned ``[H, W]``;
+- ``intrinsics``: pinhole ``fx, fy, cx, cy`` (pixels) and ``width, height`` of the
+  binned images (lens distortion a pose source reports is not stored);
+- ``rig``: ``"forward-facing"`` or ``"360"`` (readers of older datasets: ``"unknown"``);
+- ``scene``: the space the field is trained in (:mod:`.posing`):
+  ``parameterisation`` (``"ndc"`` or ``"contract"``), ``near`` and ``far`` depths, for
+  ndc ``start`` (where sampling starts; older datasets: 0) and for contract
+  ``inner`` (the depth where linear sampling ends; older datasets: the field's
+  default), and ``normalisation``: the similarity from the pose source's world to
+  the scene (``scale``, ``rotation`` 3x3, ``translation`` 3), scene units per source
+  unit in ``scale``; all depths in scene units;
+- ``pose_source`` (``"sfm"``, ``"colmap"``, ``"llff"`` or ``"transforms"``) and
+  ``pose_report`` (what posing did, for people); ``holdout_every``: every Nth posed
+  frame is in the test split (0: none);
+- ``exposure``: ``groups`` (each ``shutter_s``, ``iso``, ``f_number``; the latter two
+  null when unknown), ``reference_group`` (its index: relative exposures are
+  against it, its calibration is fixed) and ``stops_spanned`` (log2 of the largest
+  over the smallest relative exposure) (:mod:`.exposure`);
+- ``dropped``: the inputs left out, each ``{"name", "reason"}``;
+- ``images``: one entry per slot of the arrays (below);
+- ``timings``: seconds per ingest stage (``discover_s``, ``decode_s``, ...).
+
+Per image (``images``):
+
+- ``name`` (the file stem), ``source`` (the file, relative to the capture), ``sha256``;
+- ``split``: ``"train"``, ``"test"`` or ``"unposed"``;
+- ``exposure_time_s``, ``iso``, ``f_number`` as the file states them (null if not);
+  ``relative_exposure`` (against the reference group) and ``exposure_group``;
+- ``cfa_pattern`` (e.g. ``"RGGB"``; ``""`` for EXR), ``black_level`` (2x2 DN per site
+  of the tile; ``[]`` for EXR), ``white_level`` (DN; 0 for EXR);
+- ``mean_signal`` (mean binned value, fraction of white), ``saturated_fraction``
+  and ``problems`` (lint lines for people);
+- ``develop``: the as-shot colour transform, null for EXR or without colour
+  metadata: ``method``, ``white_balance``, ``wb_gains`` (3), ``white_xy`` (CIE xy or
+  null), ``cct_k`` (kelvin or null), ``rec709_from_camera`` (3x3, white-balanced
+  camera RGB -> linear Rec.709) and ``rec709_from_raw`` (3x3, binned camera RGB ->
+  linear Rec.709, the white balance folded in: what renders of the scene need);
+- ``metadata``: the file's metadata (:meth:`rawnerf.rawio.Metadata.to_json`; for an
+  EXR only ``exposure_time_s``, ``iso``, ``f_number``, ``matrix_source``);
+- if posed, ``world_from_cam`` (4x4 camera-to-world, OpenGL axes, in the scene) and
+  ``near_far`` (depth bounds in the scene, null when unknown); null if unposed.
 
 Object masks (optional, an addition readers without mask support ignore): with
 ``masks_file``, the manifest also holds ``masks_source`` (the mask folder ingested)
-and ``mask_mean_fraction`` (the mean of the stored masks of the posed frames), and
-each frame a ``mask`` entry: ``{"file", "sha256", "fraction"}`` for a posed frame,
-null for an unposed one (whose slot in ``masks.npy`` is zeros and means nothing).
+and ``mask_mean_fraction`` (the mean of the stored masks of the posed frames, null
+if none), and each frame a ``mask`` entry: ``{"file", "sha256", "fraction"}`` (the
+mask's file name in that folder, its sha256 and its mean) for a posed frame, null
+for an unposed one (whose slot in ``masks.npy`` is zeros and means nothing).
 Masks follow the images' pixels exactly (no rotation is ever applied to either);
 a mask given at the raw active-area resolution is stored as its 2x2 mean, so
 values are multiples of 1/4.
@@ -47,13 +91,25 @@ from typing import Any
 import numpy as np
 
 from ..rawio import RawnerfError
+from .manifest import FORMAT_NAME, FORMAT_VERSION, IMAGES, MASKS, SATURATED, Frame, Manifest, Split
 
-FORMAT_NAME = "rawnerf-dataset"
-FORMAT_VERSION = 1
+__all__ = [
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+    "IMAGES",
+    "MANIFEST",
+    "MASKS",
+    "SATURATED",
+    "TRANSFORMS",
+    "Dataset",
+    "Frame",
+    "Manifest",
+    "load_dataset",
+    "safe_child",
+    "write_manifest",
+]
+
 MANIFEST = "manifest.json"
-IMAGES = "images.npy"
-SATURATED = "saturated.npy"
-MASKS = "masks.npy"
 TRANSFORMS = "transforms.json"
 
 
@@ -71,25 +127,25 @@ class Dataset:
     """
 
     root: Path
-    manifest: dict[str, Any]
+    manifest: Manifest
     images: np.ndarray
     saturated: np.ndarray
     masks: np.ndarray | None = None
 
     @property
-    def frames(self) -> list[dict[str, Any]]:
-        return self.manifest["images"]
+    def frames(self) -> tuple[Frame, ...]:
+        return self.manifest.frames
 
-    def indices(self, split: str) -> list[int]:
+    def indices(self, split: Split) -> list[int]:
         """Indices of the posed frames in ``split`` ("train" or "test")."""
-        return [i for i, f in enumerate(self.frames) if f["split"] == split and f.get("world_from_cam") is not None]
+        return [i for i, f in enumerate(self.frames) if f.split == split and f.posed]
 
     def world_from_cam(self) -> np.ndarray:
         """(N, 4, 4) float32 camera-to-world poses (OpenGL axes); NaN for unposed frames."""
         out = np.full((len(self.frames), 4, 4), np.nan, dtype=np.float32)
         for i, f in enumerate(self.frames):
-            if f.get("world_from_cam") is not None:
-                out[i] = np.asarray(f["world_from_cam"], dtype=np.float32)
+            if f.world_from_cam is not None:
+                out[i] = f.world_from_cam
         return out
 
 
@@ -110,9 +166,10 @@ def safe_child(root: Path, relative: str) -> Path:
     return candidate
 
 
-def write_manifest(path: Path, manifest: dict[str, Any]) -> None:
+def write_manifest(path: Path, manifest: Manifest) -> None:
+    """Writes ``manifest`` to ``path`` under a temporary name and renames it into place."""
     tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(manifest, indent=1, allow_nan=False) + "\n")
+    tmp.write_text(json.dumps(manifest.to_json(), indent=1, allow_nan=False) + "\n")
     os.replace(tmp, path)
 
 
@@ -120,30 +177,22 @@ def load_dataset(root: str | os.PathLike[str]) -> Dataset:
     """Opens a dataset directory written by ``rawnerf-ingest``.
 
     Raises:
-        RawnerfError: not a dataset, an unknown version, or arrays that disagree
-            with the manifest.
+        RawnerfError: not a dataset, an unknown version, a missing or ill-typed
+            manifest key, or arrays that disagree with the manifest.
     """
     root = Path(root)
     mpath = root / MANIFEST
     if not mpath.is_file():
         raise RawnerfError(root, "not a rawnerf dataset (no manifest.json); make one with rawnerf-ingest")
     try:
-        manifest = json.loads(mpath.read_text())
+        data: Any = json.loads(mpath.read_text())
     except (OSError, ValueError) as exc:
         raise RawnerfError(mpath, f"unreadable manifest ({exc})") from None
-    if manifest.get("format") != FORMAT_NAME:
-        raise RawnerfError(mpath, "not a rawnerf dataset manifest")
-    if manifest.get("version") != FORMAT_VERSION:
-        raise RawnerfError(
-            mpath, f"dataset format version {manifest.get('version')} is not {FORMAT_VERSION}; re-run rawnerf-ingest"
-        )
+    manifest = Manifest.from_json(data, mpath)
     arrays = {}
-    files = [
-        ("images_file", manifest.get("images_file", IMAGES)),
-        ("saturated_file", manifest.get("saturated_file", SATURATED)),
-    ]
-    if manifest.get("masks_file") is not None:
-        files.append(("masks_file", manifest["masks_file"]))
+    files = [("images_file", manifest.images_file), ("saturated_file", manifest.saturated_file)]
+    if manifest.masks_file is not None:
+        files.append(("masks_file", manifest.masks_file))
     for key, name in files:
         p = safe_child(root, name)
         try:
@@ -151,15 +200,15 @@ def load_dataset(root: str | os.PathLike[str]) -> Dataset:
         except (OSError, ValueError) as exc:
             raise RawnerfError(p, f"unreadable array ({exc})") from None
     images, saturated, masks = arrays["images_file"], arrays["saturated_file"], arrays.get("masks_file")
-    n = len(manifest["images"])
-    h, w = manifest["image_shape"]
+    n = len(manifest.frames)
+    h, w = manifest.image_shape
     if images.shape != (n, h, w, 3) or images.dtype != np.float16:
         raise RawnerfError(root / IMAGES, f"shape {images.shape} {images.dtype} disagrees with the manifest ({n}, {h}, {w}, 3) float16")
     if saturated.shape != (n, h, w) or saturated.dtype != np.bool_:
         raise RawnerfError(root / SATURATED, f"shape {saturated.shape} disagrees with the manifest ({n}, {h}, {w})")
     if masks is not None and (masks.shape != (n, h, w) or masks.dtype != np.float16):
         raise RawnerfError(
-            root / manifest["masks_file"],
+            root / manifest.masks_file,
             f"shape {masks.shape} {masks.dtype} disagrees with the manifest ({n}, {h}, {w}) float16",
         )
     return Dataset(root=root, manifest=manifest, images=images, saturated=saturated, masks=masks)

@@ -51,7 +51,7 @@ import shutil
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 
@@ -68,15 +68,19 @@ from .decode import (
 )
 from .discover import Capture, find_capture
 from .exposure import ExposureSettings, plan_exposures
-from .format import (
+from .format import MANIFEST, TRANSFORMS, write_manifest
+from .manifest import (
     FORMAT_NAME,
     FORMAT_VERSION,
     IMAGES,
-    MANIFEST,
     MASKS,
     SATURATED,
-    TRANSFORMS,
-    write_manifest,
+    AsShotColour,
+    DroppedImage,
+    ExposureGroups,
+    Frame,
+    Manifest,
+    MaskEntry,
 )
 
 PoseMode = Literal["auto", "sfm", "file"]
@@ -219,7 +223,7 @@ def _exposure_settings(frame: DecodedFrame) -> ExposureSettings:
     return ExposureSettings(shutter_s=float(m["exposure_time_s"]), iso=m.get("iso"), f_number=m.get("f_number"))
 
 
-def _develop_transform(frame: DecodedFrame) -> dict[str, Any] | None:
+def _develop_transform(frame: DecodedFrame) -> AsShotColour | None:
     """The as-shot DNG colour transform of a frame (gains, matrix, white), or None if unknown.
 
     ``rec709_from_raw`` folds the white balance into the matrix: binned camera RGB
@@ -235,9 +239,7 @@ def _develop_transform(frame: DecodedFrame) -> dict[str, Any] | None:
         transform = colour_transform_from_neutral(meta, neutral, white_balance="as-shot", source=frame.source)
     except RawnerfError:
         return None
-    out = transform.describe()
-    out["rec709_from_raw"] = np.round(transform.rec709_from_raw_camera().astype(np.float64), 7).tolist()
-    return out
+    return AsShotColour.of(transform)
 
 
 def ingest(
@@ -314,7 +316,7 @@ def _write_masks(
     config: IngestConfig,
     kind: str,
     progress: Progress,
-) -> list[dict[str, Any] | None]:
+) -> list[MaskEntry | None]:
     """Reads the mask of every posed frame into ``root/masks.npy`` (N, H, W) float16; per frame, its entry.
 
     Unposed frames keep a slot of zeros and the entry None.
@@ -331,7 +333,7 @@ def _write_masks(
             f"(a mask is named like its image: {missing[0]}.png, .tif or .jpg)",
         )
     out = np.lib.format.open_memmap(root / MASKS, mode="w+", dtype=np.float16, shape=(len(names), *shape))
-    entries: list[dict[str, Any] | None] = [None] * len(names)
+    entries: list[MaskEntry | None] = [None] * len(names)
     workers = max(1, config.workers or os.cpu_count() or 1)
 
     def load(k: int) -> np.ndarray:
@@ -344,11 +346,11 @@ def _write_masks(
             for k, mask in zip(chunk, pool.map(load, chunk)):
                 out[k] = mask  # fractions of 4 sites are exact in float16
                 path = masks[names[k]]
-                entries[k] = {"file": path.name, "sha256": sha256_of(path), "fraction": float(np.mean(mask, dtype=np.float64))}
+                entries[k] = MaskEntry(path.name, sha256_of(path), float(np.mean(mask, dtype=np.float64)))
             progress("masks", start + len(chunk), len(wanted))
     out.flush()
     del out
-    fractions = [e["fraction"] for e in entries if e is not None]
+    fractions = [e.fraction for e in entries if e is not None]
     if fractions and max(fractions) == 0:
         raise RawnerfError(folder, f"all {len(fractions)} masks are empty (no nonzero pixel): nothing marks the object")
     if fractions and min(fractions) == 1:
@@ -422,7 +424,7 @@ def _ingest_into(
     for name, reason in posed.dropped:
         dropped.append((name, reason))
 
-    mask_entries: list[dict[str, Any] | None] = [None] * len(good)
+    mask_entries: list[MaskEntry | None] = [None] * len(good)
     if masks is not None and config.masks is not None:
         t_masks = time.perf_counter()
         is_posed = [posed.world_from_cam.get(name) is not None for name in names]
@@ -432,7 +434,7 @@ def _ingest_into(
     t3 = time.perf_counter()
     kept_index = [f.index for f in good]
     _compact_arrays(tmp, kept_index, n)
-    frames_json = []
+    records = []
     posed_rank = 0
     for k, f in enumerate(good):
         name = names[k]
@@ -446,61 +448,64 @@ def _ingest_into(
             source = str(Path(f.source).resolve().relative_to(capture.root.resolve()))
         except ValueError:
             source = Path(f.source).name
-        frames_json.append(
-            {
-                "name": name,
-                "source": source,
-                "sha256": f.sha256,
-                "split": split,
-                "exposure_time_s": f.metadata.get("exposure_time_s"),
-                "iso": f.metadata.get("iso"),
-                "f_number": f.metadata.get("f_number"),
-                "relative_exposure": plan.relative[k],
-                "exposure_group": plan.group[k],
-                "cfa_pattern": f.cfa_pattern,
-                "black_level": f.black_level,
-                "white_level": f.white_level,
-                "mean_signal": f.mean_signal,
-                "saturated_fraction": f.saturated_fraction,
-                "problems": list(f.problems),
-                "develop": _develop_transform(f) if capture.kind == "raw" else None,
-                "metadata": f.metadata,
-                "world_from_cam": None if pose is None else np.asarray(pose, dtype=np.float64).tolist(),
-                "near_far": posed.near_far.get(name),
-                **({"mask": mask_entries[k]} if masks is not None else {}),
-            }
+        world_from_cam = None
+        if pose is not None:
+            world_from_cam = np.array(pose, dtype=np.float64)
+            world_from_cam.setflags(write=False)
+        records.append(
+            Frame(
+                name=name,
+                source=source,
+                sha256=f.sha256,
+                split=split,
+                exposure_time_s=f.metadata.get("exposure_time_s"),
+                iso=f.metadata.get("iso"),
+                f_number=f.metadata.get("f_number"),
+                relative_exposure=plan.relative[k],
+                exposure_group=plan.group[k],
+                cfa_pattern=f.cfa_pattern,
+                black_level=tuple(tuple(row) for row in f.black_level),
+                white_level=f.white_level,
+                mean_signal=f.mean_signal,
+                saturated_fraction=f.saturated_fraction,
+                problems=tuple(f.problems),
+                develop=_develop_transform(f) if capture.kind == "raw" else None,
+                metadata=f.metadata,
+                world_from_cam=world_from_cam,
+                near_far=posed.near_far.get(name),
+                mask=mask_entries[k],
+            )
         )
-    manifest: dict[str, Any] = {
-        "format": FORMAT_NAME,
-        "version": FORMAT_VERSION,
-        "created_by": f"rawnerf {__version__}",
-        "capture": str(capture.root.resolve()),
-        "kind": capture.kind,
-        "images_file": IMAGES,
-        "saturated_file": SATURATED,
-        "image_shape": list(shape),
-        "intrinsics": posed.intrinsics,
-        "rig": posed.rig,
-        "scene": posed.scene,
-        "pose_source": posed.source,
-        "pose_report": posed.report,
-        "holdout_every": config.holdout_every,
-        "exposure": {
-            "reference_group": plan.reference_group,
-            "groups": [dataclasses.asdict(s) for s in plan.group_settings],
-            "stops_spanned": plan.stops_spanned,
-        },
-        "dropped": [{"name": a, "reason": b} for a, b in dropped],
-        "images": frames_json,
-    }
+    masks_file = masks_source = mask_mean = None
     if masks is not None and config.masks is not None:
-        stored = [e["fraction"] for e in mask_entries if e is not None]
-        manifest["masks_file"] = MASKS
-        manifest["masks_source"] = str(Path(config.masks).resolve())
-        manifest["mask_mean_fraction"] = float(np.mean(stored)) if stored else None
-    posed.write_transforms(tmp / TRANSFORMS, frames_json)
+        stored = [e.fraction for e in mask_entries if e is not None]
+        masks_file, masks_source = MASKS, str(Path(config.masks).resolve())
+        mask_mean = float(np.mean(stored)) if stored else None
+    posed.write_transforms(tmp / TRANSFORMS, records)
     timings["write_s"] = time.perf_counter() - t3
-    manifest["timings"] = timings
+    manifest = Manifest(
+        format=FORMAT_NAME,
+        version=FORMAT_VERSION,
+        created_by=f"rawnerf {__version__}",
+        capture=str(capture.root.resolve()),
+        kind=capture.kind,
+        images_file=IMAGES,
+        saturated_file=SATURATED,
+        image_shape=shape,
+        intrinsics=posed.intrinsics,
+        rig=posed.rig,
+        scene=posed.scene,
+        pose_source=posed.source,
+        pose_report=posed.report,
+        holdout_every=config.holdout_every,
+        exposure=ExposureGroups(plan.reference_group, plan.group_settings, plan.stops_spanned),
+        dropped=tuple(DroppedImage(a, b) for a, b in dropped),
+        frames=tuple(records),
+        masks_file=masks_file,
+        masks_source=masks_source,
+        mask_mean_fraction=mask_mean,
+        timings=timings,
+    )
     write_manifest(tmp / MANIFEST, manifest)
     size = sum(p.stat().st_size for p in tmp.rglob("*") if p.is_file())
     return IngestReport(

@@ -17,11 +17,13 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..poses.cameras import Intrinsics
 from ..rawio import RawnerfError
+from .manifest import Frame, SceneDescription
 
 if TYPE_CHECKING:
     from ..poses.cameras import CameraPoses, KnownFocal
@@ -32,32 +34,33 @@ if TYPE_CHECKING:
 @dataclasses.dataclass(frozen=True)
 class PosedFrames:
     world_from_cam: dict[str, np.ndarray]  # name -> (4, 4) OpenGL, normalised scene
-    near_far: dict[str, list[float]]
-    intrinsics: dict[str, Any]  # fx, fy, cx, cy, width, height at the binned resolution
+    near_far: dict[str, tuple[float, float]]
+    intrinsics: Intrinsics  # pinhole, at the binned resolution
     rig: str
-    scene: dict[str, Any]
+    scene: SceneDescription
     source: str  # "sfm", "colmap", "llff" or "transforms"
     report: str
     dropped: tuple[tuple[str, str], ...]
     poses: CameraPoses
 
-    def write_transforms(self, path: Path, frames: Sequence[Mapping[str, Any]]) -> None:
+    def write_transforms(self, path: Path, frames: Sequence[Frame]) -> None:
         """nerfstudio's transforms.json of the posed frames (``file_path`` = source image)."""
         from ..poses.formats import write_transforms_json
 
-        by_name = {f["name"]: f["source"] for f in frames}
+        by_name = {f.name: f.source for f in frames}
         write_transforms_json(path, self.poses, file_paths=[by_name[n] for n in self.poses.names])
 
 
-def _space(rig: str, poses: CameraPoses) -> dict[str, Any]:
+def _space(rig: str, poses: CameraPoses) -> SceneDescription:
+    """The scene description of normalised ``poses`` (the normalisation is the caller's to add)."""
     if rig == "forward-facing":
         if poses.bounds is None:
-            return {"parameterisation": "ndc", "near": 1.0, "start": 1.0, "far": 1e6}
+            return SceneDescription("ndc", near=1.0, start=1.0, far=1e6)
         # Sample from a little before the nearest content to well beyond the farthest:
         # NDC puts its samples uniformly in disparity over that range.
         start = max(1.0, 0.9 * float(poses.bounds[:, 0].min()))
         far = 4.0 * float(poses.bounds[:, 1].max())
-        return {"parameterisation": "ndc", "near": 1.0, "start": start, "far": far}
+        return SceneDescription("ndc", near=1.0, start=start, far=far)
     near = 0.05
     if poses.bounds is not None:
         near = max(0.02, float(np.percentile(poses.bounds[:, 0], 5)) * 0.5)
@@ -65,7 +68,7 @@ def _space(rig: str, poses: CameraPoses) -> dict[str, Any]:
     # sampling takes over beyond. Never less than 2, nerf's default for datasets without it
     # (a camera on the sphere), so cameras inside it keep the samples they had.
     inner = float(np.linalg.norm(poses.camera_centres, axis=1).max()) + 1.0
-    return {"parameterisation": "contract", "near": near, "inner": max(inner, 2.0), "far": 1000.0}
+    return SceneDescription("contract", near=near, inner=max(inner, 2.0), far=1000.0)
 
 
 def pose_frames(
@@ -136,19 +139,13 @@ def pose_frames(
     rig = classify_rig(poses.world_from_cam)
     poses = normalize_scene(poses, rig)
     k = poses.intrinsics[0]
-    intrinsics = {"fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy, "width": w, "height": h}
+    intrinsics = Intrinsics(fx=k.fx, fy=k.fy, cx=k.cx, cy=k.cy, width=w, height=h)
     if not k.is_pinhole:
         report += "\nnote: the lens distortion of the solved camera is ignored by training (pinhole rays)"
     world = {n: poses.world_from_cam[i] for i, n in enumerate(poses.names)}
-    near_far = {} if poses.bounds is None else {n: [float(v) for v in poses.bounds[i]] for i, n in enumerate(poses.names)}
-    scene = _space(rig, poses)
-    sim = poses.world_from_source
-    scene["normalisation"] = {
-        "scale": float(sim.scale),
-        "rotation": np.asarray(sim.rotation).tolist(),
-        "translation": np.asarray(sim.translation).tolist(),
-    }
-    report += f"\nrig: {rig} -> {scene['parameterisation']} parameterisation"
+    near_far = {} if poses.bounds is None else {n: (float(b[0]), float(b[1])) for n, b in zip(poses.names, poses.bounds)}
+    scene = dataclasses.replace(_space(rig, poses), normalisation=poses.world_from_source)
+    report += f"\nrig: {rig} -> {scene.parameterisation} parameterisation"
     return PosedFrames(
         world_from_cam=world,
         near_far=near_far,

@@ -1094,7 +1094,7 @@ def _folder_ingest_entry(case: dict[str, Any], out_dir: Path) -> dict[str, Any]:
     return {
         "problems": [],
         "kept": report.kept,
-        "names": [f["name"] for f in ds.frames],
+        "names": [f.name for f in ds.frames],
         "dropped": [list(d) for d in report.dropped],
     }
 
@@ -1597,7 +1597,7 @@ def run_folder_ingest(corpus: Corpus, cases: Sequence[Case], work: str | os.Path
         if status == "success":
             from rawnerf.dataset.format import load_dataset
 
-            kept = [f["name"] for f in load_dataset(out / "ds").frames]
+            kept = [f.name for f in load_dataset(out / "ds").frames]
         message, seconds = (run["stderr"].strip().splitlines() or [""])[-1], run["seconds"]
     else:
         [o] = run_requests([_folder_request(folder, out)], work / "workers", workers=1, timeout_s=timeout_s)

@@ -194,8 +194,16 @@ def _tiny_dataset(root: Path) -> dict:
     root.mkdir()
     np.save(root / "images.npy", np.zeros((1, 2, 3, 3), np.float16), allow_pickle=False)
     np.save(root / "saturated.npy", np.zeros((1, 2, 3), bool), allow_pickle=False)
-    manifest = {"format": "rawnerf-dataset", "version": 1, "image_shape": [2, 3], "images": [{"name": "a", "split": "train"}],
-                "images_file": "images.npy", "saturated_file": "saturated.npy"}  # fmt: skip
+    frame = {"name": "a", "source": "a.dng", "sha256": "", "split": "train", "exposure_time_s": 0.01, "iso": 100.0, "f_number": 2.8,
+             "relative_exposure": 1.0, "exposure_group": 0, "cfa_pattern": "RGGB", "black_level": [[0.0, 0.0], [0.0, 0.0]],
+             "white_level": 1.0, "mean_signal": 0.0, "saturated_fraction": 0.0, "problems": [], "develop": None, "metadata": {},
+             "world_from_cam": None, "near_far": None}  # fmt: skip
+    manifest = {"format": "rawnerf-dataset", "version": 1, "created_by": "test", "capture": "", "kind": "raw",
+                "images_file": "images.npy", "saturated_file": "saturated.npy", "image_shape": [2, 3],
+                "intrinsics": {"fx": 3.0, "fy": 3.0, "cx": 1.5, "cy": 1.0, "width": 3, "height": 2}, "rig": "forward-facing",
+                "scene": {"parameterisation": "ndc", "near": 1.0, "far": 10.0}, "pose_source": "transforms", "pose_report": "",
+                "holdout_every": 0, "dropped": [], "images": [frame], "timings": {},
+                "exposure": {"reference_group": 0, "groups": [{"shutter_s": 0.01, "iso": 100.0, "f_number": 2.8}], "stops_spanned": 0.0}}  # fmt: skip
     (root / "manifest.json").write_text(json.dumps(manifest))
     return manifest
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 
 import cv2
@@ -11,6 +10,7 @@ import numpy as np
 import pytest
 from skimage.metrics import structural_similarity
 
+from rawnerf.dataset.format import Manifest, load_dataset
 from rawnerf.dataset.ingest import IngestConfig, ingest
 from rawnerf.isp.stages import linear_to_display_codes
 from rawnerf.nerf.outputs.depth import (
@@ -24,10 +24,11 @@ from rawnerf.nerf.outputs.depth import (
     stereo_depth_sgm,
     stereo_partner,
 )
-from rawnerf.poses.cameras import Intrinsics
+from rawnerf.poses.cameras import Intrinsics, Similarity
 from rawnerf.poses.conventions import opengl_to_opencv
 from rawnerf.rawio import RawnerfError, read_exr
 from rawnerf.synth.capture import make_capture, write_true_poses
+from rawnerf.synth.files import capture_files
 from rawnerf.synth.geometry import PinholeCamera, camera_from_fov, look_at
 from rawnerf.synth.presets import preset_by_name
 from rawnerf.synth.render import render_geometry, render_radiance
@@ -224,39 +225,43 @@ def test_developed_8bit_by_hand() -> None:
     assert exposure_for(2 * ramp, np.eye(3, dtype=np.float32), relative_exposure=2.0) == pytest.approx(1 / 0.97, rel=1e-5)
 
 
-def _ingested_with_true_poses(root: Path, scene: str, views: int) -> dict:
+def _ingested_with_true_poses(root: Path, scene: str, views: int) -> Manifest:
     """The manifest of a tiny ``scene`` capture (64x48 mosaics) under ``root``, ingested with its true poses."""
     preset = dataclasses.replace(preset_by_name(scene), views=views, test_views=0, width=64, height=48, jpeg=False)
     make_capture(root / "capture", preset, seed=1)
     write_true_poses(root / "capture")
     ingest(root / "capture", root / "dataset", IngestConfig(workers=1, poses="file"))
-    return json.loads((root / "dataset" / "manifest.json").read_text())
+    return load_dataset(root / "dataset").manifest
 
 
 def test_an_ingested_orbit_fills_the_unit_sphere_with_its_objects(tmp_path: Path) -> None:
     manifest = _ingested_with_true_poses(tmp_path, "orbit", 8)
-    scene = manifest["scene"]
-    n = scene["normalisation"]
-    centres = np.asarray([f["world_from_cam"] for f in manifest["images"]])[:, :3, 3]
+    scene = manifest.scene
+    n = scene.normalisation
+    assert n is not None
+    centres = np.asarray([f.world_from_cam for f in manifest.frames])[:, :3, 3]
     # The tabletop's objects (metres: the cube, the ball, the tower's top, the plinth's corner)
     # lie inside the unit sphere; the cameras, 3.2 m out, outside it.
     objects = np.array([[0.45, 0.5, 0.3], [-0.45, 0.55, 0.35], [-0.15, 1.4, -0.5], [0.9, 0.2, 0.9]])
-    moved = n["scale"] * objects @ np.asarray(n["rotation"]).T + np.asarray(n["translation"])
+    moved = n.scale * objects @ n.rotation.T + n.translation
     assert np.linalg.norm(moved, axis=1).max() < 1.0
     distances = np.linalg.norm(centres, axis=1)
     assert distances.min() > 1.5
     # Linear sampling reaches through the sphere from the farthest camera.
-    assert scene["parameterisation"] == "contract" and scene["inner"] == pytest.approx(distances.max() + 1.0, rel=1e-6)
+    assert scene.parameterisation == "contract" and scene.inner == pytest.approx(distances.max() + 1.0, rel=1e-6)
 
 
 def test_scene_scale_turns_ingested_bounds_back_into_metres(tmp_path: Path) -> None:
     manifest = _ingested_with_true_poses(tmp_path, "dark-room", 6)
     scale = scene_scale(manifest)
-    for frame in manifest["images"]:
-        truth, _ = read_exr(tmp_path / "capture" / "ground_truth" / "train" / f"{frame['name']}_depth_z.exr")
+    truth_files = capture_files(tmp_path / "capture")
+    for frame in manifest.frames:
+        truth, _ = read_exr(truth_files.view(frame.name).depth_z)
         # write_true_poses gives ingest the 0.1 and 99.9 percentiles of the true depth in metres.
-        np.testing.assert_allclose(np.asarray(frame["near_far"]) / scale, np.percentile(truth, [0.1, 99.9]), rtol=1e-6)
+        np.testing.assert_allclose(np.asarray(frame.near_far) / scale, np.percentile(truth, [0.1, 99.9]), rtol=1e-6)
+    unrecorded = dataclasses.replace(manifest.scene, normalisation=None)
     with pytest.raises(RawnerfError, match="normalisation"):
-        scene_scale({"scene": {}})
+        scene_scale(dataclasses.replace(manifest, scene=unrecorded))
+    flat = dataclasses.replace(manifest.scene, normalisation=Similarity(0.0, np.eye(3), np.zeros(3)))
     with pytest.raises(RawnerfError, match="positive"):
-        scene_scale({"scene": {"normalisation": {"scale": 0.0}}})
+        scene_scale(dataclasses.replace(manifest, scene=flat))

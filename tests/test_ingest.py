@@ -19,13 +19,12 @@ from rawnerf.poses.conventions import fit_similarity, rotation_angle_deg
 from rawnerf.poses.evaluate import align_to_truth
 from rawnerf.poses.formats import write_transforms_json
 from rawnerf.rawio import RawnerfError, bin_bayer, read_raw
-from rawnerf.synth.capture import make_capture
+from rawnerf.synth.capture import make_capture, read_true_cameras
 from rawnerf.synth.presets import preset_by_name
 
 
 def _gt_poses(capture: Path) -> dict[str, np.ndarray]:
-    cams = json.loads((capture / "ground_truth" / "cameras.json").read_text())
-    return {f["name"]: np.asarray(f["camera_to_world"], dtype=np.float64) for f in cams["frames"]}
+    return {v.name: v.world_from_cam for v in read_true_cameras(capture).frames}
 
 
 @pytest.fixture(scope="module")
@@ -83,26 +82,26 @@ def test_discovery_any_case_and_layouts(tmp_path: Path, capture: Path) -> None:
 def test_ingest_with_sfm(dataset: Path, capture: Path) -> None:
     ds = load_dataset(dataset)
     m = ds.manifest
-    assert m["format"] == "rawnerf-dataset" and m["version"] == 1
+    assert m.format == "rawnerf-dataset" and m.version == 1
     assert ds.images.dtype == np.float16 and ds.images.shape == (12, 144, 192, 3)
     assert ds.saturated.dtype == np.bool_
     # The stored image is the binned raw, to float16 precision.
     rgb, _ = bin_bayer(read_raw(capture / "raw" / "IMG_0003.dng"))
     np.testing.assert_allclose(np.asarray(ds.images[3], np.float32), rgb, rtol=1e-3, atol=1e-4)
-    posed = [f for f in ds.frames if f["world_from_cam"] is not None]
+    posed = [f for f in ds.frames if f.world_from_cam is not None]
     assert len(posed) >= 11
-    assert m["rig"] == "forward-facing" and m["scene"]["parameterisation"] == "ndc"
-    assert {f["split"] for f in posed} == {"train", "test"}
-    assert [f["split"] for f in posed][::8] == ["test"] * len(posed[::8])
-    assert m["intrinsics"]["width"] == 192 and m["intrinsics"]["height"] == 144
-    assert all(f["develop"] is not None and len(f["develop"]["rec709_from_raw"]) == 3 for f in ds.frames)
-    assert all(f["sha256"] and f["source"].startswith("raw/") for f in ds.frames)
+    assert m.rig == "forward-facing" and m.scene.parameterisation == "ndc"
+    assert {f.split for f in posed} == {"train", "test"}
+    assert [f.split for f in posed][::8] == ["test"] * len(posed[::8])
+    assert m.intrinsics.width == 192 and m.intrinsics.height == 144
+    assert all(f.develop is not None and f.develop.rec709_from_raw.shape == (3, 3) for f in ds.frames)
+    assert all(f.sha256 and f.source.startswith("raw/") for f in ds.frames)
     t = json.loads((dataset / "transforms.json").read_text())
     assert len(t["frames"]) == len(posed) and t["frames"][0]["file_path"].startswith("raw/")
     # Poses agree with the truth up to a similarity.
     gt = _gt_poses(capture)
-    names = [f["name"] for f in posed]
-    est = np.stack([np.asarray(f["world_from_cam"]) for f in posed])
+    names = [f.name for f in posed]
+    est = np.stack([f.world_from_cam for f in posed])
     true = np.stack([gt[n] for n in names])
     aligned = align_to_truth(est, true).apply_to_poses(est)
     # Small 192x144 previews and a 0.3 m camera baseline: centimetre accuracy is what SfM gives.
@@ -118,7 +117,7 @@ def test_ingest_with_sfm(dataset: Path, capture: Path) -> None:
 def test_ingest_refuses_existing_output_and_overwrites(dataset: Path, capture: Path, tmp_path: Path) -> None:
     with pytest.raises(RawnerfError, match="already exists"):
         ingest(capture, dataset, IngestConfig(poses="file"))
-    assert load_dataset(dataset).manifest["pose_source"] == "sfm"  # untouched
+    assert load_dataset(dataset).manifest.pose_source == "sfm"  # untouched
 
 
 def test_import_transforms_json_and_skip_bad_files(tmp_path: Path, capture: Path) -> None:
@@ -138,13 +137,13 @@ def test_import_transforms_json_and_skip_bad_files(tmp_path: Path, capture: Path
     out = tmp_path / "ds"
     report = ingest(cap, out, IngestConfig(holdout_every=4, workers=1))
     ds = load_dataset(out)
-    assert ds.manifest["pose_source"] == "transforms" and len(ds.frames) == 10
+    assert ds.manifest.pose_source == "transforms" and len(ds.frames) == 10
     assert {name for name, _ in report.dropped} == {"IMG_0005.dng", "IMG_0006.dng"}
-    assert all(f["world_from_cam"] is not None for f in ds.frames)
-    assert ds.images.shape[0] == 10 and ds.manifest["intrinsics"]["fx"] == pytest.approx(240.0)
+    assert all(f.world_from_cam is not None for f in ds.frames)
+    assert ds.images.shape[0] == 10 and ds.manifest.intrinsics.fx == pytest.approx(240.0)
     # Imported poses go through the same normalisation; compare up to a similarity.
     est = ds.world_from_cam().astype(np.float64)
-    true = np.stack([gt[f["name"]] for f in ds.frames])
+    true = np.stack([gt[f.name] for f in ds.frames])
     sim = fit_similarity(est[:, :3, 3], true[:, :3, 3])
     np.testing.assert_allclose(sim.apply_to_poses(est)[:, :3, 3], true[:, :3, 3], atol=1e-4)
     # Inputs untouched.
@@ -202,11 +201,11 @@ def test_rawnerf_reference_layout_with_poses_bounds(tmp_path: Path, capture: Pat
     ingest(cap, tmp_path / "ds", IngestConfig(workers=1))
     ds = load_dataset(tmp_path / "ds")
     m = ds.manifest
-    assert m["pose_source"] == "llff" and m["rig"] == "forward-facing" and len(ds.indices("train")) + len(ds.indices("test")) == 12
+    assert m.pose_source == "llff" and m.rig == "forward-facing" and len(ds.indices("train")) + len(ds.indices("test")) == 12
     # Normalised so the nearest bound sits at 1 / 0.75 in front of the NDC near plane.
-    assert min(f["near_far"][0] for f in ds.frames) == pytest.approx(1 / 0.75, rel=1e-6)
-    assert m["scene"]["start"] == pytest.approx(0.9 / 0.75, rel=1e-6)
+    assert min(f.near_far[0] for f in ds.frames if f.near_far is not None) == pytest.approx(1 / 0.75, rel=1e-6)
+    assert m.scene.start == pytest.approx(0.9 / 0.75, rel=1e-6)
     est = ds.world_from_cam().astype(np.float64)
-    true = np.stack([gt[f["name"]] for f in ds.frames])
+    true = np.stack([gt[f.name] for f in ds.frames])
     aligned = align_to_truth(est, true).apply_to_poses(est)
     np.testing.assert_allclose(aligned[:, :3, 3], true[:, :3, 3], atol=1e-5)

@@ -22,6 +22,7 @@ from rawnerf.dataset.ingest import IngestConfig, ingest
 from rawnerf.nerf.model.maskhead import composite_mask, init_mask_head, mask_iou, mask_logits, mask_loss
 from rawnerf.rawio import RawnerfError
 from rawnerf.synth.capture import make_capture, object_mask, write_object_masks, write_true_poses
+from rawnerf.synth.files import capture_files
 from rawnerf.synth.presets import preset_by_name
 
 OBJECTS = ("ball", "crate")
@@ -56,11 +57,11 @@ def _copy_masks(capture: Path, dest: Path) -> Path:
 def test_synthetic_masks_match_object_ids(capture: Path) -> None:
     names = sorted(p.name for p in (capture / "masks").iterdir())
     assert names == [f"IMG_{i:04d}.png" for i in range(6)]
-    ids = np.asarray(Image.open(capture / "ground_truth" / "train" / "IMG_0002_object_ids.png"))
+    ids = np.asarray(Image.open(capture_files(capture).view("IMG_0002").object_ids))
     mask = np.asarray(Image.open(capture / "masks" / "IMG_0002.png"))
     assert mask.shape == BINNED and mask.dtype == np.uint8 and set(np.unique(mask)) <= {0, 255}
     # The dark room's ball is object 12 and its crate 11 (capture.json "objects").
-    objects = {o["name"]: o["id"] for o in json.loads((capture / "capture.json").read_text())["objects"]}
+    objects = {o["name"]: o["id"] for o in json.loads(capture_files(capture).manifest.read_text())["objects"]}
     assert (objects["crate"], objects["ball"]) == (11, 12)
     np.testing.assert_array_equal(mask == 255, (ids == 11) | (ids == 12))
     assert 0 < np.count_nonzero(mask) < mask.size
@@ -78,15 +79,15 @@ def test_ingest_stores_mask_fractions(capture: Path, tmp_path: Path) -> None:
     assert ds.masks is not None and ds.masks.shape == (6, *BINNED) and ds.masks.dtype == np.float16
     fractions = []
     for i, frame in enumerate(ds.frames):
-        truth = _truth(capture, frame["name"])
+        truth = _truth(capture, frame.name)
         np.testing.assert_array_equal(np.asarray(ds.masks[i], np.float32), truth)
-        assert frame["mask"]["file"] == f"{frame['name']}.png" and len(frame["mask"]["sha256"]) == 64
-        assert frame["mask"]["fraction"] == pytest.approx(float(truth.mean(dtype=np.float64)), abs=1e-12)
+        assert frame.mask is not None and frame.mask.file == f"{frame.name}.png" and len(frame.mask.sha256) == 64
+        assert frame.mask.fraction == pytest.approx(float(truth.mean(dtype=np.float64)), abs=1e-12)
         fractions.append(truth.mean(dtype=np.float64))
     m = ds.manifest
-    assert m["masks_file"] == "masks.npy" and m["masks_source"] == str((capture / "masks").resolve())
-    assert m["mask_mean_fraction"] == pytest.approx(float(np.mean(fractions)), rel=1e-9)
-    assert 0.05 < m["mask_mean_fraction"] < 0.5
+    assert m.masks_file == "masks.npy" and m.masks_source == str((capture / "masks").resolve())
+    assert m.mask_mean_fraction == pytest.approx(float(np.mean(fractions)), rel=1e-9)
+    assert m.mask_mean_fraction is not None and 0.05 < m.mask_mean_fraction < 0.5
 
 
 def test_full_resolution_masks_give_the_same_dataset(capture: Path, tmp_path: Path) -> None:
@@ -123,7 +124,7 @@ def test_full_resolution_masks_give_the_same_dataset(capture: Path, tmp_path: Pa
     expected[4, rows[0], cols[0]] = 0.25
     np.testing.assert_array_equal(np.asarray(from_full.masks, np.float32), expected)
     np.testing.assert_array_equal(np.asarray(from_full.images), np.asarray(binned.images))
-    assert [f["mask"]["file"] for f in from_full.frames][1:3] == ["IMG_0001.tif", "IMG_0002.PNG"]
+    assert [f.mask.file for f in from_full.frames if f.mask is not None][1:3] == ["IMG_0001.tif", "IMG_0002.PNG"]
 
 
 def _refused(capture: Path, masks: Path, out: Path, match: str) -> str:
@@ -203,15 +204,17 @@ def test_dropped_and_unposed_frames_need_no_mask(capture: Path, tmp_path: Path) 
     report = ingest(cap, tmp_path / "ds", IngestConfig(workers=1, holdout_every=3, masks=cap / "masks"))
     assert report.masks == 4
     ds = load_dataset(tmp_path / "ds")
-    assert [f["name"] for f in ds.frames] == [f"IMG_{i:04d}" for i in range(5)]
-    assert ds.frames[4]["split"] == "unposed" and ds.frames[4]["mask"] is None
+    assert [f.name for f in ds.frames] == [f"IMG_{i:04d}" for i in range(5)]
+    assert ds.frames[4].split == "unposed" and ds.frames[4].mask is None
     assert ds.masks is not None and ds.masks.shape == (5, *BINNED) and not np.any(ds.masks[4])
     np.testing.assert_array_equal(np.asarray(ds.masks[3], np.float32), _truth(capture, "IMG_0003"))
 
 
 def test_dataset_without_masks(capture: Path, tmp_path: Path) -> None:
     ds = load_dataset(_ingest(capture, tmp_path / "plain", None))
-    assert ds.masks is None and "masks_file" not in ds.manifest and "mask" not in ds.frames[0]
+    on_disk = json.loads((tmp_path / "plain" / "manifest.json").read_text())
+    assert ds.masks is None and ds.manifest.masks_file is None and ds.frames[0].mask is None
+    assert "masks_file" not in on_disk and "mask" not in on_disk["images"][0]  # readers without masks see nothing new
     with_masks = _ingest(capture, tmp_path / "masked", capture / "masks")
     np.save(with_masks / "masks.npy", np.zeros((6, 24, 30), np.float16))
     with pytest.raises(RawnerfError, match=r"masks.npy: shape \(6, 24, 30\) float16 disagrees with the manifest \(6, 24, 32\)"):

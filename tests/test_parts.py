@@ -42,6 +42,7 @@ from rawnerf.nerf.model.transient import (
     transient_loss,
     uncertainty_floor,
 )
+from rawnerf.rawio import Metadata
 from rawnerf.synth.capture import make_capture, write_object_masks, write_true_poses
 from rawnerf.synth.presets import preset_by_name
 
@@ -342,14 +343,15 @@ def test_parts_off_do_not_exist(tiny_transients: Path, tmp_path: Path) -> None:
 
 def test_noise_profiles_from_the_frames_metadata() -> None:
     """One pair for all planes is broadcast to R, G, B; one frame without a profile means none."""
-    one = {"metadata": {"noise_profile": [[1e-4, 2e-8]]}}
-    three = {"metadata": {"noise_profile": [[1e-4, 1e-8], [2e-4, 2e-8], [3e-4, 3e-8]]}}
+    one = Metadata(noise_profile=((1e-4, 2e-8),))
+    three = Metadata(noise_profile=((1e-4, 1e-8), (2e-4, 2e-8), (3e-4, 3e-8)))
     got = np.asarray(noise_profiles([one, three]))
     assert got.shape == (2, 3, 2) and got.dtype == np.float32
     np.testing.assert_allclose(got[0], [[1e-4, 2e-8]] * 3)
     np.testing.assert_allclose(got[1, :, 0], [1e-4, 2e-4, 3e-4])
-    assert noise_profiles([one, {"metadata": {"noise_profile": None}}]) is None
-    assert noise_profiles([one, {"metadata": {"noise_profile": [[1e-4, 0.0]] * 2}}]) is None  # neither 1 nor 3 pairs
+    assert noise_profiles([one, Metadata()]) is None
+    assert noise_profiles([one, None]) is None  # a frame without metadata (an EXR)
+    assert noise_profiles([one, Metadata(noise_profile=((1e-4, 0.0),) * 2)]) is None  # neither 1 nor 3 pairs
 
 
 def test_uncertainty_above_the_floor_needs_transient_opacity() -> None:

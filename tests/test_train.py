@@ -120,7 +120,7 @@ def test_train_cli_outputs_and_improves_on_noisy_input(tiny_dataset: Path, tmp_p
     data = train_data(loaded.dataset, test)
     truth = np.asarray(data.world_from_cam)
     knocked = np.asarray(refine_poses(jnp.asarray(truth), jnp.asarray([[0.0, np.radians(1.5), 0.0, 0, 0, 0]] * len(test), jnp.float32)))
-    ref_group = int(loaded.dataset.manifest["exposure"]["reference_group"])
+    ref_group = loaded.dataset.manifest.exposure.reference_group
     aligned = align_frames(loaded.model, loaded.space, loaded.params, data._replace(world_from_cam=jnp.asarray(knocked)), ref_group,
                            jax.random.PRNGKey(0), AlignConfig(steps=150, rays=1024))  # fmt: skip
     angle = rotation_angle_deg(truth[:, :3, :3], aligned[:, :3, :3])
@@ -143,7 +143,7 @@ def test_refined_cameras_train_align_and_render(nano_dataset: Path, tmp_path: Pa
     assert delta.shape == (len(loaded.dataset.indices("train")), 6) and np.all(np.isfinite(delta)) and np.any(delta != 0)
     saved = json.loads((run_dir / "metrics.json").read_text())["held_out_poses"]["world_from_cam"]
     test = loaded.dataset.indices("test")
-    assert sorted(saved) == sorted(loaded.dataset.frames[i]["name"] for i in test)
+    assert sorted(saved) == sorted(loaded.dataset.frames[i].name for i in test)
     views = view_list(loaded, "test")
     np.testing.assert_allclose(np.stack([v[1] for v in views]), np.asarray([saved[v[0]] for v in views]), atol=1e-6)
     trained = view_list(loaded, "train")  # at their corrected poses, not as ingested
@@ -275,7 +275,7 @@ def test_nan_pixels_in_the_dataset_skip_only_the_steps_that_sample_them(nano_dat
     run = RunConfig(steps=80, log_every=10, checkpoint_every=80, rays_per_step=256, seed=2, sampler="uniform")  # not what this tests
     result = train(copy, tmp_path / "run", run, on_warning=warnings.append)
     assert result.model.sites.count == 4
-    name = load_dataset(copy).frames[frame]["name"]
+    name = load_dataset(copy).frames[frame].name
     assert f"training frames with NaN/Inf pixels: {name} (16 px)" in warnings[0]
     skipped = [s for e in _events(tmp_path / "run") for s in e["steps"]]
     # A step draws 64 of 6144 pixels: 1 - (1 - 16/6144)^64 = 15 % of the steps sample the NaN patch

@@ -32,10 +32,10 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
-from typing import Any
 
 import numpy as np
 
+from ...dataset.format import Manifest
 from ...isp.stages import auto_exposure_gain, camera_to_rec709, linear_to_display_codes
 from ...poses.cameras import Intrinsics
 from ...poses.conventions import invert_rigid, opengl_to_opencv
@@ -50,16 +50,15 @@ SSIM_WINDOW = 7
 # --- units -----------------------------------------------------------------------------------
 
 
-def scene_scale(manifest: dict[str, Any]) -> float:
+def scene_scale(manifest: Manifest) -> float:
     """Scene units per source-world unit (metres for true synthetic poses), from a dataset manifest.
 
     Raises:
         RawnerfError: the manifest records no usable normalisation.
     """
-    try:
-        scale = float(manifest["scene"]["normalisation"]["scale"])
-    except (KeyError, TypeError, ValueError):
-        raise RawnerfError(None, "the dataset manifest records no scene normalisation scale; re-run rawnerf-ingest") from None
+    if manifest.scene.normalisation is None:
+        raise RawnerfError(None, "the dataset manifest records no scene normalisation scale; re-run rawnerf-ingest")
+    scale = manifest.scene.normalisation.scale
     if not np.isfinite(scale) or scale <= 0:
         raise RawnerfError(None, f"the dataset's normalisation scale {scale} is not a positive number")
     return scale

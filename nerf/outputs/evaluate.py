@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import resource
 import time
 from pathlib import Path
@@ -10,8 +11,9 @@ from typing import Any
 import jax
 import numpy as np
 
-from ...dataset.format import Dataset, load_dataset
+from ...dataset.format import Dataset, Frame, load_dataset
 from ...rawio import RawnerfError, read_exr
+from ...synth.files import ViewTruth, capture_files
 from ..model.maskhead import mask_iou
 from ..training.loop import TrainResult
 from .report import (
@@ -28,15 +30,14 @@ from .report import (
 from .views import renderer_for, view_poses
 
 
-def read_clean_truth(folder: Path, name: str) -> np.ndarray | None:
+def read_clean_truth(view: ViewTruth) -> np.ndarray | None:
     """A synthetic view's clean binned raw as the sensor reads it, (H, W, 3) float32; None if absent.
 
-    ``NAME_camera_rgb_clipped.exr`` (each site clipped at white before binning) where
-    the capture has it; older captures only have the unclipped ``NAME_camera_rgb.exr``,
-    clipped here after binning (which differs at tiles where only some sites saturate).
+    ``camera_rgb_clipped`` (each site clipped at white before binning) where the
+    capture has it; older captures only have the unclipped ``camera_rgb``, clipped
+    here after binning (which differs at tiles where only some sites saturate).
     """
-    for suffix, clip in (("_camera_rgb_clipped.exr", False), ("_camera_rgb.exr", True)):
-        path = folder / f"{name}{suffix}"
+    for path, clip in ((view.camera_rgb_clipped, False), (view.camera_rgb, True)):
         if not path.is_file():
             continue
         try:
@@ -49,15 +50,15 @@ def read_clean_truth(folder: Path, name: str) -> np.ndarray | None:
 
 def synthetic_clean_loader(dataset: Dataset):
     """Clean ground truth of a ``rawnerf-synth`` capture's frame (:func:`read_clean_truth`); else None."""
-    root = Path(dataset.manifest.get("capture", ""))
+    files = capture_files(dataset.manifest.capture)
 
-    def load(frame: dict[str, Any]) -> np.ndarray | None:
-        return read_clean_truth(root / "ground_truth" / "train", frame["name"])
+    def load(frame: Frame) -> np.ndarray | None:
+        return read_clean_truth(files.view(frame.name))
 
     return load
 
 
-def _display(raw_rgb: np.ndarray, frame: dict[str, Any], gain: float) -> np.ndarray:
+def _display(raw_rgb: np.ndarray, frame: Frame, gain: float) -> np.ndarray:
     """Quick sRGB preview for the contact sheet: matrix, fixed gain, clip, OETF, 8-bit."""
     from ...isp.stages import linear_to_srgb
 
@@ -76,20 +77,20 @@ def _saved_analysis(run_dir: Path) -> list[dict[str, Any]]:
 
 
 def transient_mask_scores(result: TrainResult, dataset: Dataset) -> list[dict[str, Any]]:
-    """Per training frame with a synthetic transient (``NAME_transient_mask.png``): IoU of the
+    """Per training frame with a synthetic transient (its ``transient_mask`` truth): IoU of the
     rendered transient mask (opacity > 0.5) with it, and how binary the opacity is."""
     from PIL import Image
 
     from ..model.images import make_transient_renderer
 
-    root = Path(dataset.manifest.get("capture", "")) / "ground_truth" / "train"
+    files = capture_files(dataset.manifest.capture)
     render = make_transient_renderer(result.model, result.space)
     train_idx = dataset.indices("train")
     poses, _ = view_poses(result.model, result.space, result.state.params, dataset, train_idx)
     scores = []
     for k, i in enumerate(train_idx):
-        name = dataset.frames[i]["name"]
-        path = root / f"{name}_transient_mask.png"
+        name = dataset.frames[i].name
+        path = files.view(name).transient_mask
         if not path.is_file():
             continue
         truth = np.asarray(Image.open(path)) > 127
@@ -104,7 +105,7 @@ def transient_mask_scores(result: TrainResult, dataset: Dataset) -> list[dict[st
 def evaluate_run(result: TrainResult, dataset_dir: str | Path, *, max_sheet_rows: int = 4) -> dict[str, Any]:
     """Renders every held-out view, scores it, writes metrics.json, plots and the contact sheet."""
     dataset = load_dataset(dataset_dir)
-    ref_group = int(dataset.manifest["exposure"]["reference_group"])
+    ref_group = dataset.manifest.exposure.reference_group
     calibration = np.asarray(jax.device_get(result.state.params["calibration"]))
     render = renderer_for(result)
     held = held_out(dataset, synthetic_clean_loader(dataset))
@@ -125,7 +126,7 @@ def evaluate_run(result: TrainResult, dataset_dir: str | Path, *, max_sheet_rows
         if "mask" in out and dataset.masks is not None:
             # The held-out frame's own ingested mask (for a synthetic capture, the truth).
             m["mask_iou"] = float(mask_iou(out["mask"], np.asarray(dataset.masks[i], np.float32) >= 0.5))
-        m["name"] = frame["name"]
+        m["name"] = frame.name
         per_view.append(m)
         if len(sheet) < max_sheet_rows:
             ref = held.clean[k] if held.clean[k] is not None else held.noisy[k]
@@ -143,7 +144,7 @@ def evaluate_run(result: TrainResult, dataset_dir: str | Path, *, max_sheet_rows
         write_contact_sheet(result.run_dir / "plots" / "contact_sheet.png", sheet, labels)
     evals = [(h.step, h.elapsed_s, h.psnr) for h in result.history][:0]
     write_plots(result.run_dir, result.history, evals)
-    groups = dataset.manifest["exposure"]["groups"]
+    groups = dataset.manifest.exposure.groups
     payload = {
         "held_out": summary,
         "per_view": per_view,
@@ -153,7 +154,7 @@ def evaluate_run(result: TrainResult, dataset_dir: str | Path, *, max_sheet_rows
         "render_seconds_per_view": render_s / max(len(held.indices), 1),
         "peak_memory_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "calibration": [
-            {"group": g, "settings": groups[g], "reference": g == ref_group,
+            {"group": g, "settings": dataclasses.asdict(groups[g]), "reference": g == ref_group,
              "scale": [1.0, 1.0, 1.0] if g == ref_group else (1.0 + calibration[g]).tolist()}
             for g in range(len(groups))
         ],  # fmt: skip
@@ -162,7 +163,7 @@ def evaluate_run(result: TrainResult, dataset_dir: str | Path, *, max_sheet_rows
     }
     if pose_note is not None:
         # rawnerf-develop renders the held-out views at these poses too, without aligning again.
-        names = [dataset.frames[i]["name"] for i in held.indices]
+        names = [dataset.frames[i].name for i in held.indices]
         payload["held_out_poses"] = {"note": pose_note, "world_from_cam": {n: poses[k].tolist() for k, n in enumerate(names)}}
     if result.model.transient is not None:
         payload["transient_masks"] = transient_mask_scores(result, dataset)

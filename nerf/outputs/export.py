@@ -32,10 +32,11 @@ from typing import Any
 
 import numpy as np
 
+from ...dataset.format import Frame
 from ...isp.colour_dng import ColourTransform
 from ...isp.develop import DevelopParams, DevelopPlan, plan_develop
 from ...isp.output import OutputOptions, write_developed, write_display_image
-from ...rawio import Metadata, write_exr
+from ...rawio import write_exr
 from ..model.images import make_transient_renderer
 from .report import depth_to_colour
 from .views import LoadedRun, ViewSet, renderer, view_list
@@ -51,16 +52,16 @@ class ExportOptions:
     depth: bool = True
 
 
-def colour_of(frame: dict[str, Any]) -> ColourTransform:
+def colour_of(frame: Frame) -> ColourTransform:
     """The frame's as-shot colour transform from the manifest (identity when unknown)."""
-    d = frame.get("develop")
+    d = frame.develop
     if d is None:
         return ColourTransform.identity()
     return ColourTransform(
-        wb_gains=np.asarray(d["wb_gains"], np.float32),
-        rec709_from_camera=np.asarray(d["rec709_from_camera"], np.float32),
-        method=d.get("method", "given"),
-        white_balance=d.get("white_balance", ""),
+        wb_gains=np.asarray(d.wb_gains, np.float32),
+        rec709_from_camera=np.asarray(d.rec709_from_camera, np.float32),
+        method=d.method,
+        white_balance=d.white_balance,
     )
 
 
@@ -74,13 +75,13 @@ def export_views(
     plan: DevelopPlan | None = None
     records = []
     depth_range: tuple[float, float] | None = None
-    train_names = [run.dataset.frames[i]["name"] for i in run.dataset.indices("train")]
+    train_names = [run.dataset.frames[i].name for i in run.dataset.indices("train")]
     masks = make_transient_renderer(run.model, run.space) if run.model.transient is not None else None
     for k, (name, pose, frame) in enumerate(views):
         t0 = time.perf_counter()
         out = render(run.field_params, pose)
         rgb = np.ascontiguousarray(out["rgb"], dtype=np.float32)
-        meta = Metadata.from_json(frame["metadata"]) if frame.get("metadata") else None
+        meta = frame.camera_metadata
         if plan is None:
             plan = plan_develop(rgb, meta, options.params, colour=colour_of(frame), source=str(run.run_dir))
         files = []

@@ -24,15 +24,15 @@ from typing import Any
 
 import numpy as np
 
-from ...dataset.format import Dataset
+from ...dataset.format import Dataset, Frame
 from .metrics import raw_psnr, srgb_protocol
 
-CleanLoader = Callable[[dict[str, Any]], np.ndarray | None]
+CleanLoader = Callable[[Frame], np.ndarray | None]
 
 
 def exposed_render(
     rgb: np.ndarray,
-    frame: dict[str, Any],
+    frame: Frame,
     calibration: np.ndarray,
     reference_group: int,
     *,
@@ -45,23 +45,23 @@ def exposed_render(
     (:class:`rawnerf.nerf.model.sites.SiteLayout` ``weights``), each site is clipped at white before
     binning, as the sensor clips; ``rgb`` is then unused.
     """
-    g = int(frame["exposure_group"])
+    g = frame.exposure_group
     delta = np.zeros(3, np.float32) if g == reference_group else np.asarray(calibration[g], np.float32)
-    scale = np.float32(frame["relative_exposure"]) * (np.float32(1.0) + delta)
+    scale = np.float32(frame.relative_exposure) * (np.float32(1.0) + delta)
     if site_rgb is None:
         return np.minimum(rgb * scale[None, None, :], np.float32(1.0))
     clipped = np.minimum(site_rgb * scale, np.float32(1.0))
     return np.einsum("hwkc,kc->hwc", clipped, np.asarray(site_weights, np.float32))
 
 
-def rec709_from_raw(frame: dict[str, Any]) -> np.ndarray:
-    develop = frame.get("develop")
-    if develop is None:
+def rec709_from_raw(frame: Frame) -> np.ndarray:
+    """(3, 3) float32 binned camera RGB -> linear Rec.709 of the frame (identity when it has no develop)."""
+    if frame.develop is None:
         return np.eye(3, dtype=np.float32)
-    return np.asarray(develop["rec709_from_raw"], np.float32)
+    return np.asarray(frame.develop.rec709_from_raw, np.float32)
 
 
-def view_metrics(estimate: np.ndarray, noisy: np.ndarray, clean: np.ndarray | None, frame: dict[str, Any]) -> dict[str, float]:
+def view_metrics(estimate: np.ndarray, noisy: np.ndarray, clean: np.ndarray | None, frame: Frame) -> dict[str, float]:
     """All metrics of one held-out view (see the module docstring)."""
     m = rec709_from_raw(frame)
     out = {"raw_psnr_vs_input": raw_psnr(estimate, noisy)}

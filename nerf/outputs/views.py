@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ...dataset.format import Dataset, load_dataset
+from ...dataset.format import Dataset, Frame, load_dataset
 from ...poses.conventions import rotation_angle_deg
 from ...rawio import RawnerfError
 from ..model.config import ModelConfig, model_from_json
@@ -66,7 +66,7 @@ def load_run(run_dir: str | Path) -> LoadedRun:
     model = model_from_json(saved["model"])
     dataset = load_dataset(saved["dataset"])
     space = space_from_manifest(dataset.manifest)
-    num_groups = len(dataset.manifest["exposure"]["groups"])
+    num_groups = len(dataset.manifest.exposure.groups)
     template = init_state(jax.random.PRNGKey(0), model, num_groups, num_frames=len(dataset.indices("train")))
     loaded = load_latest_checkpoint(run_dir / "checkpoints", template)
     if loaded is None:
@@ -131,7 +131,7 @@ def orbit_path(world_from_cam: np.ndarray, n: int = 60) -> np.ndarray:
     return np.stack(out)
 
 
-def view_list(run: LoadedRun, views: ViewSet, path_frames: int = 60) -> list[tuple[str, np.ndarray, dict[str, Any]]]:
+def view_list(run: LoadedRun, views: ViewSet, path_frames: int = 60) -> list[tuple[str, np.ndarray, Frame]]:
     """(name, world_from_cam (4, 4), reference frame) of each view to render."""
     ds = run.dataset
     poses = ds.world_from_cam()
@@ -142,17 +142,17 @@ def view_list(run: LoadedRun, views: ViewSet, path_frames: int = 60) -> list[tup
             raise RawnerfError(ds.root, f"the dataset has no {views} views")
         # Frames render where the field sees them: corrected training cameras, aligned held-out
         # ones (as evaluation aligned them, when it did).
-        at = _scored_poses(run, [frames[i]["name"] for i in idx]) if views == "test" else None
+        at = _scored_poses(run, [frames[i].name for i in idx]) if views == "test" else None
         if at is None:
             at, _ = view_poses(run.model, run.space, run.params, ds, idx)
-        return [(frames[i]["name"], at[k].astype(np.float64), frames[i]) for k, i in enumerate(idx)]
+        return [(frames[i].name, at[k].astype(np.float64), frames[i]) for k, i in enumerate(idx)]
     train = ds.indices("train")
     ref = frames[train[0]]
     cams = poses[train].astype(np.float64)
-    if ds.manifest.get("rig") == "360":
+    if ds.manifest.rig == "360":
         path = orbit_path(cams, path_frames)
     else:
-        nf = np.array([frames[i]["near_far"] for i in train if frames[i].get("near_far")], dtype=np.float64)
+        nf = np.array([frames[i].near_far for i in train if frames[i].near_far], dtype=np.float64)
         path = spiral_path(cams, nf if nf.size else None, path_frames)
     return [(f"path_{k:04d}", p, ref) for k, p in enumerate(path)]
 
@@ -204,12 +204,12 @@ def view_poses(
         delta = np.asarray(jax.device_get(params["pose"]["delta"]))[[row[indices[k]] for k in trained]]
         out[trained] = np.asarray(refine_poses(jnp.asarray(poses[trained]), jnp.asarray(delta)))
     others = [k for k, i in enumerate(indices) if i not in row]
-    estimated = dataset.manifest.get("pose_source") in SFM_POSE_SOURCES
+    estimated = dataset.manifest.pose_source in SFM_POSE_SOURCES
     if not others or not (estimated or model.poses is not None):
         return out, None
     t0 = time.perf_counter()
     align = AlignConfig()
-    ref_group = int(dataset.manifest["exposure"]["reference_group"])
+    ref_group = dataset.manifest.exposure.reference_group
     data = train_data(dataset, [indices[k] for k in others])
     out[others] = align_frames(model, space, params, data, ref_group, jax.random.PRNGKey(0), align)
     turned, moved = _pose_change(poses[others], out[others])

@@ -101,24 +101,24 @@ class ResidualStats:
 def analyse_dataset(dataset: Any, indices: Sequence[int]) -> list[Decision]:
     """The decisions the dataset settles on its own (see the module docstring)."""
     frames = [dataset.frames[i] for i in indices]
-    groups = sorted({int(f["exposure_group"]) for f in frames})
-    settings = dataset.manifest["exposure"]["groups"]
+    groups = sorted({f.exposure_group for f in frames})
+    settings = dataset.manifest.exposure.groups
     if len(groups) > 1:
-        exposures = [float(f["relative_exposure"]) for f in frames]
+        exposures = [f.relative_exposure for f in frames]
         stops = np.log2(max(exposures) / min(exposures))
         calib = Decision("exposure calibration", True, f"{len(groups)} exposure groups over {stops:.1f} stops: "
                          "a per-channel shutter correction is learned for each but the reference")  # fmt: skip
     else:
-        calib = Decision("exposure calibration", False, f"one exposure group ({settings[groups[0]]}): nothing to calibrate against")
+        calib = Decision("exposure calibration", False, f"one exposure group ({dataclasses.asdict(settings[groups[0]])}): nothing to calibrate against")
     saturated = float(np.mean(np.asarray(dataset.saturated[list(indices)], dtype=np.float32)))
     if saturated > 0:
         sat = Decision("saturation", True, f"{100 * saturated:.3g} % of training pixels saturated: predictions clip at white before the loss")
     else:
         sat = Decision("saturation", False, "no training pixel saturated: predictions are not clipped")
-    scene = dataset.manifest["scene"]
+    scene = dataset.manifest.scene
     kinds = {"ndc": "normalised device coordinates", "contract": "unbounded, contracted", "box": "a bounded box"}
-    rig = dataset.manifest.get("rig", "unknown")
-    param = Decision("parameterisation", True, f"{kinds.get(scene['parameterisation'], scene['parameterisation'])}: "
+    rig = dataset.manifest.rig
+    param = Decision("parameterisation", True, f"{kinds.get(scene.parameterisation, scene.parameterisation)}: "
                      f"the ingest found a {rig} rig")  # fmt: skip
     return [calib, sat, param]
 

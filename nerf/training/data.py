@@ -8,34 +8,32 @@ starting radiance from the mean pixel over its exposure.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Any
+from collections.abc import Callable, Sequence
 
 import jax.numpy as jnp
 import numpy as np
 
-from ...dataset.format import Dataset
+from ...dataset.format import Dataset, Manifest
+from ...rawio import Metadata
 from ..model.loss import TrainData
-from ..model.rays import Intrinsics
 from ..model.render import CONTRACT_RADIUS, SceneSpace
 from ..model.sites import SiteLayout
 
 
-def space_from_manifest(manifest: dict[str, Any], downscale: int = 1) -> SceneSpace:
+def space_from_manifest(manifest: Manifest, downscale: int = 1) -> SceneSpace:
     """The scene parameterisation and intrinsics (binned resolution / ``downscale``)."""
-    k = manifest["intrinsics"]
-    intr = Intrinsics(fx=k["fx"], fy=k["fy"], cx=k["cx"], cy=k["cy"], width=int(k["width"]), height=int(k["height"]))
+    intr = manifest.intrinsics
     if downscale > 1:
         intr = intr.rescaled(intr.width // downscale, intr.height // downscale)
-    scene = manifest["scene"]
+    scene = manifest.scene
     return SceneSpace(
-        parameterisation=scene["parameterisation"],
-        near=float(scene["near"]),
-        far=float(scene["far"]),
+        parameterisation=scene.parameterisation,
+        near=scene.near,
+        far=scene.far,
         intrinsics=intr,
-        start=float(scene.get("start", 0.0)),
+        start=0.0 if scene.start is None else scene.start,
         # Datasets ingested before 360 scenes were sized by their content have no "inner".
-        inner=float(scene.get("inner", CONTRACT_RADIUS)),
+        inner=CONTRACT_RADIUS if scene.inner is None else scene.inner,
     )
 
 
@@ -46,21 +44,22 @@ def train_data(dataset: Dataset, indices: list[int]) -> TrainData:
     return TrainData(
         images=jnp.asarray(np.asarray(dataset.images[indices])),
         world_from_cam=jnp.asarray(dataset.world_from_cam()[indices]),
-        relative_exposure=jnp.asarray([frames[i]["relative_exposure"] for i in indices], jnp.float32),
-        group=jnp.asarray([frames[i]["exposure_group"] for i in indices], jnp.int32),
+        relative_exposure=jnp.asarray([frames[i].relative_exposure for i in indices], jnp.float32),
+        group=jnp.asarray([frames[i].exposure_group for i in indices], jnp.int32),
         masks=None if masks is None else jnp.asarray(np.asarray(masks[indices])),
-        noise=noise_profiles([frames[i] for i in indices]),
+        noise=noise_profiles([frames[i].camera_metadata for i in indices]),
     )
 
 
-def noise_profiles(frames: list[dict[str, Any]]) -> jnp.ndarray | None:
+def noise_profiles(metadata: Sequence[Metadata | None]) -> jnp.ndarray | None:
     """(N, 3, 2) float32 each frame's DNG NoiseProfile (S, O) per R, G, B; None unless every frame has one.
 
+    ``metadata``: each frame's (:attr:`rawnerf.dataset.format.Frame.camera_metadata`).
     A NoiseProfile holds one pair for all planes or one per CFA plane colour (R, G, B).
     """
     out = []
-    for f in frames:
-        pairs = (f.get("metadata") or {}).get("noise_profile")
+    for m in metadata:
+        pairs = None if m is None else m.noise_profile
         if not pairs or len(pairs) not in (1, 3):
             return None
         out.append(np.broadcast_to(np.asarray(pairs, np.float32).reshape(-1, 2), (3, 2)))
@@ -69,7 +68,7 @@ def noise_profiles(frames: list[dict[str, Any]]) -> jnp.ndarray | None:
 
 def sensor_sites(dataset: Dataset, indices: list[int]) -> tuple[SiteLayout, str]:
     """The :class:`SiteLayout` of the training frames' CFA, with the reason (for people)."""
-    patterns = {str(dataset.frames[i].get("cfa_pattern") or "") for i in indices}
+    patterns = {dataset.frames[i].cfa_pattern for i in indices}
     if len(patterns) > 1:
         return SiteLayout(), "one ray per pixel centre (frames have different CFA patterns)"
     (pattern,) = patterns
@@ -95,8 +94,8 @@ def starting_radiance(dataset: Dataset, indices: list[int], data: TrainData, on_
         img = np.asarray(dataset.images[i], np.float32)
         ok = np.all(np.isfinite(img), axis=-1)
         if not ok.all():
-            bad[dataset.frames[i]["name"]] = int((~ok).sum())
-        sums += img[ok].mean(axis=0) / float(dataset.frames[i]["relative_exposure"]) if ok.any() else 0.0
+            bad[dataset.frames[i].name] = int((~ok).sum())
+        sums += img[ok].mean(axis=0) / dataset.frames[i].relative_exposure if ok.any() else 0.0
     listed = ", ".join(f"{n} ({c} px)" for n, c in list(bad.items())[:5]) + (", ..." if len(bad) > 5 else "")
     on_warning(f"{dataset.root}: training frames with NaN/Inf pixels: {listed}; steps that sample them are skipped")
     return (sums / len(indices)).astype(np.float32)

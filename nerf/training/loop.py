@@ -194,8 +194,8 @@ def train(
         raise RawnerfError(dataset_dir, "the dataset has no posed training frame")
     space = space_from_manifest(dataset.manifest)
     data = train_data(dataset, train_idx)
-    num_groups = len(dataset.manifest["exposure"]["groups"])
-    reference_group = int(dataset.manifest["exposure"]["reference_group"])
+    num_groups = len(dataset.manifest.exposure.groups)
+    reference_group = dataset.manifest.exposure.reference_group
     config_path = run_dir / "config.json"
     ckpt_dir = run_dir / "checkpoints"
     log_path = run_dir / "log.jsonl"

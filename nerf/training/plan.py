@@ -131,7 +131,7 @@ def decide_parts(
                                   "a mask channel is trained and rendered"))  # fmt: skip
     else:
         decisions.append(Decision("masks", False, "the dataset has no object masks (ingest --masks DIR adds them)"))
-    names = [dataset.frames[i]["name"] for i in train_idx]
+    names = [dataset.frames[i].name for i in train_idx]
     stats, steps = None, 0
     if "auto" in (run.transients, run.appearance):
         # A fraction of a short run, at most probe_steps: the probe must not cost more than the run.

@@ -57,7 +57,7 @@ def probe_scene(
     """Residual statistics of a ``steps``-step static fit (see the module docstring)."""
     cfg = probe_model(model, steps)
     frames = [dataset.frames[i] for i in indices]  # type: ignore[attr-defined]
-    num_groups = len(dataset.manifest["exposure"]["groups"])  # type: ignore[attr-defined]
+    num_groups = len(dataset.manifest.exposure.groups)  # type: ignore[attr-defined]
     step = make_train_step(cfg, space, reference_group)
     state = init_state(key, cfg, num_groups, radiance)
     for _ in range(steps):
@@ -77,5 +77,5 @@ def probe_scene(
         np.asarray(dataset.images[list(indices)]), np.asarray(dataset.saturated[list(indices)]), downscale  # type: ignore[attr-defined]
     )
     h, w = renders.shape[1:3]
-    groups = np.array([int(f["exposure_group"]) for f in frames])
+    groups = np.array([f.exposure_group for f in frames])
     return residual_statistics(images[:, :h, :w], renders, saturated[:, :h, :w], groups)
