@@ -13,7 +13,7 @@ import pytest
 from rawnerf.cli.ingest import main as ingest_main
 from rawnerf.dataset.discover import find_capture
 from rawnerf.dataset.exposure import ExposureSettings, plan_exposures
-from rawnerf.dataset.format import load_dataset, safe_child
+from rawnerf.dataset.format import Manifest, load_dataset, safe_child
 from rawnerf.dataset.ingest import IngestConfig, ingest
 from rawnerf.poses.conventions import fit_similarity, rotation_angle_deg
 from rawnerf.poses.evaluate import align_to_truth
@@ -112,6 +112,39 @@ def test_ingest_with_sfm(dataset: Path, capture: Path) -> None:
     assert np.median(rotation_angle_deg(aligned[:, :3, :3], true[:, :3, :3])) < 2.0
     # Nothing temporary is left beside the output.
     assert [p.name for p in dataset.parent.iterdir()] == ["dataset"]
+
+
+def test_manifest_round_trips_and_names_bad_keys(dataset: Path, tmp_path: Path) -> None:
+    """The typed manifest writes back exactly what ingest wrote; a missing or ill-typed key is named."""
+    on_disk = json.loads((dataset / "manifest.json").read_text())
+    again = Manifest.from_json(on_disk).to_json()
+    assert again == on_disk and json.dumps(again, indent=1) == json.dumps(on_disk, indent=1)  # key order too
+    bad = tmp_path / "bad"
+    shutil.copytree(dataset, bad)
+
+    def damaged(change) -> Manifest:  # noqa: ANN001
+        m = json.loads(json.dumps(on_disk))
+        change(m)
+        (bad / "manifest.json").write_text(json.dumps(m))
+        return load_dataset(bad).manifest
+
+    for change, words in [
+        (lambda m: m.pop("intrinsics"), r"manifest key 'intrinsics' is missing"),
+        (lambda m: m["images"][3].pop("relative_exposure"), r"'images\[3\]\.relative_exposure' is missing"),
+        (lambda m: m["scene"].update(near="close"), r"'scene\.near' must be a number, not a string"),
+        (lambda m: m["exposure"].update(reference_group=1.5), r"'exposure\.reference_group' must be a whole number"),
+        (lambda m: m["images"][0].update(world_from_cam=[[1, 0], [0, 1]]), r"'images\[0\]\.world_from_cam' must be a 4x4 array"),
+        (lambda m: m["images"][2].update(split="val"), r"'images\[2\]\.split' must be one of train, test, unposed"),
+        (lambda m: m["images"][1].update(exposure_group=5), r"'images\[1\]\.exposure_group' is 5"),
+        (lambda m: m.update(images={}), r"'images' must be a list, not an object"),
+    ]:
+        with pytest.raises(RawnerfError, match=words) as info:
+            damaged(change)
+        assert str(bad / "manifest.json") in str(info.value)
+    # Keys older readers defaulted keep their defaults; keys older ingests did not write stay absent.
+    old = damaged(lambda m: (m.pop("rig"), m.pop("pose_source"), m["scene"].pop("start"), [f.pop("cfa_pattern") for f in m["images"]]))
+    assert old.rig == "unknown" and old.pose_source is None and old.scene.start is None and old.scene.inner is None
+    assert old.frames[0].cfa_pattern == "" and "start" not in old.scene.to_json()
 
 
 def test_ingest_refuses_existing_output_and_overwrites(dataset: Path, capture: Path, tmp_path: Path) -> None:

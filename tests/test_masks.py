@@ -17,7 +17,7 @@ from PIL import Image
 
 from rawnerf.cli.ingest import main as ingest_main
 from rawnerf.cli.synth import main as synth_main
-from rawnerf.dataset.format import load_dataset
+from rawnerf.dataset.format import Manifest, load_dataset
 from rawnerf.dataset.ingest import IngestConfig, ingest
 from rawnerf.nerf.model.maskhead import composite_mask, init_mask_head, mask_iou, mask_logits, mask_loss
 from rawnerf.rawio import RawnerfError
@@ -206,6 +206,8 @@ def test_dropped_and_unposed_frames_need_no_mask(capture: Path, tmp_path: Path) 
     ds = load_dataset(tmp_path / "ds")
     assert [f.name for f in ds.frames] == [f"IMG_{i:04d}" for i in range(5)]
     assert ds.frames[4].split == "unposed" and ds.frames[4].mask is None
+    on_disk = json.loads((tmp_path / "ds" / "manifest.json").read_text())
+    assert on_disk["images"][4]["mask"] is None and Manifest.from_json(on_disk).to_json() == on_disk
     assert ds.masks is not None and ds.masks.shape == (5, *BINNED) and not np.any(ds.masks[4])
     np.testing.assert_array_equal(np.asarray(ds.masks[3], np.float32), _truth(capture, "IMG_0003"))
 
