@@ -35,6 +35,7 @@ from .common import print_table, write_json
 from rawnerf.dataset.ingest import IngestConfig, ingest
 from rawnerf.synth.capture import make_capture, write_true_poses
 from rawnerf.synth.presets import preset_by_name
+from rawnerf.synth.files import capture_files
 
 
 def _capture(root: Path, views: int, jpeg: bool) -> Path:
@@ -67,7 +68,7 @@ def main() -> None:
         cap = _capture(work / "capture", args.views, jpeg=False)
         synth_s = time.perf_counter() - t0
         write_true_poses(cap)
-        files = sorted((cap / "raw").iterdir())
+        files = sorted(capture_files(cap).raw_folder.iterdir())
         raw_bytes = sum(p.stat().st_size for p in files)
         floor = min(_decode_floor(files) for _ in range(2))
         rows.append(["decode floor (1 process)", len(files), floor, len(files) / floor, "", "", ""])

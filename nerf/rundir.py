@@ -231,7 +231,7 @@ def load_run(run_dir: str | Path) -> TrainedRun:
         raise RawnerfError(files.root, "not a rawnerf run directory (no config.json and checkpoints/)")
     saved = files.read_config()
     dataset = load_dataset(saved.dataset)
-    num_groups = len(dataset.manifest["exposure"]["groups"])
+    num_groups = len(dataset.manifest.exposure.groups)
     template = init_state(jax.random.PRNGKey(0), saved.model, num_groups, num_frames=len(dataset.indices("train")))
     found = latest_checkpoint(files.checkpoints, template)
     if found is None:

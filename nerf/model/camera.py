@@ -57,7 +57,7 @@ def expose(
     return exposed if white is None else xp.minimum(exposed, white)
 
 
-def decide_calibration(groups: Sequence[int], exposures: Sequence[float], setting: str) -> Decision:
+def decide_calibration(groups: Sequence[int], exposures: Sequence[float], setting: Any) -> Decision:
     """Per-group shutter corrections: learned when the training frames span several
     exposure groups (``groups``: their distinct groups; ``exposures``: their relative
     exposures; ``setting``: the single group's settings, for the reason)."""

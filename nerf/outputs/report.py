@@ -23,17 +23,17 @@ from typing import Any
 
 import numpy as np
 
-from ...dataset.format import Dataset
+from ...dataset.format import Dataset, Frame
 from ...rawio import write_json
 from ..model.camera import expose
 from .metrics import raw_psnr, srgb_protocol
 
-CleanLoader = Callable[[dict[str, Any]], np.ndarray | None]
+CleanLoader = Callable[[Frame], np.ndarray | None]
 
 
 def exposed_render(
     rgb: np.ndarray,
-    frame: dict[str, Any],
+    frame: Frame,
     calibration: np.ndarray,
     reference_group: int,
     *,
@@ -49,20 +49,20 @@ def exposed_render(
     (:class:`rawnerf.nerf.model.sites.SiteLayout` ``weights``), each site is clipped at white before
     binning, as the sensor clips; ``rgb`` is then unused.
     """
-    seen = (np.float32(frame["relative_exposure"]), calibration, int(frame["exposure_group"]), reference_group, white)
+    seen = (np.float32(frame.relative_exposure), calibration, frame.exposure_group, reference_group, white)
     if site_rgb is None:
         return expose(np.asarray(rgb, np.float32), *seen)
     return np.einsum("hwkc,kc->hwc", expose(np.asarray(site_rgb, np.float32), *seen), np.asarray(site_weights, np.float32))
 
 
-def rec709_from_raw(frame: dict[str, Any]) -> np.ndarray:
-    develop = frame.get("develop")
-    if develop is None:
+def rec709_from_raw(frame: Frame) -> np.ndarray:
+    """(3, 3) float32 binned camera RGB -> linear Rec.709 of the frame (identity when it has no develop)."""
+    if frame.develop is None:
         return np.eye(3, dtype=np.float32)
-    return np.asarray(develop["rec709_from_raw"], np.float32)
+    return np.asarray(frame.develop.rec709_from_raw, np.float32)
 
 
-def view_metrics(estimate: np.ndarray, noisy: np.ndarray, clean: np.ndarray | None, frame: dict[str, Any]) -> dict[str, float]:
+def view_metrics(estimate: np.ndarray, noisy: np.ndarray, clean: np.ndarray | None, frame: Frame) -> dict[str, float]:
     """All metrics of one held-out view (see the module docstring)."""
     m = rec709_from_raw(frame)
     out = {"raw_psnr_vs_input": raw_psnr(estimate, noisy)}

@@ -85,14 +85,14 @@ class ResidualStats:
 def analyse_dataset(dataset: Any, indices: Sequence[int]) -> list[Decision]:
     """The decisions the dataset settles on its own (see the module docstring)."""
     frames = [dataset.frames[i] for i in indices]
-    groups = sorted({int(f["exposure_group"]) for f in frames})
-    settings = dataset.manifest["exposure"]["groups"]
-    calib = decide_calibration(groups, [float(f["relative_exposure"]) for f in frames], settings[groups[0]])
+    groups = sorted({f.exposure_group for f in frames})
+    settings = dataset.manifest.exposure.groups
+    calib = decide_calibration(groups, [f.relative_exposure for f in frames], dataclasses.asdict(settings[groups[0]]))
     sat = decide_saturation(float(np.mean(np.asarray(dataset.saturated[list(indices)], dtype=np.float32))))
-    scene = dataset.manifest["scene"]
+    scene = dataset.manifest.scene
     kinds = {"ndc": "normalised device coordinates", "contract": "unbounded, contracted", "box": "a bounded box"}
-    rig = dataset.manifest.get("rig", "unknown")
-    param = Decision(Part.PARAMETERISATION, True, f"{kinds.get(scene['parameterisation'], scene['parameterisation'])}: "
+    rig = dataset.manifest.rig
+    param = Decision(Part.PARAMETERISATION, True, f"{kinds.get(scene.parameterisation, scene.parameterisation)}: "
                      f"the ingest found a {rig} rig")  # fmt: skip
     return [calib, sat, param]
 

@@ -113,8 +113,8 @@ def plan_run(
         raise RawnerfError(dataset_dir, "the dataset has no posed training frame")
     space = space_from_manifest(dataset.manifest)
     data = train_data(dataset, train_idx)
-    num_groups = len(dataset.manifest["exposure"]["groups"])
-    reference_group = int(dataset.manifest["exposure"]["reference_group"])
+    num_groups = len(dataset.manifest.exposure.groups)
+    reference_group = dataset.manifest.exposure.reference_group
     if resume:
         saved = files.read_config() if files.config.is_file() else None
         if saved is None:
@@ -298,7 +298,7 @@ def decide_parts(
         if steps >= 10:
             key = jax.random.fold_in(jax.random.PRNGKey(run.seed), 7)
             stats = probe_scene(dataset, train_idx, data, space, model, reference_group, radiance, key, steps)
-    names = [dataset.frames[i]["name"] for i in train_idx]
+    names = [dataset.frames[i].name for i in train_idx]
     decisions.append(decide_transients(None if stats is None else stats.localised(), None if stats is None else stats.outlier_share,
                                        names, run.transients, steps, run.lambda_u))  # fmt: skip
     decisions.append(decide_appearance(None if stats is None else stats.appearance_spread(), run.appearance, steps))

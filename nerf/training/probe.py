@@ -57,7 +57,7 @@ def probe_scene(
     """Residual statistics of a ``steps``-step static fit (see the module docstring)."""
     cfg = probe_model(model, steps)
     frames = [dataset.frames[i] for i in indices]  # type: ignore[attr-defined]
-    num_groups = len(dataset.manifest["exposure"]["groups"])  # type: ignore[attr-defined]
+    num_groups = len(dataset.manifest.exposure.groups)  # type: ignore[attr-defined]
     step = make_train_step(cfg, space, reference_group)
     state = init_state(key, cfg, num_groups, radiance)
     for _ in range(steps):
@@ -71,12 +71,12 @@ def probe_scene(
     calibration = np.asarray(jax.device_get(params["calibration"]))
     poses = np.asarray(jax.device_get(data.world_from_cam))
     renders = np.stack(
-        [expose(render(params["field"], poses[n])["rgb"], np.float32(f["relative_exposure"]), calibration, int(f["exposure_group"]),
+        [expose(render(params["field"], poses[n])["rgb"], np.float32(f.relative_exposure), calibration, f.exposure_group,
                 reference_group) for n, f in enumerate(frames)]  # fmt: skip
     )
     images, saturated = downscale_frames(
         np.asarray(dataset.images[list(indices)]), np.asarray(dataset.saturated[list(indices)]), downscale  # type: ignore[attr-defined]
     )
     h, w = renders.shape[1:3]
-    groups = np.array([int(f["exposure_group"]) for f in frames])
+    groups = np.array([f.exposure_group for f in frames])
     return residual_statistics(images[:, :h, :w], renders, saturated[:, :h, :w], groups)
