@@ -122,7 +122,7 @@ def run_scores(run_dir: Path, train_views: int) -> dict[str, dict[str, float]]:
     """Mean :func:`scores` of a trained run's renders on its held-out and first training views."""
     from rawnerf.nerf.outputs.report import exposed_render
     from rawnerf.nerf.outputs.views import renderer_for
-    from rawnerf.nerf.rundir import load_run
+    from rawnerf.nerf.training.rundir import load_run
 
     run = load_run(run_dir)
     dataset = run.dataset

@@ -6,7 +6,6 @@ run interleaved in one process and the median of several rounds is reported.
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import statistics
@@ -16,6 +15,8 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
+
+from rawnerf.rawio import write_json as atomic_write_json
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -124,8 +125,6 @@ def _fmt(v: Any) -> str:
 def write_json(name: str, payload: Mapping[str, Any]) -> Path:
     RESULTS.mkdir(parents=True, exist_ok=True)
     path = RESULTS / f"{name}.json"
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps({"machine": machine(), **payload}, indent=2) + "\n")
-    os.replace(tmp, path)
+    atomic_write_json(path, {"machine": machine(), **payload}, allow_nan=True)
     print(f"\nwrote {path}")
     return path

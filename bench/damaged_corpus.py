@@ -1047,7 +1047,7 @@ def _develop_entry(case: dict[str, Any], out_dir: Path) -> dict[str, Any]:
     jobs = plan_jobs(config)
     shapes = []
     for job in jobs:
-        loaded = load_input(job.source, job.kind, limits=config.limits())
+        loaded = load_input(job.source, job.kind, limits=config.limits)
         develop_job(job, loaded, params, options)
         shapes.append(loaded.rgb.shape[:2])
     problems = []

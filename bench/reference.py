@@ -31,7 +31,7 @@ The model, per ray:
   (:data:`PAPER_REFERENCE`); the default here is 64 + 64, which halves the cost
   on a CPU.
 - **Loss**: RawNeRF's weighted L2 (:func:`rawnerf.nerf.model.rawloss.raw_loss`) on the
-  exposed, clipped prediction (:func:`rawnerf.nerf.model.rawloss.expose`) of *both* the
+  exposed, clipped prediction (:func:`rawnerf.nerf.model.camera.expose`) of *both* the
   coarse and the fine pass, the coarse term weighted by ``coarse_loss_weight``.
 - **Optimiser**: :func:`rawnerf.nerf.training.optim.make_optimizer` with the reference's
   recipe: Adam, lr 1e-3 -> 1e-5 log-linear, warm-up, gradients clipped to 0.1 by
@@ -57,23 +57,25 @@ deterministic, for rendering).
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 
 from rawnerf.nerf.model.camera import expose
 from rawnerf.nerf.model.config import OptimConfig
 from rawnerf.nerf.model.field import RADIANCE_SHIFT
 from rawnerf.nerf.model.images import render_in_chunks
-from rawnerf.nerf.model.loss import TrainData, sample_training_rays
+from rawnerf.nerf.model.loss import TrainData, pixel_rays_and_targets, sample_pixels
 from rawnerf.nerf.model.proposal import resample_edges
 from rawnerf.nerf.model.rawloss import raw_loss
 from rawnerf.nerf.model.rays import pixel_rays
 from rawnerf.nerf.model.render import SceneSpace, composite, ray_points, sample_edges
 from rawnerf.nerf.training.optim import make_optimizer
-from rawnerf.nerf.training.step import TrainState, make_guarded_step
+from rawnerf.nerf.training.step import LossFn, TrainState, guarded_update
 
 Params = dict[str, Any]
 
@@ -228,11 +230,25 @@ def render_reference_rays(
 # --- training and rendering --------------------------------------------------------------------
 
 
+def sample_training_rays(
+    data: TrainData, space: SceneSpace, key: jax.Array, n: int
+) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray, jnp.ndarray]:
+    """``n`` random training pixels' rays through their centres: frame (n,), origins, directions, targets."""
+    frame, v, u = sample_pixels(data, key, n)
+    origins, directions, target = pixel_rays_and_targets(data, space, frame, v, u)
+    return frame, origins, directions, target
+
+
+def make_guarded_step(loss_fn: LossFn, optimizer: optax.GradientTransformation):
+    """Jits ``step(state, data, base_key) -> (state, metrics)`` around any loss: the library's
+    :func:`rawnerf.nerf.training.step.guarded_update` (non-finite steps skipped), for the baselines."""
+    return jax.jit(functools.partial(guarded_update, loss_fn, optimizer))
+
+
 def make_reference_step(cfg: ReferenceConfig, space: SceneSpace, reference_group: int):
     """A jitted ``step(state, data, base_key) -> (state, metrics)``, the contract of
-    :func:`rawnerf.nerf.training.step.make_train_step` (built by the same
-    :func:`~rawnerf.nerf.training.step.make_guarded_step`); ``metrics["mse"]`` is the fine
-    pass's against the noisy target.
+    :func:`rawnerf.nerf.training.step.make_train_step` (the same guarded update,
+    :func:`make_guarded_step`); ``metrics["mse"]`` is the fine pass's against the noisy target.
     """
 
     def loss_fn(params: Params, data: TrainData, key: jax.Array) -> tuple[jnp.ndarray, dict[str, jnp.ndarray]]:

@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rawnerf.nerf.model.camera import expose
 from rawnerf.dataset.format import Dataset
 from rawnerf.dataset.ingest import IngestConfig, ingest
 from rawnerf.isp.stages import linear_to_srgb
@@ -170,11 +171,10 @@ def sample_scores(estimate: np.ndarray, held: HeldOutSet) -> dict[str, float]:
 
 
 def exposed_sample(rgb: np.ndarray, held: HeldOutSet, calibration: np.ndarray, reference_group: int) -> np.ndarray:
-    """(N, 3) radiance -> each sampled pixel's frame's expected raw, clipped at white."""
+    """(N, 3) radiance -> each sampled pixel's frame's expected raw, clipped at white (the library's camera model)."""
     exposure = np.array([f.relative_exposure for f in held.frames], np.float32)[held.view]
-    group = np.array([f.exposure_group for f in held.frames])[held.view]
-    delta = np.where((group == reference_group)[:, None], 0.0, np.asarray(calibration)[group]).astype(np.float32)
-    return np.minimum(rgb * (exposure[:, None] * (1.0 + delta)), 1.0).astype(np.float32)
+    group = np.array([f.exposure_group for f in held.frames], np.int32)[held.view]
+    return expose(np.asarray(rgb, np.float32), exposure, calibration, group, reference_group)
 
 
 def make_sample_renderer(

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import sys
 import time
 from collections.abc import Callable
@@ -46,12 +45,12 @@ import numpy as np
 from .scoring import HeldOutSet, exposed_sample, held_out_set, log, make_sample_renderer, sample_scores
 
 from rawnerf.dataset.format import Dataset, load_dataset
+from rawnerf.rawio import write_json
 from rawnerf.nerf.model.config import ModelConfig
-from rawnerf.nerf.model.loss import TrainData, sample_training_rays
+from rawnerf.nerf.model.loss import TrainData
 from rawnerf.nerf.training.step import (
     TrainState,
     init_state,
-    make_guarded_step,
     make_train_step,
     optimiser_field_groups,
 )
@@ -62,9 +61,11 @@ from rawnerf.nerf.training.presets import fit_to_images, preset
 from .reference import (
     ReferenceConfig,
     init_reference,
+    make_guarded_step,
     make_reference_step,
     reference_config,
     render_reference_rays,
+    sample_training_rays,
 )
 from rawnerf.nerf.model.render import SceneSpace, proposal_penalty, render_rays
 from rawnerf.nerf.training.data import space_from_manifest, train_data
@@ -403,9 +404,7 @@ def main(argv: list[str]) -> int:
         print(f"{job_path}: not a readable job: {exc}", file=sys.stderr)
         return 2
     result = run(job)
-    tmp = out_path.with_name(f".{out_path.name}.tmp")
-    tmp.write_text(json.dumps(result, indent=1) + "\n")
-    os.replace(tmp, out_path)
+    write_json(out_path, result, allow_nan=True)
     return 0
 
 

@@ -57,7 +57,7 @@ def run(args: DemoArgs) -> int:
     from ..nerf.outputs.evaluate import evaluate_run
     from ..nerf.outputs.export import ExportOptions, export_summary, export_views
     from ..nerf.outputs.report import describe_held_out
-    from ..nerf.rundir import load_run
+    from ..nerf.training.rundir import load_run
     from ..nerf.training.config import RunConfig
     from ..nerf.training.loop import train
     from ..rawio import RawnerfError

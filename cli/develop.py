@@ -110,16 +110,8 @@ class DevelopConfig:
     (a spiral for forward-facing captures, an orbit for 360 ones)."""
     path_frames: int = 60
     """For a trained run with --views path: frames of the path."""
-    max_megapixels: float = Limits().max_pixels / 1e6
-    """Refuse inputs declaring more pixels than this (a damaged header can declare billions), before decoding."""
-    max_side: int = Limits().max_side
-    """Refuse inputs declaring a width or height above this, before decoding."""
-    max_file_mb: float = Limits().max_file_bytes / (1 << 20)
-    """Refuse input files larger than this many MiB, before reading them."""
-
-    def limits(self) -> Limits:
-        """The input limits these options ask for."""
-        return Limits.from_options(self.max_megapixels, self.max_side, self.max_file_mb)
+    limits: Annotated[Limits, tyro.conf.OmitArgPrefixes] = Limits()
+    """File size and declared dimensions refused before decoding (the library's limits)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -226,7 +218,7 @@ def develop_job(job: Job, loaded: LoadedInput, params: DevelopParams, options: O
 def render_run(config: DevelopConfig) -> int:
     """Renders a trained run's views (``config.views``) to EXR, developed images and depth."""
     from ..nerf.outputs.export import ExportOptions, export_summary, export_views
-    from ..nerf.rundir import load_run
+    from ..nerf.training.rundir import load_run
 
     params = DevelopParams(
         white_balance="as-shot",
@@ -261,14 +253,14 @@ def run(config: DevelopConfig) -> int:
     )
 
     if len(config.inputs) == 1 and config.inputs[0].is_dir():
-        from ..nerf.rundir import is_run_dir
+        from ..nerf.training.rundir import is_run_dir
 
         if is_run_dir(config.inputs[0]):
             return render_run(config)
     err = Console(stderr=True, highlight=False)
     try:
         params, options = params_from_config(config)
-        limits = config.limits()
+        limits = config.limits
         jobs = plan_jobs(config)
     except RawnerfError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
@@ -335,7 +327,11 @@ def print_summary(results: list[JobResult]) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    config = tyro.cli(DevelopConfig, args=argv, prog=PROG, description=DESCRIPTION)
+    try:
+        config = tyro.cli(DevelopConfig, args=argv, prog=PROG, description=DESCRIPTION)
+    except RawnerfError as exc:  # an option the library's config refuses (a limit that is not positive)
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        sys.exit(1)
     sys.exit(run(config))
 
 

@@ -6,20 +6,16 @@ import dataclasses
 import sys
 import time
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated
 
 import tyro
 
-from ..dataset.ingest import IngestConfig
-from ..rawio.limits import Limits
-
-# The library's defaults, so the options cannot drift from them; the flags keep the units and
-# names people type (MiB, megapixels, --strict) and map one to one onto IngestConfig.
-_INGEST = IngestConfig()
+from ..dataset.config import IngestConfig
+from ..rawio import RawnerfError
 
 
 @dataclasses.dataclass(frozen=True)
-class IngestArgs:
+class IngestCommand:
     """Turn a folder of camera raw files (DNG, ARW, NEF, CR2, RAF, ... or EXR) into a posed dataset.
 
     Every frame is checked and binned to half-resolution linear camera RGB, stored as
@@ -36,33 +32,8 @@ class IngestArgs:
     """Folder with the raw files (or a raw/ sub-folder)."""
     output: Annotated[Path, tyro.conf.arg(aliases=["-o"])]
     """Dataset directory to create."""
-    holdout_every: int = _INGEST.holdout_every
-    """Every Nth posed frame is held out for testing (0: no test split)."""
-    poses: Literal["auto", "sfm", "file"] = _INGEST.poses
-    """auto: use a pose file when the folder has one, else SfM; sfm: always SfM; file: require a pose file."""
-    exposure_time: float | None = _INGEST.exposure_time_s
-    """Shutter time in seconds for files whose metadata lacks it."""
-    workers: int = _INGEST.workers
-    """Decoding processes (0: one per CPU)."""
-    min_registered: float = _INGEST.min_registered
-    """Fail unless SfM poses at least this fraction of the frames."""
-    proxy_size: int = _INGEST.proxy_max_side
-    """Longest side of the SfM proxy images, pixels."""
-    strict: bool = _INGEST.on_bad_file == "fail"
-    """Fail on the first unreadable file instead of skipping it with a warning."""
-    overwrite: bool = _INGEST.overwrite
-    """Replace an existing output directory (only once the new one is complete)."""
-    max_megapixels: float = Limits().max_pixels / 1e6
-    """Refuse images declaring more pixels than this (a damaged header can declare billions), before decoding."""
-    max_side: int = Limits().max_side
-    """Refuse images declaring a width or height above this, before decoding."""
-    max_file_mb: float = Limits().max_file_bytes / (1 << 20)
-    """Refuse input files larger than this many MiB, before reading them."""
-    masks: Annotated[Path | None, tyro.conf.arg(metavar="DIR")] = None
-    """Folder of object masks, one per image named by its stem (IMG_0001.ARW -> IMG_0001.png, .tif or .jpg): nonzero
-    pixels are the object (alpha 0 never is; JPEG: at least half of white). At the binned size (half the raw's) or at
-    the raw's active area (2x2 mean kept as a fraction); stored pixels as they are, EXIF orientation not applied.
-    Every posed image needs one; all-empty or all-full masks are refused."""
+    config: Annotated[IngestConfig, tyro.conf.OmitArgPrefixes, tyro.conf.arg(name="")] = IngestConfig()
+    """How to ingest: rawnerf.dataset.ingest.IngestConfig, the library's own config."""
 
 
 def _fmt_bytes(n: int) -> str:
@@ -73,32 +44,15 @@ def _fmt_bytes(n: int) -> str:
     return f"{n} B"
 
 
-def run(args: IngestArgs) -> int:
+def run(args: IngestCommand) -> int:
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
     from rich.table import Table
 
     from ..dataset.ingest import ingest
-    from ..rawio import RawnerfError
 
     console = Console(stderr=True)
-    try:
-        limits = Limits.from_options(args.max_megapixels, args.max_side, args.max_file_mb)
-    except RawnerfError as exc:
-        print(f"rawnerf-ingest: error: {exc}", file=sys.stderr)
-        return 1
-    config = IngestConfig(
-        holdout_every=args.holdout_every,
-        poses=args.poses,
-        on_bad_file="fail" if args.strict else "skip",
-        workers=args.workers,
-        exposure_time_s=args.exposure_time,
-        proxy_max_side=args.proxy_size,
-        min_registered=args.min_registered,
-        overwrite=args.overwrite,
-        limits=limits,
-        masks=args.masks,
-    )
+    config = args.config
     t0 = time.perf_counter()
     try:
         with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
@@ -140,7 +94,7 @@ def run(args: IngestArgs) -> int:
     out.print(table)
     out.print(report.pose_report, highlight=False)
     if report.masks:
-        out.print(f"object masks: {report.masks} stored from {args.masks}", highlight=False)
+        out.print(f"object masks: {report.masks} stored from {config.masks}", highlight=False)
     for name, reason in report.dropped:
         print(f"rawnerf-ingest: warning: left out {name}: {reason}", file=sys.stderr)
     for leftover in report.recovered:
@@ -157,7 +111,11 @@ def run(args: IngestArgs) -> int:
 
 
 def main(argv: list[str] | None = None) -> None:
-    args = tyro.cli(IngestArgs, args=argv)
+    try:
+        args = tyro.cli(IngestCommand, args=argv, prog="rawnerf-ingest")
+    except RawnerfError as exc:  # an option the library's config refuses (a limit that is not positive)
+        print(f"rawnerf-ingest: error: {exc}", file=sys.stderr)
+        sys.exit(1)
     sys.exit(run(args))
 
 

@@ -58,7 +58,7 @@ def _fmt_time(s: float) -> str:
 def run(args: TrainCommand) -> int:
     from ..nerf.outputs.evaluate import evaluate_run
     from ..nerf.outputs.report import describe_held_out
-    from ..nerf.rundir import LogLine
+    from ..nerf.training.rundir import LogLine
     from ..nerf.training.loop import train
     from ..rawio import RawnerfError
 

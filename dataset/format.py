@@ -90,7 +90,7 @@ from typing import Any
 
 import numpy as np
 
-from ..rawio import RawnerfError
+from ..rawio import RawnerfError, write_json
 from .manifest import FORMAT_NAME, FORMAT_VERSION, IMAGES, MASKS, SATURATED, Frame, Manifest, Split
 
 __all__ = [
@@ -167,10 +167,8 @@ def safe_child(root: Path, relative: str) -> Path:
 
 
 def write_manifest(path: Path, manifest: Manifest) -> None:
-    """Writes ``manifest`` to ``path`` under a temporary name and renames it into place."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(manifest.to_json(), indent=1, allow_nan=False) + "\n")
-    os.replace(tmp, path)
+    """Writes ``manifest`` to ``path`` atomically (strict JSON: a NaN in it is an error)."""
+    write_json(path, manifest.to_json())
 
 
 def load_dataset(root: str | os.PathLike[str]) -> Dataset:

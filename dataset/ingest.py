@@ -51,13 +51,12 @@ import shutil
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
 
 from .. import __version__
 from ..poses.cameras import focal_from_metadata
-from ..rawio import Limits, Metadata, RawnerfError, atomic_directory, sha256_of
+from ..rawio import Metadata, RawnerfError, atomic_directory, sha256_of
 from .decode import (
     MASK_SUFFIXES,
     DecodedFrame,
@@ -68,6 +67,7 @@ from .decode import (
 )
 from .discover import Capture, find_capture
 from .exposure import ExposureSettings, plan_exposures
+from .config import IngestConfig
 from .format import MANIFEST, TRANSFORMS, write_manifest
 from .manifest import (
     FORMAT_NAME,
@@ -82,27 +82,6 @@ from .manifest import (
     Manifest,
     MaskEntry,
 )
-
-PoseMode = Literal["auto", "sfm", "file"]
-OnBadFile = Literal["skip", "fail"]
-
-
-@dataclasses.dataclass(frozen=True)
-class IngestConfig:
-    """How to ingest a capture (the CLI's options map onto this one to one)."""
-
-    holdout_every: int = 8  # every Nth posed frame goes to the test split (0: none)
-    poses: PoseMode = "auto"  # auto: a pose file if one is there, else SfM
-    on_bad_file: OnBadFile = "skip"
-    workers: int = 0  # decode processes; 0 = one per CPU
-    exposure_time_s: float | None = None  # for files that lack ExposureTime
-    proxy_max_side: int = 1024  # SfM proxy size (pixels, longest side)
-    min_registered: float = 0.5  # fraction of frames SfM must pose
-    sfm_threads: int = -1  # COLMAP threads (-1: all cores; 1: slower but reproducible)
-    overwrite: bool = False
-    limits: Limits = Limits()  # file size and declared dimensions refused before decoding
-    masks: Path | None = None  # folder of per-image object masks (see the module docstring); None: no masks
-
 
 @dataclasses.dataclass(frozen=True)
 class IngestReport:
@@ -252,7 +231,7 @@ def ingest(
 
     Raises:
         RawnerfError: no usable image, too few posed frames, an existing output
-            without ``overwrite``, (with ``on_bad_file="fail"``) any bad file, or,
+            without ``overwrite``, (with ``strict``) any bad file, or,
             with ``masks``, a missing folder, a posed image without a mask, a mask
             that is unreadable or of the wrong size, or masks all empty or all full.
     """
@@ -280,7 +259,7 @@ def _first_shape(capture: Capture, config: IngestConfig) -> tuple[int, int]:
         try:
             return probe_shape(p, capture.kind, config.exposure_time_s, config.limits)
         except RawnerfError as exc:
-            if config.on_bad_file == "fail":
+            if config.strict:
                 raise
             errors.append(str(exc))
     raise RawnerfError(capture.root, "no usable image: " + "; ".join(errors[:5]))
@@ -399,7 +378,7 @@ def _ingest_into(
     frames = _decode_all(jobs, workers, progress)
     timings["decode_s"] = time.perf_counter() - t0
     bad = [f for f in frames if f.error is not None]
-    if bad and config.on_bad_file == "fail":
+    if bad and config.strict:
         f = bad[0]
         raise RawnerfError(f.source, f.error or "unreadable")
     good = [f for f in frames if f.error is None]

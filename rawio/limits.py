@@ -14,14 +14,16 @@ before finding out. Every reader in rawnerf checks what a file *declares* agains
 - ``max_file_bytes``: the file itself, checked by ``stat`` before opening; 4 GiB is
   over ten times an uncompressed 150 Mpix raw (about 300 MB).
 
-Command lines expose them as ``--max-megapixels``, ``--max-side`` and
-``--max-file-mb``; :meth:`Limits.from_options` converts those units.
+:class:`Limits` holds them in the units of the command lines' ``--max-megapixels``,
+``--max-side`` and ``--max-file-mb``; ``max_pixels`` and ``max_file_bytes`` are the
+same limits in pixels and bytes.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import errno
+import math
 import os
 import stat
 
@@ -30,27 +32,34 @@ from .errors import RawnerfError
 
 @dataclasses.dataclass(frozen=True)
 class Limits:
-    """The largest input rawnerf opens (see the module docstring); all must be positive."""
+    """The largest input rawnerf opens (see the module docstring), in the units people type.
 
-    max_pixels: int = 500_000_000
+    The commands hand it to tyro as it is, so each field's docstring is the help of
+    its flag (``--max-megapixels``, ``--max-side``, ``--max-file-mb``).
+    """
+
+    max_megapixels: float = 500.0
+    """Refuse images declaring more pixels than this (a damaged header can declare billions), before decoding."""
     max_side: int = 65_535
-    max_file_bytes: int = 4 << 30
+    """Refuse images declaring a width or height above this, before decoding."""
+    max_file_mb: float = 4096.0
+    """Refuse input files larger than this many MiB, before reading them."""
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            if not isinstance(value, int) or value <= 0:
-                raise RawnerfError(None, f"limit {f.name} must be a positive integer, got {value!r}")
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+                raise RawnerfError(None, f"--{f.name.replace('_', '-')} must be positive, got {value!r}")
 
-    @classmethod
-    def from_options(cls, max_megapixels: float, max_side: int, max_file_mb: float) -> Limits:
-        """Limits from command-line units: megapixels (1e6 pixels) and MiB."""
-        for name, value in (("--max-megapixels", max_megapixels), ("--max-side", max_side), ("--max-file-mb", max_file_mb)):
-            if not value > 0:
-                raise RawnerfError(None, f"{name} must be positive, got {value}")
-        return cls(
-            max_pixels=max(1, int(max_megapixels * 1e6)), max_side=int(max_side), max_file_bytes=max(1, int(max_file_mb * (1 << 20)))
-        )
+    @property
+    def max_pixels(self) -> int:
+        """Declared width x height allowed, in pixels."""
+        return max(1, int(self.max_megapixels * 1e6))
+
+    @property
+    def max_file_bytes(self) -> int:
+        """File size allowed, in bytes."""
+        return max(1, int(self.max_file_mb * (1 << 20)))
 
     def check_file_size(self, path: str | os.PathLike[str], size: int) -> None:
         """Refuses a file of more than ``max_file_bytes``."""

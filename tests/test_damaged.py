@@ -138,9 +138,9 @@ def test_lowered_limits_refuse_a_normal_file(normal_files: tuple[Path, Path]) ->
     dng, exr = normal_files
     assert read_raw(dng).shape == (48, 64)
     for limits, words in (
-        (Limits(max_pixels=3000), ("66x50", "0.003 Mpix", "--max-megapixels", "raise the limit")),
+        (Limits(max_megapixels=0.003), ("66x50", "0.003 Mpix", "--max-megapixels", "raise the limit")),
         (Limits(max_side=60), ("66x50", "60 pixels per side", "--max-side")),
-        (Limits(max_file_bytes=4096), (f"{dng.stat().st_size} bytes", "--max-file-mb")),
+        (Limits(max_file_mb=4096 / (1 << 20)), (f"{dng.stat().st_size} bytes", "--max-file-mb")),
     ):
         with pytest.raises(RawnerfError) as info:
             read_raw(dng, limits=limits)
@@ -149,13 +149,15 @@ def test_lowered_limits_refuse_a_normal_file(normal_files: tuple[Path, Path]) ->
             assert w in info.value.reason, info.value.reason
     assert read_exr(exr)[0].shape == (24, 32, 3)
     with pytest.raises(RawnerfError, match="32x24.*--max-megapixels") as info:
-        read_exr(exr, limits=Limits(max_pixels=700))
+        read_exr(exr, limits=Limits(max_megapixels=0.0007))
     assert info.value.path == str(exr)
     # Only a lowered limit says "raise the limit"; beyond any camera it is damage.
     with pytest.raises(RawnerfError, match="absurd for any camera"):
         Limits().check_dimensions("x.dng", 70_000, 10)
-    with pytest.raises(RawnerfError, match="must be a positive integer"):
-        Limits(max_pixels=0)
+    with pytest.raises(RawnerfError, match="--max-megapixels must be positive"):
+        Limits(max_megapixels=0)
+    with pytest.raises(RawnerfError, match="--max-file-mb must be positive"):
+        Limits(max_file_mb=float("nan"))
 
 
 def test_limits_are_command_line_options(normal_files: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

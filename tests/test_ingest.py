@@ -182,7 +182,7 @@ def test_import_transforms_json_and_skip_bad_files(tmp_path: Path, capture: Path
     # Inputs untouched.
     assert sources == {p.name: p.read_bytes() for p in (cap / "raw").iterdir()}
     with pytest.raises(RawnerfError, match="IMG_0005.dng"):
-        ingest(cap, tmp_path / "strict", IngestConfig(on_bad_file="fail", workers=1))
+        ingest(cap, tmp_path / "strict", IngestConfig(strict=True, workers=1))
     assert not (tmp_path / "strict").exists()
 
 

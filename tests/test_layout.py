@@ -18,7 +18,7 @@ from rawnerf.nerf.model.maskhead import MaskConfig, decide_mask
 from rawnerf.nerf.model.parts import Decision, Part, with_parts
 from rawnerf.nerf.model.sites import SiteLayout, decide_sites
 from rawnerf.nerf.model.transient import TransientConfig, decide_transients
-from rawnerf.nerf.rundir import RunDir, SavedRun
+from rawnerf.nerf.training.rundir import RunDir, SavedRun
 from rawnerf.nerf.training.config import RunConfig
 from rawnerf.rawio import RawnerfError
 
@@ -35,7 +35,7 @@ def test_saved_run_round_trips_and_a_damaged_config_names_the_file(tmp_path: Pat
     files = RunDir(tmp_path / "run")
     saved = SavedRun(run=RunConfig(steps=7, transients="on"), model=ModelConfig(transient=TransientConfig(lambda_u=0.03)),
                      total_steps=7, dataset=tmp_path / "ds", devices=("cpu:0",),
-                     analysis=(Decision(Part.TRANSIENTS, True, "--transients on").to_json(),))  # fmt: skip
+                     analysis=(Decision(Part.TRANSIENTS, True, "--transients on"),))  # fmt: skip
     files.write_config(saved)
     back = files.read_config()
     assert back == saved

@@ -16,7 +16,7 @@ from rawnerf.dataset.ingest import IngestConfig, ingest
 from rawnerf.nerf.model.appearance import APPEARANCE_SPREAD, decide_appearance
 from rawnerf.nerf.model.transient import decide_transients
 from rawnerf.nerf.training.analysis import FRAME_OUTLIER_SHARE, ResidualStats, residual_statistics
-from rawnerf.nerf.model.appearance import AppearanceConfig, apply_appearance, gains, init_appearance
+from rawnerf.nerf.model.appearance import AppearanceConfig, frame_gains, gains, init_appearance
 from rawnerf.nerf.model.field import FieldConfig
 from rawnerf.nerf.model.config import ModelConfig
 from rawnerf.nerf.model.sites import SiteLayout
@@ -195,7 +195,7 @@ def test_appearance_gains_are_centred_per_channel() -> None:
     g = np.log(np.asarray(gains(params)))
     np.testing.assert_allclose(g.mean(axis=0), 0.0, atol=1e-6)
     np.testing.assert_allclose(g[:, 0], [-0.2, 0.0, 0.2], atol=1e-6)
-    out = apply_appearance(params, jnp.ones((2, 3), jnp.float32), jnp.asarray([0, 2], jnp.int32))
+    out = jnp.ones((2, 3), jnp.float32) * frame_gains(params, jnp.asarray([0, 2], jnp.int32))
     np.testing.assert_allclose(np.log(np.asarray(out))[:, 0], [-0.2, 0.2], atol=1e-6)
     assert AppearanceConfig().weight > 0
 
@@ -286,7 +286,7 @@ def tiny_transients(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_forced_parts_train_resume_and_render(tiny_transients: Path, tmp_path: Path) -> None:
     from rawnerf.nerf.outputs.evaluate import evaluate_run
     from rawnerf.nerf.outputs.export import ExportOptions, export_views
-    from rawnerf.nerf.rundir import load_run
+    from rawnerf.nerf.training.rundir import load_run
 
     notes: list[str] = []
     run = RunConfig(steps=20, log_every=10, checkpoint_every=10, rays_per_step=1024, transients="on", appearance="on",

@@ -26,7 +26,7 @@ from rawnerf.nerf.training.config import RunConfig
 from rawnerf.nerf.training.loop import train
 from rawnerf.nerf.training.data import train_data
 from rawnerf.nerf.outputs.views import view_list
-from rawnerf.nerf.rundir import load_run
+from rawnerf.nerf.training.rundir import load_run
 from rawnerf.poses import rotation_angle_deg
 from rawnerf.rawio import RawnerfError, read_exr
 from rawnerf.synth.capture import make_capture, write_true_poses

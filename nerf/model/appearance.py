@@ -55,10 +55,6 @@ def frame_gains(params: Params, frame: jnp.ndarray) -> jnp.ndarray:
     return jnp.take(gains(params), frame, axis=0)
 
 
-def apply_appearance(params: Params, rgb: jnp.ndarray, frame: jnp.ndarray) -> jnp.ndarray:
-    """(R, 3) radiance seen by (R,) images -> with each image's gain."""
-    return rgb * frame_gains(params, frame)
-
 
 def appearance_penalty(params: Params, cfg: AppearanceConfig) -> jnp.ndarray:
     g = params["log_gain"]

@@ -71,7 +71,7 @@ def sample_pixels(
 ) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
     """``n`` random training pixels: (n,) int32 frame index, row v and column u.
 
-    ``sharding``: how to lay them out over devices (see :mod:`.devices`); what is
+    ``sharding``: how to lay them out over devices (see :mod:`rawnerf.nerf.training.devices`); what is
     computed from them follows.
     """
     num, h, w = data.images.shape[:3]
@@ -105,19 +105,6 @@ def pixel_rays_and_targets(
     poses = jnp.repeat(poses, sites.count, axis=0)
     origins, directions = pixel_rays(space.intrinsics, poses, uf, vf)
     return origins, directions, target
-
-
-def sample_training_rays(
-    data: TrainData,
-    space: SceneSpace,
-    key: jax.Array,
-    n: int,
-    sharding: jax.sharding.Sharding | None = None,
-) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray, jnp.ndarray]:
-    """:func:`sample_pixels` then :func:`pixel_rays_and_targets` (pixel centres): frame (n,), origins, directions, targets."""
-    frame, v, u = sample_pixels(data, key, n, sharding)
-    origins, directions, target = pixel_rays_and_targets(data, space, frame, v, u)
-    return frame, origins, directions, target
 
 
 def pixel_mask(head: dict[str, Any], out: dict[str, jnp.ndarray], k: int) -> jnp.ndarray:

@@ -7,7 +7,7 @@ its config, its parameters, its loss terms and its decision from the data
 config to use):
 
 =====================  ==========================  ==================================
-part                   module                      :class:`ModelConfig` field
+part                   module                      :class:`.config.ModelConfig` field
 =====================  ==========================  ==================================
 exposure calibration   :mod:`.camera`              (always learned; reported)
 saturation             :mod:`.camera`              ``white``
@@ -53,7 +53,7 @@ class Part(str, enum.Enum):
 
     @property
     def model_field(self) -> str | None:
-        """The :class:`ModelConfig` field the decision sets (None: the decision only reports)."""
+        """The :class:`.config.ModelConfig` field the decision sets (None: the decision only reports)."""
         return _MODEL_FIELDS.get(self)
 
 
@@ -70,7 +70,7 @@ _MODEL_FIELDS = {
 @dataclasses.dataclass(frozen=True)
 class Decision:
     """One part (or setting): on or off, what in the data decided it, and the value its
-    :class:`ModelConfig` field takes (``config``; only for parts with a field)."""
+    :class:`.config.ModelConfig` field takes (``config``; only for parts with a field)."""
 
     part: Part
     on: bool

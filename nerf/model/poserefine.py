@@ -54,7 +54,7 @@ Params = dict[str, Any]
 
 @dataclasses.dataclass(frozen=True)
 class PoseRefineConfig:
-    """The correction's regulariser; its learning rate and start are :class:`.optim.OptimConfig`'s
+    """The correction's regulariser; its learning rate and start are :class:`.config.OptimConfig`'s
     ``pose_lr_scale`` and ``pose_delay``."""
 
     weight: float = 1e-3  # L2 on the corrections (rad^2 and world units^2): fixes the gauge

@@ -11,7 +11,7 @@ With the ``fast`` preset (64 proposal samples for its 32 field samples) a traini
 step makes about a third fewer rays per second (34.7k -> 23.0k, measured on
 ``dark-room``), and every preset uses it: once the field has surfaces (an opaque,
 priced far end and grid TV) it gains more per minute than the rays it costs
-(:mod:`.presets` has the numbers).
+(:mod:`rawnerf.nerf.training.presets` has the numbers).
 
 Per ray (R rays, P proposal samples, S field samples, all edges in the space's ray
 parameter, :mod:`rawnerf.nerf.model.render`):

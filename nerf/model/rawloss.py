@@ -20,7 +20,7 @@ limited capacity serves: p = 2 (a log tone curve) weighs a pixel at 0.5 of white
 ~600x less than one at 2 % of it, so the lamps, the window and the lit walls that
 dominate linear PSNR are barely fitted; p = 1 is the weighting of the sRGB curve
 (its slope squared falls as ~y^-1.17) and of shot noise (variance ~ y). The presets
-use p = 1.5 (measured in :mod:`.presets`).
+use p = 1.5 (measured in :mod:`rawnerf.nerf.training.presets`).
 ``level`` only fixes the scale: a pixel at the batch's mean level weighs what
 RawNeRF's loss gives it, so the regularisers' weights keep their meaning whatever
 the scene's brightness (at p = 2 it drops out).

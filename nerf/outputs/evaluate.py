@@ -14,7 +14,7 @@ from ...dataset.format import Dataset, Frame
 from ...rawio import RawnerfError, read_exr
 from ...synth.files import ViewTruth, capture_files
 from ..model.maskhead import mask_iou
-from ..rundir import TrainedRun
+from ..training.rundir import TrainedRun
 from .report import (
     depth_to_colour,
     exposed_render,
@@ -147,7 +147,7 @@ def evaluate_run(result: TrainedRun, *, max_sheet_rows: int = 4) -> dict[str, An
             for g in range(len(groups))
         ],  # fmt: skip
         "devices": [str(d) for d in jax.devices()],
-        "analysis": list(result.saved.analysis),
+        "analysis": [d.to_json() for d in result.saved.analysis],
     }
     if pose_note is not None:
         # rawnerf-develop renders the held-out views at these poses too, without aligning again.

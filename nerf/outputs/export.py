@@ -38,7 +38,7 @@ from ...isp.develop import DevelopParams, DevelopPlan, plan_develop
 from ...isp.output import OutputOptions, write_developed, write_display_image
 from ...rawio import write_exr
 from ..model.images import make_transient_renderer
-from ..rundir import TrainedRun
+from ..training.rundir import TrainedRun
 from .report import depth_to_colour
 from .views import ViewSet, renderer_for, view_list
 

@@ -16,7 +16,6 @@ estimate and the frame's noisy raw are in the same units. Metrics per view
 from __future__ import annotations
 
 import dataclasses
-import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -24,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from ...dataset.format import Dataset, Frame
-from ...rawio import write_json
+from ...rawio import atomic_output, write_json
 from ..model.camera import expose
 from .metrics import raw_psnr, srgb_protocol
 
@@ -104,7 +103,7 @@ def describe_held_out(h: dict[str, float]) -> list[str]:
 
 def write_plots(plots: Path, history: Sequence[Any]) -> list[Path]:
     """``plots``/loss.png and psnr.png: the training batch's loss and PSNR over time
-    (``history``: the run's :class:`rawnerf.nerf.rundir.LogLine` s)."""
+    (``history``: the run's :class:`rawnerf.nerf.training.rundir.LogLine` s)."""
     plt = pyplot()
 
     plots.mkdir(parents=True, exist_ok=True)
@@ -141,9 +140,8 @@ def pyplot() -> Any:
 
 def save_figure(fig: Any, path: Path) -> Path:
     """Writes ``fig`` to ``path`` under a temporary name, renames it into place and closes it."""
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    fig.savefig(tmp)
-    os.replace(tmp, path)
+    with atomic_output(path) as tmp:
+        fig.savefig(tmp)
     pyplot().close(fig)
     return path
 

@@ -1,10 +1,12 @@
-"""Rendering a trained run: held-out views, training views or a camera path, developed like raw files.
+"""The views of a trained run: which cameras to render, and where they sit.
 
-A render is linear camera RGB at the reference exposure (the radiance the field
-learned, before any frame's exposure or calibration). It goes through the same
-:mod:`rawnerf.isp` develop as a raw file, with the colour transform of the
-dataset's reference frame and *one* exposure for the whole set (auto-exposure
-measured once, on the first view), so a path does not flicker.
+- Held-out and training views (:func:`view_list`), at the poses the field is
+  registered to (:func:`view_poses`: corrected training cameras, held-out SfM
+  cameras aligned to their own frames);
+- camera paths (below), for a flythrough;
+- :func:`renderer_for`: the run's full-image renderer.
+
+What a render becomes (developed like a raw file) is :mod:`.export`'s.
 
 Paths (``world_from_cam`` (N, 4, 4), OpenGL axes, in the dataset's normalised scene):
 
@@ -15,7 +17,6 @@ Paths (``world_from_cam`` (N, 4, 4), OpenGL axes, in the dataset's normalised sc
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import time
 from typing import Any, Literal
@@ -31,7 +32,7 @@ from ..model.config import ModelConfig
 from ..model.images import align_frames, make_image_renderer
 from ..model.poserefine import AlignConfig, refine_poses
 from ..model.render import SceneSpace
-from ..rundir import TrainedRun
+from ..training.rundir import TrainedRun
 from ..training.analysis import SFM_POSE_SOURCES
 from ..training.data import train_data
 
@@ -120,15 +121,10 @@ def _scored_poses(run: TrainedRun, names: list[str]) -> np.ndarray | None:
         return None
 
 
-
-def renderer_for(run: TrainedRun, downscale: int = 1):
-    """A full-image renderer of the trained scene (:func:`rawnerf.nerf.model.images.make_image_renderer`)
-    at 1/``downscale`` resolution."""
-    space = run.space
-    if downscale > 1:
-        k = space.intrinsics
-        space = dataclasses.replace(space, intrinsics=k.rescaled(k.width // downscale, k.height // downscale))
-    return make_image_renderer(run.model, space)
+def renderer_for(run: TrainedRun):
+    """A full-image renderer of the trained scene at the dataset's resolution
+    (:func:`rawnerf.nerf.model.images.make_image_renderer`)."""
+    return make_image_renderer(run.model, run.space)
 
 
 def view_poses(
@@ -137,13 +133,13 @@ def view_poses(
     """(K, 4, 4) float32 poses to render the frames ``indices`` at, and a note on how they were found.
 
     - A training frame: as ingested, or at its corrected pose when the run refined
-      its cameras (:mod:`.poserefine`), since the field is registered to those.
+      its cameras (:mod:`rawnerf.nerf.model.poserefine`), since the field is registered to those.
     - A held-out frame: as ingested when the poses are exact or imported as such.
-      When they are SfM estimates (:data:`.analysis.SFM_POSE_SOURCES`), or the run
+      When they are SfM estimates (:data:`rawnerf.nerf.training.analysis.SFM_POSE_SOURCES`), or the run
       refined its cameras, a held-out camera is off the field's frame by its own
       SfM error, a pixel or two, and a render there is misregistered against the
       view's image whatever the field: it is first aligned to its own noisy frame,
-      the field fixed (:func:`.model.align_frames`).
+      the field fixed (:func:`rawnerf.nerf.model.images.align_frames`).
     """
     poses = dataset.world_from_cam()[indices]
     if not indices:

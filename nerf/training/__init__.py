@@ -7,5 +7,7 @@
 - :mod:`.data`: the frames on the device; :mod:`.step`: the jitted train step;
   :mod:`.optim`: the optimiser; :mod:`.devices`: data-parallel sharding;
 - :mod:`.loop`: the loop, with :mod:`.health` (non-finite steps, restores) and
-  :mod:`.checkpoint` (atomic, checksummed checkpoints).
+  :mod:`.checkpoint` (atomic, checksummed checkpoints);
+- :mod:`.rundir`: the run directory (its layout, ``config.json``, the log) and a
+  trained run read back from it.
 """

@@ -1,6 +1,6 @@
 """Scene analysis: the evidence in the data behind each optional part of the model.
 
-"Model only what a scene requires": every optional part of :class:`ModelConfig`
+"Model only what a scene requires": every optional part of :class:`rawnerf.nerf.model.config.ModelConfig`
 is switched on from evidence in the data (or because the user forced it), and
 each decision carries a sentence saying what was seen. The decisions themselves
 live with their parts (:mod:`rawnerf.nerf.model.parts` lists them); this module

@@ -19,11 +19,9 @@ from ..model.loss import TrainData
 from ..model.render import CONTRACT_RADIUS, SceneSpace
 
 
-def space_from_manifest(manifest: Manifest, downscale: int = 1) -> SceneSpace:
-    """The scene parameterisation and intrinsics (binned resolution / ``downscale``)."""
+def space_from_manifest(manifest: Manifest) -> SceneSpace:
+    """The scene parameterisation and the intrinsics of the binned images."""
     intr = manifest.intrinsics
-    if downscale > 1:
-        intr = intr.rescaled(intr.width // downscale, intr.height // downscale)
     scene = manifest.scene
     return SceneSpace(
         parameterisation=scene.parameterisation,

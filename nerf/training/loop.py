@@ -1,7 +1,7 @@
 """The training loop: a :class:`.plan.RunPlan` executed step by step into its run directory.
 
 :func:`train` is the whole of ``rawnerf-train``'s training: :func:`.plan.plan_run`,
-then :func:`run_plan`. The run directory's layout is :mod:`rawnerf.nerf.rundir`'s.
+then :func:`run_plan`. The run directory's layout is :mod:`rawnerf.nerf.training.rundir`'s.
 
 The loop itself only calls the jitted step; everything on the host (logging,
 evaluation, checkpoints, health checks) happens every N steps, so the device
@@ -37,7 +37,7 @@ import jax
 import numpy as np
 
 from ...rawio import RawnerfError
-from ..rundir import LogLine, RunDir, TrainedRun
+from .rundir import LogLine, RunDir, TrainedRun
 from .checkpoint import save_checkpoint
 from .config import RunConfig
 from .health import Health, params_finite, skip_runs, with_lr_scale

@@ -4,12 +4,12 @@ Parameter groups (the top-level keys of the parameter pytree):
 
 - ``field``: grid tables and MLP weights (and the object-mask head); the proposal
   grid inside it has a group of its own (``field_groups``);
-- ``transient``: the transient head (:mod:`.transient`), which starts after
+- ``transient``: the transient head (:mod:`rawnerf.nerf.model.transient`), which starts after
   ``transient_delay`` of the run: the static field first explains what it can,
   so the head only masks what stays unexplained;
 - ``calibration``: the (G, 3) per-group shutter corrections, and the per-image
   colour gains (``appearance``): both explain brightness the field should not;
-- ``pose``: the training cameras' corrections (:mod:`.poserefine`), at a small
+- ``pose``: the training cameras' corrections (:mod:`rawnerf.nerf.model.poserefine`), at a small
   learning rate (radians and world units) after ``pose_delay`` of the run: early
   on the field is a blur whose gradients would only shake the cameras.
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 import os
 import time
 from collections.abc import Callable
@@ -36,7 +35,7 @@ from ..model.proposal import ProposalConfig, describe_proposal
 from ..model.render import SceneSpace
 from ..model.sites import decide_sites
 from ..model.transient import decide_transients
-from ..rundir import LogLine, RunDir, SavedRun, space_summary
+from .rundir import LogLine, RunDir, SavedRun, space_summary
 from .analysis import analyse_dataset
 from .checkpoint import latest_checkpoint, list_checkpoints
 from .config import RunConfig
@@ -65,7 +64,6 @@ class RunPlan:
 
     files: RunDir
     saved: SavedRun
-    decisions: tuple[Decision, ...]
     dataset: Dataset
     space: SceneSpace
     data: TrainData
@@ -82,6 +80,11 @@ class RunPlan:
     @property
     def model(self) -> ModelConfig:
         return self.saved.model
+
+    @property
+    def decisions(self) -> tuple[Decision, ...]:
+        """Every optional part on or off, with its reason."""
+        return self.saved.analysis
 
     @property
     def run(self) -> RunConfig:
@@ -160,9 +163,9 @@ def plan_run(
         dataset=Path(dataset_dir).resolve(),
         space=space_summary(space),
         devices=tuple(str(d) for d in jax.devices()),
-        analysis=tuple(d.to_json() for d in decisions),
+        analysis=tuple(decisions),
     )
-    return RunPlan(saved=saved, decisions=tuple(decisions), state=state, start=0, health=Health(), history=(), log_bytes=None,
+    return RunPlan(saved=saved, state=state, start=0, health=Health(), history=(), log_bytes=None,
                    source="a fresh state", **common)  # fmt: skip
 
 
@@ -173,11 +176,12 @@ def _resumed(saved: SavedRun, fresh: TrainState, on_warning: Callable[[str], Non
     if found is None and list_checkpoints(files.checkpoints):
         on_warning(f"{files.checkpoints}: no usable checkpoint; training starts again from step 0")
     start = 0 if found is None else found.step
-    history, log_bytes = resumed_log(files.log, found.run.get("log_bytes") if found else 0, start)
-    decisions = tuple(Decision.from_json(d) for d in saved.analysis)
+    # The log is cut back to its length when the checkpoint was written; checkpoints that did not
+    # record it keep the lines up to their step.
+    recorded = found.run.get("log_bytes") if found is not None else 0
+    history, log_bytes = files.read_log(recorded, start if recorded is None else None)
     return RunPlan(
         saved=saved,
-        decisions=decisions,
         state=fresh if found is None else placed(found.state, common["mesh"]),
         start=start,
         health=Health() if found is None else Health.from_json(found.run),
@@ -186,32 +190,6 @@ def _resumed(saved: SavedRun, fresh: TrainState, on_warning: Callable[[str], Non
         source="a fresh state" if found is None else f"{found.path.name} (step {start})",
         **common,
     )
-
-
-def resumed_log(path: Path, log_bytes: int | None, start: int) -> tuple[tuple[LogLine, ...], int]:
-    """The progress lines of ``log.jsonl`` up to the checkpoint resumed from, and the
-    length the log is cut back to (its valid lines up to there).
-
-    ``log_bytes``: the log's length when that checkpoint was written (None for
-    checkpoints that did not record it: lines after ``start`` are dropped).
-    """
-    if not path.is_file():
-        return (), 0
-    data = path.read_bytes()
-    if log_bytes is not None:
-        data = data[:log_bytes]
-    kept, history = 0, []
-    for raw in data.splitlines(keepends=True):
-        try:
-            record = json.loads(raw)
-        except ValueError:
-            break  # a line cut short by the interruption
-        if not raw.endswith(b"\n") or (log_bytes is None and int(record.get("step", 0)) > start):
-            break
-        kept += len(raw)
-        if "event" not in record:
-            history.append(LogLine.from_json(record))
-    return tuple(history), kept
 
 
 def steps_for_minutes(step_fn: StepFn, state: TrainState, data: TrainData, key: jax.Array, minutes: float) -> int:

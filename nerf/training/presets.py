@@ -17,7 +17,7 @@ poses, fast, 1200 steps; ``bench/field.py``): opacity 0.24 -> 1.0 (0.80 of it in
 front of the far end), depth AbsRel 0.48 -> 0.23 (a constant scores 0.51), sRGB
 +1.2 dB, raw +0.35 dB, for 18 % fewer rays per second.
 
-The far end is not free (``PRESET_FAR_END_WEIGHT``, :func:`.render.far_end_share`): each
+The far end is not free (``PRESET_FAR_END_WEIGHT``, :func:`rawnerf.nerf.model.render.far_end_share`): each
 unit of light a ray leaves on it costs 0.1 in the loss. Free, it held ~15 % of
 ``dark-room``'s light: the dark walls, explained by a dark background at no depth,
 which pulled their expected depth back to the far bound. Priced, the surfaces in
@@ -38,7 +38,7 @@ AbsRel 0.21 -> 0.12, expected-depth AbsRel 0.31 -> 0.27, raw 39.89 -> 40.43 dB, 
 PSNR on ``dark-room`` (one seed) for another 15 % of the time.
 
 Every preset places its field samples with a proposal grid (``PRESET_PROPOSAL``: a
-64^3 log-density grid read at 64 points a ray, :mod:`.proposal`). Once the opaque,
+64^3 log-density grid read at 64 points a ray, :mod:`rawnerf.nerf.model.proposal`). Once the opaque,
 priced far end and the grid TV make surfaces exist early, the proposal puts the 32
 field samples on them instead of spreading them over the whole ray. Fast, 1200 steps,
 noisy frames, true poses, mean of two seeds (``bench/field.py --scenes dark-room
@@ -55,7 +55,7 @@ place samples on while the field is a haze.
 
 Every preset weighs pixels by (y + eps)^-1.5 in the raw loss (``PRESET_WEIGHTING``),
 not RawNeRF's ^-2, which leaves the lamps, windows and lit walls that carry most of
-the linear error almost unfitted (see :mod:`.rawloss`). Fast, 1200 steps, noisy
+the linear error almost unfitted (see :mod:`rawnerf.nerf.model.rawloss`). Fast, 1200 steps, noisy
 frames, true poses, mean of two seeds on ``dark-room`` (the seed alone moves raw PSNR
 by up to 1 dB there): power 2 (RawNeRF) 38.42 dB raw / 26.84 dB sRGB, power 1.5
 39.89 / 27.81, power 1 39.91 / 27.22, power 0.5 40.01 / 26.21 (one seed).
@@ -75,7 +75,7 @@ from ..model.render import RenderConfig
 PresetName = Literal["fast", "balanced", "quality"]
 
 #: The raw loss of every preset: pixels weigh (y + eps)^-1.5, between RawNeRF's log-like
-#: ^-2 and the sRGB curve's ~^-1 (see rawloss.py and the module docstring).
+#: ^-2 and the sRGB curve's ~^-1 (see model/rawloss.py and the module docstring).
 PRESET_WEIGHTING = LossWeighting(power=1.5)
 
 #: What every preset charges per unit of light left on the opaque far end (render.far_end_share).

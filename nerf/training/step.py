@@ -89,7 +89,12 @@ def init_state(
 def guarded_update(
     loss_fn: LossFn, optimizer: optax.GradientTransformation, state: TrainState, data: TrainData, base_key: jax.Array
 ) -> tuple[TrainState, dict[str, jnp.ndarray]]:
-    """One optimiser step on ``loss_fn`` (traceable; see :func:`make_guarded_step`)."""
+    """One optimiser step on ``loss_fn`` (traceable; jitted by :func:`make_train_step`).
+
+    Step k uses ``fold_in(base_key, k)``; a step whose loss or gradients are not
+    finite is skipped (the state is kept, the counter advances) and reported in
+    ``metrics["skipped"]``. ``loss_fn`` returns (loss, {"mse": ...}).
+    """
     key = jax.random.fold_in(base_key, state.step)
     (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params, data, key)
     ok = jnp.logical_and(jnp.isfinite(loss), all_finite(grads))
@@ -106,16 +111,6 @@ def guarded_update(
     )
     metrics = {"loss": loss, "mse": aux["mse"], "skipped": jnp.logical_not(ok)}
     return new_state, metrics
-
-
-def make_guarded_step(loss_fn: LossFn, optimizer: optax.GradientTransformation):
-    """Jits ``step(state, data, base_key) -> (state, metrics)`` around a loss.
-
-    Step k uses ``fold_in(base_key, k)``; a step whose loss or gradients are not
-    finite is skipped (the state is kept, the counter advances) and reported in
-    ``metrics["skipped"]``. ``loss_fn`` returns (loss, {"mse": ...}).
-    """
-    return jax.jit(functools.partial(guarded_update, loss_fn, optimizer))
 
 
 @functools.partial(jax.jit, static_argnames=("cfg", "space", "reference_group", "ray_sharding"))
@@ -142,7 +137,7 @@ def _model_step(
 def make_train_step(
     cfg: ModelConfig, space: SceneSpace, reference_group: int, ray_sharding: jax.sharding.Sharding | None = None
 ):
-    """A jitted ``step(state, data, base_key) -> (state, metrics)`` (see :func:`make_guarded_step`).
+    """A jitted ``step(state, data, base_key) -> (state, metrics)``: :func:`guarded_update` of the model's loss.
 
     ``ray_sharding``: split each step's rays over devices (:func:`.devices.ray_sharding`);
     the state and data should then be replicated over the same mesh. Models that

@@ -1,15 +1,15 @@
 """A run directory: what ``rawnerf-train`` writes and ``rawnerf-develop`` reads.
 
-This module owns the layout; nothing else spells these file names::
+This module owns the layout (the plots inside ``plots/`` are :mod:`rawnerf.nerf.outputs.report`'s)::
 
     config.json        :class:`SavedRun`: the resolved run and model config, the dataset,
                        the scene space, the devices and every model decision with its reason
                        (what ``--resume`` reuses)
-    checkpoints/       ckpt_XXXXXXXX.npz + .json (:mod:`.training.checkpoint`), the last few
+    checkpoints/       ckpt_XXXXXXXX.npz + .json (:mod:`.checkpoint`), the last few
     log.jsonl          one :class:`LogLine` per logged step; and one line per event
                        ({"event": "skipped" | "restore", "step": ...})
     metrics.json       at the end: held-out metrics, time, throughput, calibration
-                       (:mod:`.outputs.evaluate`)
+                       (:mod:`rawnerf.nerf.outputs.evaluate`)
     plots/             loss.png, psnr.png and contact_sheet.png
 
 A :class:`TrainedRun` is one trained run, whether the loop just finished it
@@ -27,16 +27,17 @@ from typing import Any
 import jax
 import numpy as np
 
-from ..dataset.format import Dataset, load_dataset
-from ..rawio import RawnerfError
-from ..rawio.atomic import write_json
-from .model.config import ModelConfig, model_from_json, model_to_json
-from .model.render import SceneSpace
-from .training.checkpoint import latest_checkpoint
-from .training.config import RunConfig
-from .training.data import space_from_manifest
-from .training.health import Health
-from .training.step import TrainState, init_state
+from ...dataset.format import Dataset, load_dataset
+from ...rawio import RawnerfError
+from ...rawio.atomic import write_json
+from ..model.parts import Decision
+from ..model.config import ModelConfig, model_from_json, model_to_json
+from ..model.render import SceneSpace
+from .checkpoint import latest_checkpoint
+from .config import RunConfig
+from .data import space_from_manifest
+from .health import Health
+from .step import TrainState, init_state
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,21 +88,34 @@ class RunDir:
         self.root.mkdir(parents=True, exist_ok=True)
         write_json(self.config, saved.to_json())
 
-    def read_log(self) -> tuple[LogLine, ...]:
-        """The progress lines of ``log.jsonl`` (events and a line cut short are left out)."""
-        lines = []
+    def read_log(self, log_bytes: int | None = None, last_step: int | None = None) -> tuple[tuple[LogLine, ...], int]:
+        """The progress lines of ``log.jsonl`` and the length of the log they end at.
+
+        Events are skipped; reading stops at a line cut short (an interrupted write),
+        after ``log_bytes`` bytes (the log's length when a checkpoint was written), or
+        before the first line past ``last_step``. A resumed run cuts its log back to
+        the length returned.
+        """
         try:
-            text = self.log.read_text()
+            data = self.log.read_bytes()
         except OSError:
-            return ()
-        for raw in text.splitlines():
+            return (), 0
+        if log_bytes is not None:
+            data = data[:log_bytes]
+        kept, lines = 0, []
+        for raw in data.splitlines(keepends=True):
             try:
                 record = json.loads(raw)
-            except ValueError:
+                line = None if "event" in record else LogLine.from_json(record)
+                step = int(record.get("step", 0))
+            except (ValueError, KeyError, TypeError, AttributeError):
+                break  # a line cut short by an interruption, or not a log line
+            if not raw.endswith(b"\n") or (last_step is not None and step > last_step):
                 break
-            if "event" not in record:
-                lines.append(LogLine.from_json(record))
-        return tuple(lines)
+            kept += len(raw)
+            if line is not None:
+                lines.append(line)
+        return tuple(lines), kept
 
 
 @dataclasses.dataclass(frozen=True)
@@ -127,8 +141,8 @@ class SavedRun:
     """``config.json``: everything a resume or a render needs to rebuild the run.
 
     ``space`` is a summary for people (parameterisation, near, far, inner); the space
-    itself is rebuilt from the dataset. ``analysis`` holds each model decision as
-    :meth:`rawnerf.nerf.training.analysis.Decision.to_json` wrote it.
+    itself is rebuilt from the dataset. ``analysis``: every model decision with its
+    reason (:class:`rawnerf.nerf.model.parts.Decision`; their configs are in ``model``).
     """
 
     run: RunConfig
@@ -137,7 +151,7 @@ class SavedRun:
     dataset: Path
     space: dict[str, Any] = dataclasses.field(default_factory=dict)
     devices: tuple[str, ...] = ()
-    analysis: tuple[dict[str, Any], ...] = ()
+    analysis: tuple[Decision, ...] = ()
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -147,7 +161,7 @@ class SavedRun:
             "dataset": str(self.dataset),
             "space": dict(self.space),
             "devices": list(self.devices),
-            "analysis": list(self.analysis),
+            "analysis": [d.to_json() for d in self.analysis],
         }
 
     @staticmethod
@@ -162,7 +176,7 @@ class SavedRun:
                 dataset=Path(record["dataset"]),
                 space=dict(record.get("space", {})),
                 devices=tuple(record.get("devices", ())),
-                analysis=tuple(record.get("analysis", ())),
+                analysis=tuple(Decision.from_json(d) for d in record.get("analysis", ())),
             )
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise RawnerfError(path, f"not a rawnerf run config ({type(exc).__name__}: {exc})") from None
@@ -177,8 +191,9 @@ def space_summary(space: SceneSpace) -> dict[str, Any]:
 class TrainedRun:
     """A trained run: its config, dataset, scene space and the state of its last step.
 
-    ``history``, ``health``, ``train_seconds`` and ``rays_per_s`` describe the training
-    (for a run read back by :func:`load_run`: from its log and checkpoint sidecar).
+    ``history``, ``health``, ``train_seconds`` and ``rays_per_s`` describe the training:
+    of the process that just ran it (a resumed run: of its last session), or for a run
+    read back by :func:`load_run`, of the whole run, from its log and checkpoint sidecar.
     """
 
     run_dir: Path
@@ -236,7 +251,7 @@ def load_run(run_dir: str | Path) -> TrainedRun:
     found = latest_checkpoint(files.checkpoints, template)
     if found is None:
         raise RawnerfError(files.checkpoints, "no usable checkpoint")
-    history = tuple(h for h in files.read_log() if h.step <= found.step)
+    history, _ = files.read_log(last_step=found.step)
     seconds = history[-1].elapsed_s if history else 0.0
     return TrainedRun(
         run_dir=files.root,
