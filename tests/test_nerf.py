@@ -293,7 +293,6 @@ def test_opaque_far_interval_ends_every_ray() -> None:
     assert bool(jnp.all(jnp.isfinite(grads)))
 
 
-
 def test_grid_pyramid_halves_from_the_finest_level() -> None:
     cfg = FieldConfig(resolution=(128, 96, 64), levels=3)
     assert level_resolutions(cfg) == [(32, 24, 16), (64, 48, 32), (128, 96, 64)]

@@ -105,7 +105,6 @@ def test_transient_composite_by_hand() -> None:
     assert float(out["uncertainty"][0]) == pytest.approx(0.3, rel=1e-6)
 
 
-
 def test_transient_composite_with_an_opaque_static_far_end() -> None:
     """The far end is the static background: it takes the light both fields leave, and
     none of it counts as transient opacity (nor would a transient at the far end)."""
@@ -369,7 +368,6 @@ def test_uncertainty_above_the_floor_needs_transient_opacity() -> None:
     assert float(jnp.max(beta)) <= cfg.beta_max and float(jnp.min(beta)) > 0.0
     out = composite_transient(jnp.ones((6, 8)), jnp.ones((6, 8, 3)), d_t, c_t, beta, _edges(6, 8), cfg)
     assert np.all(np.asarray(out["uncertainty"]) <= cfg.beta_max * np.asarray(out["transient_opacity"]) + 1e-7)
-
 
 
 def test_masked_raw_loss_leaves_out_the_masked_pixels() -> None:

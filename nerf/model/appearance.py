@@ -55,7 +55,6 @@ def frame_gains(params: Params, frame: jnp.ndarray) -> jnp.ndarray:
     return jnp.take(gains(params), frame, axis=0)
 
 
-
 def appearance_penalty(params: Params, cfg: AppearanceConfig) -> jnp.ndarray:
     g = params["log_gain"]
     return cfg.weight * jnp.mean(jnp.square(g - jnp.mean(g, axis=0, keepdims=True)))

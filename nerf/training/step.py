@@ -28,14 +28,10 @@ from ..model.config import ModelConfig
 from ..model.field import feature_width, init_field
 from ..model.loss import LossFn, TrainData, check_trainable, make_loss_fn
 from ..model.maskhead import init_mask_head
-from ..model.poserefine import (
-    init_pose_refinement,
-)
+from ..model.poserefine import init_pose_refinement
 from ..model.proposal import init_proposal
 from ..model.render import SceneSpace
-from ..model.transient import (
-    init_transient,
-)
+from ..model.transient import init_transient
 from .health import all_finite
 from .optim import Schedule, make_optimizer, schedule_of, without_schedule
 
