@@ -16,6 +16,9 @@ entries ``code, type, count, value-or-offset``) or the EXR header. Categories:
 ============================  ==========================================================
 ``truncated-dng``             cut at many offsets: header, IFD, tag values, pixels, EXIF
 ``truncated-arw``             the shared 18 MB Sony ARW cut at a few offsets (when given)
+``zeroed-pixels``             the mosaic's bytes zero from 0, 50 or 90 % of them on, and the ARW
+                              zero from half or 90 % of it on (a container that declares pixel
+                              data it does not hold: LibRaw zero-fills it)
 ``bitflip-ifd``               one bit flipped in the header, IFD0, its values or the EXIF IFD
 ``bitflip-pixels``            one bit flipped in the mosaic: harmless, must still develop
 ``removed-tag``               one IFD0 entry removed (required ones must be refused)
@@ -762,11 +765,23 @@ def build_corpus(root: str | os.PathLike[str], *, arw: str | os.PathLike[str] | 
         spread = np.linspace(lay.pixels[0], len(data) - 1, 18 if k == "a" else 14).astype(int).tolist()
         spread += [lay.pixels[1] - 1, lay.pixels[1], lay.exif[0] + 2]
         _truncations(b, data, k, spread, lay)
+    # Pixel data that is there in size but zero from some point on: what LibRaw makes of pixel
+    # data a container (RW2, ORF, ...) declares and does not hold. No container check sees it.
+    for k, data in src.items():
+        lo, hi = layouts[k].pixels
+        for share in (0.0, 0.5, 0.9):
+            at = lo + int(share * (hi - lo))
+            b.add("zeroed-pixels", f"source {k}: pixel data zero from {100 * share:.0f} % of it on", ".dng",
+                  data[:at] + bytes(hi - at) + data[hi:], "error", ("pixel data missing or cut short",))  # fmt: skip
     if arw is not None:
         arw_bytes = Path(arw).read_bytes()
         for off in (16, 4096, 262_144, len(arw_bytes) // 2):
             b.add("truncated-arw", f"{Path(arw).name} cut at byte {off} of {len(arw_bytes)}", ".arw",
                   arw_bytes[:off], "error", TRUNCATED)  # fmt: skip
+        for share in (0.5, 0.9):  # whole size, zero from there on: no container check sees it
+            at = int(share * len(arw_bytes))
+            b.add("zeroed-pixels", f"{Path(arw).name}, zero from byte {at} of {len(arw_bytes)} on", ".arw",
+                  arw_bytes[:at] + bytes(len(arw_bytes) - at), "error", ("pixel data missing or cut short",))  # fmt: skip
         del arw_bytes
     else:
         notes.append("no camera file given: no truncated-arw cases")

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import struct
 from typing import Any, Literal
 
 import numpy as np
@@ -289,6 +290,38 @@ def _pattern_of(raw: Any, path: str) -> tuple[str, np.ndarray]:
     return letters, pattern
 
 
+#: LibRaw fills with 0 whatever pixel data a file declares but does not hold (a header-only
+#: 12 KB RW2 decoded to 99.8 % zeros at a black level of 15), whatever the container. A sensor's
+#: dark sites scatter around black, so with a black level above 0 a mosaic whose sites are
+#: mostly exactly 0, or which has whole rows of exact zeros, lost its data.
+MISSING_DATA_SITE_SHARE = 0.5
+MISSING_DATA_ROW_SHARE = 0.01
+
+
+def check_pixel_data(path: str, cfa: np.ndarray, black: np.ndarray) -> None:
+    """Refuses an (H, W) uint16 mosaic whose pixel data is missing or cut short (see above).
+
+    ``black``: the per-site black levels; with a black level of 0 an exact 0 is an
+    ordinary dark site and nothing is refused. Samples screen the mosaic first (every
+    16th row; three columns), so a normal 24 Mpix one costs about half a millisecond.
+    """
+    if float(np.min(black)) <= 0:
+        return
+    sample = cfa[::16]  # whole rows: contiguous, so cheap to read
+    if np.count_nonzero(sample == 0) > MISSING_DATA_SITE_SHARE * sample.size:
+        share = np.count_nonzero(cfa == 0) / cfa.size
+        if share > MISSING_DATA_SITE_SHARE:
+            raise RawnerfError(path, f"pixel data missing or cut short: {100 * share:.3g} % of the sensor sites are exactly 0 "
+                               f"while the black level is {float(np.min(black)):g}")  # fmt: skip
+    # A row of exact zeros is 0 at its first, middle and last site: only such rows are read whole.
+    candidates = np.flatnonzero((cfa[:, 0] == 0) & (cfa[:, cfa.shape[1] // 2] == 0) & (cfa[:, -1] == 0))
+    if candidates.size > MISSING_DATA_ROW_SHARE * cfa.shape[0]:
+        rows = int(np.count_nonzero(~np.any(cfa[candidates], axis=1)))
+        if rows > max(1, MISSING_DATA_ROW_SHARE * cfa.shape[0]):
+            raise RawnerfError(path, f"pixel data missing or cut short: {rows} of {cfa.shape[0]} sensor rows are exactly 0 "
+                               f"while the black level is {float(np.min(black)):g}")  # fmt: skip
+
+
 def _neutral_from_libraw(raw: Any) -> np.ndarray | None:
     # camera_whitebalance is not normalised for non-DNG files (ARW: [2528, 1024, ...]).
     wb = np.asarray(raw.camera_whitebalance, dtype=np.float64)
@@ -375,6 +408,42 @@ def _libraw_message(exc: Exception) -> str:
     return text
 
 
+#: TIFF-like headers whose IFD0 holds Make and Model but which tifffile does not open:
+#: Panasonic RW2 / RAW ("IIU\0") and Olympus ORF ("IIRO", "IIRS", "MMOR").
+_TIFF_LIKE = (b"IIU\x00", b"IIRO", b"IIRS", b"MMOR")
+
+
+def container_make_model(path: str) -> tuple[str | None, str | None]:
+    """(Make, Model) from IFD0 of a TIFF-like raw that tifffile does not read (see ``_TIFF_LIKE``).
+
+    LibRaw knows the camera of such a file but rawpy does not expose it; the tags are
+    read directly: a byte order, a 4-byte IFD0 offset, 12-byte entries (tag 271 Make,
+    272 Model, type 2 ASCII). Anything that does not parse gives (None, None).
+    """
+    try:
+        with open(path, "rb") as f:
+            head = f.read(8)
+            if head[:4] not in _TIFF_LIKE:
+                return None, None
+            order = "<" if head[:2] == b"II" else ">"
+            f.seek(struct.unpack(order + "I", head[4:8])[0])
+            (count,) = struct.unpack(order + "H", f.read(2))
+            entries = [struct.unpack(order + "HHII", f.read(12)) for _ in range(min(count, 512))]
+            found: dict[int, str] = {}
+            for tag, typ, n, value in entries:
+                if tag in (271, 272) and typ == 2 and 0 < n <= 256:
+                    if n <= 4:
+                        raw = struct.pack(order + "I", value)[:n]
+                    else:
+                        f.seek(value)
+                        raw = f.read(n)
+                    text = raw.split(b"\x00", 1)[0].decode("ascii", "replace").strip()
+                    found[tag] = text or None  # type: ignore[assignment]
+    except (OSError, struct.error):
+        return None, None
+    return found.get(271), found.get(272)
+
+
 def _is_tiff(path: str) -> bool:
     """True for files with a TIFF or BigTIFF header (DNG, ARW, NEF, ... are TIFFs)."""
     with open(path, "rb") as f:
@@ -459,11 +528,15 @@ def _read_with_libraw(path: str, dng_tags: DngTags | None, exposure_time_s: floa
             white = dng_tags.white_level or white
         if not np.all(black < white):
             raise RawnerfError(path, f"black levels {black.ravel().tolist()} are not below the white level {white}")
+        check_pixel_data(path, cfa, black)
         meta = _metadata_from_libraw(raw)
     finally:
         raw.close()
     if dng_tags is not None:
         meta = _metadata_from_dng(dng_tags, meta) if dng_tags.is_dng else _with_tiff_exif(dng_tags, meta)
+    elif meta.make is None and meta.model is None:
+        make, model = container_make_model(path)
+        meta = dataclasses.replace(meta, make=make, model=model)
     if exposure_time_s is not None:
         if not (np.isfinite(exposure_time_s) and exposure_time_s > 0):
             raise RawnerfError(path, f"exposure time override {exposure_time_s} s must be positive")

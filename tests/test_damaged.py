@@ -29,7 +29,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 #: Fewest damaged files per category (the corpus is deterministic: these are floors, not guesses).
 MINIMA = {
-    "truncated-dng": 150, "truncated-arw": 4, "bitflip-ifd": 100, "bitflip-pixels": 30, "removed-tag": 35,
+    "truncated-dng": 150, "truncated-arw": 4, "zeroed-pixels": 14, "bitflip-ifd": 100, "bitflip-pixels": 30, "removed-tag": 35,
     "garbage-tag": 100, "wrong-extension": 20, "empty": 15, "huge-dimensions": 12, "jpeg-xl": 5, "linear-raw": 5,
     "exr-nonfinite": 10, "exr-truncated": 40, "exr-bitflip": 30, "symlink": 8, "unreadable": 5,
 }  # fmt: skip
@@ -107,8 +107,8 @@ def test_command_lines_on_one_case_per_category(corpus: damaged.Corpus, tmp_path
            for c, prog, run, v in results if v not in (damaged.CLEAN_ERROR, damaged.HARMLESS_SUCCESS)]  # fmt: skip
     assert not bad, "\n".join(bad)
     verdicts = Counter(v for _, _, _, v in results)
-    assert len(results) == 2 * len(sample) == 2 * 17
-    assert verdicts[damaged.CLEAN_ERROR] >= 2 * sum(c.expect == "error" for c in sample) >= 2 * 12
+    assert len(results) == 2 * len(sample) == 2 * 18
+    assert verdicts[damaged.CLEAN_ERROR] >= 2 * sum(c.expect == "error" for c in sample) >= 2 * 13
     for _, _, run, v in results:
         assert (run["rc"] == 1) == (v == damaged.CLEAN_ERROR)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import struct
 from pathlib import Path
@@ -22,6 +23,7 @@ from rawnerf.rawio import (
     write_dng,
     write_exr,
 )
+from rawnerf.rawio.raw import container_make_model
 
 PATTERNS = ["RGGB", "BGGR", "GRBG", "GBRG"]
 # Four different blacks, one per site of the tile, to catch any site mix-up.
@@ -406,3 +408,46 @@ def test_real_sony_arw(sony_arw: Path) -> None:
     # The binned mean equals the mean of the normalised sites (a second computation).
     x = (raw.cfa[0::2, 0::2].astype(np.float64) - 512) / (16383 - 512)
     assert float(rgb[..., 0].mean()) == pytest.approx(float(np.minimum(x, 1).mean()), rel=1e-5)
+
+
+@pytest.mark.parametrize("lost", ["all", "bottom rows", "scattered sites"])
+def test_a_mosaic_whose_pixel_data_is_missing_is_refused(tmp_path: Path, lost: str) -> None:
+    # LibRaw zero-fills what a file declares but does not hold, whatever the container: with a black
+    # level above 0, a mosaic of exact zeros (or with whole rows of them) lost its data.
+    raw = _raw(shape=(40, 48), seed=3)
+    cfa = raw.cfa.copy()
+    if lost == "all":
+        cfa[:] = 0
+    elif lost == "bottom rows":
+        cfa[30:] = 0  # a file cut short three quarters of the way through
+    else:
+        cfa[np.random.default_rng(1).random(cfa.shape) < 0.75] = 0  # scattered: no whole row is lost
+    path = tmp_path / "lost.dng"
+    write_dng(path, dataclasses.replace(raw, cfa=cfa))
+    with pytest.raises(RawnerfError, match="pixel data missing or cut short") as info:
+        read_raw(path)
+    assert info.value.path == str(path)
+    # A real dark frame scatters around black and keeps its rows; at a black level of 0 an exact
+    # 0 is an ordinary dark site.
+    dark = np.clip(np.rint(np.random.default_rng(0).normal(BLACKS.max(), 3.0, (40, 48))), 0, None).astype(np.uint16)
+    write_dng(path, dataclasses.replace(raw, cfa=dark))
+    assert read_raw(path).cfa.shape == (40, 48)
+    write_dng(path, dataclasses.replace(raw, cfa=cfa, black_level=np.zeros_like(BLACKS)))
+    np.testing.assert_array_equal(read_raw(path).cfa, cfa)
+
+
+def test_make_and_model_come_from_a_tiff_like_container(tmp_path: Path) -> None:
+    # Panasonic RW2 and Olympus ORF are TIFF-like (magic "IIU\0", "IIRO", ...) but tifffile does not
+    # open them, and rawpy does not expose LibRaw's make and model: IFD0 is read directly.
+    make, model = b"Panasonic\x00", b"DMC-LX3\x00"
+    ifd = struct.pack("<H", 2) + struct.pack("<HHII", 271, 2, len(make), 38)
+    ifd += struct.pack("<HHII", 272, 2, len(model), 38 + len(make))
+    data = b"IIU\x00" + struct.pack("<I", 8) + ifd + struct.pack("<I", 0) + make + model
+    assert len(b"IIU\x00" + struct.pack("<I", 8) + ifd + struct.pack("<I", 0)) == 38
+    path = tmp_path / "P1000001.RW2"
+    path.write_bytes(data)
+    assert container_make_model(str(path)) == ("Panasonic", "DMC-LX3")
+    path.write_bytes(data[:20])  # cut inside IFD0: nothing, not an error
+    assert container_make_model(str(path)) == (None, None)
+    path.write_bytes(b"II*\x00" + data[4:])  # a plain TIFF is tifffile's to read
+    assert container_make_model(str(path)) == (None, None)
