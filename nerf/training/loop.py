@@ -93,7 +93,8 @@ def run_plan(
     """Runs ``plan`` to its last step (or ``stop_after``); see the module docstring."""
     files, run, model, total = plan.files, plan.run, plan.model, plan.saved.total_steps
     _open_log(plan)
-    state, step, health, history = plan.state, plan.start, plan.health, list(plan.history)
+    origin = plan.origin
+    state, step, health, history = origin.state, origin.step, origin.health, list(origin.history)
     if not params_finite(state.params):
         raise RawnerfError(files.checkpoints, f"the checkpoint of step {step} holds non-finite parameters")
     step_fn = plan.make_step(with_lr_scale(model, health.lr_scale))
@@ -162,11 +163,11 @@ def run_plan(
 def _open_log(plan: RunPlan) -> None:
     """A new run writes its config and an empty log; a resumed one cuts its log back to its checkpoint."""
     files = plan.files
-    if plan.log_bytes is None:
+    if plan.origin.log_bytes is None:
         files.write_config(plan.saved)
         files.log.write_text("")
     elif files.log.is_file():
-        os.truncate(files.log, plan.log_bytes)
+        os.truncate(files.log, plan.origin.log_bytes)
 
 
 def _check_health(

@@ -51,15 +51,27 @@ MakeStep = Callable[..., StepFn]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
+class StartPoint:
+    """Where the loop starts: the state of step ``step``, the loop's health and progress
+    lines up to it, and ``source`` saying what it came from (for people). ``log_bytes``:
+    the length ``log.jsonl`` is cut back to (None for a new run, whose log starts empty)."""
+
+    state: TrainState
+    step: int = 0
+    health: Health = Health()
+    history: tuple[LogLine, ...] = ()
+    log_bytes: int | None = None
+    source: str = "a fresh state"
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
 class RunPlan:
     """What the loop runs: the saved config, the frames, the step and where it starts.
 
     ``saved``: the run and model config (every optional part decided), the total steps
     and the decisions with their reasons, as ``config.json`` holds them. ``make_step``
     builds the compiled step of a model config (bound to this scene, reference group
-    and devices). ``state``/``start``/``health``/``history``: where the loop starts,
-    with ``source`` saying from what (for people); ``log_bytes``: the length
-    ``log.jsonl`` is cut back to (None for a new run, whose log starts empty).
+    and devices). ``origin``: the :class:`StartPoint`.
     """
 
     files: RunDir
@@ -70,12 +82,7 @@ class RunPlan:
     mesh: Mesh | None
     make_step: Callable[[ModelConfig], StepFn]
     base_key: jax.Array
-    state: TrainState
-    start: int
-    health: Health
-    history: tuple[LogLine, ...]
-    log_bytes: int | None
-    source: str
+    origin: StartPoint
 
     @property
     def model(self) -> ModelConfig:
@@ -119,9 +126,9 @@ def plan_run(
     num_groups = len(dataset.manifest.exposure.groups)
     reference_group = dataset.manifest.exposure.reference_group
     if resume:
-        saved = files.read_config() if files.config.is_file() else None
-        if saved is None:
+        if not files.config.is_file():
             raise RawnerfError(files.root, "nothing to resume (no config.json); start without --resume")
+        saved = files.read_config()
         run, model, size_why = saved.run, saved.model, ""
     else:
         if files.checkpoints.is_dir() and any(files.checkpoints.iterdir()):
@@ -143,9 +150,32 @@ def plan_run(
     def fresh_state(cfg: ModelConfig) -> TrainState:
         return placed(init_state(init_key, cfg, num_groups, radiance, len(train_idx)), mesh)
 
-    common = dict(files=files, dataset=dataset, space=space, data=data, mesh=mesh, make_step=step_of, base_key=step_key)
     if resume:
-        return _resumed(saved, fresh_state(saved.model), on_warning, **common)
+        origin = _resume_point(files, fresh_state(saved.model), mesh, on_warning)
+    else:
+        saved, origin = _new_run(dataset, train_idx, data, space, model, reference_group, radiance, run, size_why,
+                                 step_of, fresh_state, step_key, Path(dataset_dir), on_note)  # fmt: skip
+    return RunPlan(files=files, saved=saved, dataset=dataset, space=space, data=data, mesh=mesh, make_step=step_of,
+                   base_key=step_key, origin=origin)  # fmt: skip
+
+
+def _new_run(
+    dataset: Dataset,
+    train_idx: list[int],
+    data: TrainData,
+    space: SceneSpace,
+    model: ModelConfig,
+    reference_group: int,
+    radiance: np.ndarray,
+    run: RunConfig,
+    size_why: str,
+    step_of: Callable[[ModelConfig], StepFn],
+    fresh_state: Callable[[ModelConfig], TrainState],
+    step_key: jax.Array,
+    dataset_dir: Path,
+    on_note: Callable[[str], None],
+) -> tuple[SavedRun, StartPoint]:
+    """A new run's saved config (its parts decided, its length set) and its fresh start."""
     total = run.steps or model.optim.total_steps
     decisions = decide_parts(dataset, train_idx, data, space, model, reference_group, radiance, run, total, size_why)
     model = with_parts(model, decisions)
@@ -160,36 +190,27 @@ def plan_run(
         run=run,
         model=model,
         total_steps=total,
-        dataset=Path(dataset_dir).resolve(),
+        dataset=dataset_dir.resolve(),
         space=space_summary(space),
         devices=tuple(str(d) for d in jax.devices()),
         analysis=tuple(decisions),
     )
-    return RunPlan(saved=saved, state=state, start=0, health=Health(), history=(), log_bytes=None,
-                   source="a fresh state", **common)  # fmt: skip
+    return saved, StartPoint(state)
 
 
-def _resumed(saved: SavedRun, fresh: TrainState, on_warning: Callable[[str], None], **common) -> RunPlan:
-    """The plan of a resumed run: the newest valid checkpoint's state, or a fresh one."""
-    files: RunDir = common["files"]
+def _resume_point(files: RunDir, fresh: TrainState, mesh: Mesh | None, on_warning: Callable[[str], None]) -> StartPoint:
+    """Where a resumed run starts: the newest valid checkpoint's state, or a fresh one."""
     found = latest_checkpoint(files.checkpoints, fresh, on_skip=on_warning)
-    if found is None and list_checkpoints(files.checkpoints):
-        on_warning(f"{files.checkpoints}: no usable checkpoint; training starts again from step 0")
-    start = 0 if found is None else found.step
+    if found is None:
+        if list_checkpoints(files.checkpoints):
+            on_warning(f"{files.checkpoints}: no usable checkpoint; training starts again from step 0")
+        return StartPoint(fresh, log_bytes=0)
     # The log is cut back to its length when the checkpoint was written; checkpoints that did not
     # record it keep the lines up to their step.
-    recorded = found.run.get("log_bytes") if found is not None else 0
-    history, log_bytes = files.read_log(recorded, start if recorded is None else None)
-    return RunPlan(
-        saved=saved,
-        state=fresh if found is None else placed(found.state, common["mesh"]),
-        start=start,
-        health=Health() if found is None else Health.from_json(found.run),
-        history=history,
-        log_bytes=log_bytes,
-        source="a fresh state" if found is None else f"{found.path.name} (step {start})",
-        **common,
-    )
+    recorded = found.run.get("log_bytes")
+    history, log_bytes = files.read_log(recorded, found.step if recorded is None else None)
+    return StartPoint(placed(found.state, mesh), found.step, Health.from_json(found.run), history, log_bytes,
+                      f"{found.path.name} (step {found.step})")  # fmt: skip
 
 
 def steps_for_minutes(step_fn: StepFn, state: TrainState, data: TrainData, key: jax.Array, minutes: float) -> int:
