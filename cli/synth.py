@@ -67,6 +67,9 @@ class SynthConfig:
     """Amplitude a of the hidden per-frame, per-channel exposure error, U(1-a, 1+a)."""
     transients: Annotated[int | None, _FROM_PRESET] = None
     """Frames that each show their own coloured occluder."""
+    transient_share: Annotated[float | None, _FROM_PRESET] = None
+    """Share of its frame each occluder covers: 0 = a bar 10-30 % of the view wide; above 0, a
+    square patch of that share (e.g. 0.03)."""
     site_samples: Annotated[int | None, _FROM_PRESET] = None
     """Rays per site side that each site averages over its footprint (1 = point sampling)."""
     psf_sigma: Annotated[float | None, _FROM_PRESET] = None
@@ -96,6 +99,7 @@ def preset_from_config(config: SynthConfig) -> Preset:
         "bracket_stops": config.bracket_stops,
         "miscalibration": config.miscalibration,
         "transients": config.transients,
+        "transient_share": config.transient_share,
         "site_samples": config.site_samples,
         "psf_sigma": config.psf_sigma,
     }

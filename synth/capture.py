@@ -60,6 +60,7 @@ The same seed and preset give byte-identical files.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import re
@@ -93,7 +94,7 @@ from .presets import Preset, check_preset
 from .preview import preview_from_dn, write_jpeg
 from .render import GeometryImages, render_geometry, render_sensor_radiance
 from .rigs import held_out_poses, train_poses
-from .scenes import FIRST_TRANSIENT_ID, Scene, SceneObject, make_scene, transient_bar, with_objects
+from .scenes import FIRST_TRANSIENT_ID, Scene, SceneObject, make_scene, transient_bar, transient_patch, with_objects
 
 _F32 = np.float32
 FORMAT_VERSION = 1
@@ -198,14 +199,9 @@ def plan_capture(preset: Preset, seed: int, scene: Scene | None = None) -> Captu
         camera = camera_from_fov(preset.width, preset.height, rig.hfov_deg, pose)
         transient = None
         if i in transient_frames:
-            transient = transient_bar(
-                stream_rng(seed, _STREAM_TRANSIENT, i),
-                pose,
-                rig.hfov_deg,
-                preset.height / preset.width,
-                transient_frames[i],
-                glow,
-            )
+            make = transient_bar if preset.transient_share == 0 else functools.partial(transient_patch, share=preset.transient_share)
+            transient = make(stream_rng(seed, _STREAM_TRANSIENT, i), pose, rig.hfov_deg, preset.height / preset.width,
+                             transient_frames[i], glow)  # fmt: skip
         frames.append(FramePlan(f"IMG_{i:04d}", i, False, camera, exposure, transient))
     reference = Exposure(float(preset.shutter_s), float(preset.iso), float(preset.f_number))
     tests = [

@@ -56,6 +56,9 @@ class Preset:
     bracket_stops: tuple[float, ...] = (0.0,)  # EV added to the base shutter, cycled over frames
     miscalibration: float = 0.0  # amplitude a: true channel exposure x U(1 - a, 1 + a), frame 0 exact
     transients: int = 0  # frames that each show their own coloured bar
+    # Share of its frame each transient covers: 0 = a bar 10-30 % of the view wide across it;
+    # above 0, a square patch of that share of the view (the analysis bench sizes them so).
+    transient_share: float = 0.0
     jpeg: bool = True  # write camera-processed previews to jpg/
     # How a site collects light (synth.render.render_sensor_radiance): s x s rays over
     # its footprint, then a Gaussian lens PSF of psf_sigma sites (FWHM ~1.2 sites), so
@@ -147,6 +150,8 @@ def check_preset(preset: Preset) -> None:
         problems.append(
             f"transients must be between 0 and the number of views ({preset.views}), got {preset.transients}"
         )
+    if not 0 <= preset.transient_share <= 0.5:
+        problems.append(f"transient share must be in [0, 0.5] of a frame, got {preset.transient_share}")
     s = preset.sensor
     if s.cfa_pattern not in CFA_PATTERNS:
         problems.append(f"CFA pattern {s.cfa_pattern!r} is not one of {', '.join(CFA_PATTERNS)}")

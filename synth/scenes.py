@@ -401,6 +401,38 @@ def transient_bar(
     else:
         size_cam = (2.4 * half_w_view, thickness, 0.02)
         centre_cam = (0.0, rng.uniform(-0.7, 0.7) * half_h_view, -depth)
+    return _occluder(rng, world_from_cam, centre_cam, size_cam, object_id, glow)
+
+
+def transient_patch(
+    rng: np.random.Generator,
+    world_from_cam: np.ndarray,
+    hfov_deg: float,
+    aspect: float,
+    object_id: int,
+    glow: float,
+    share: float,
+) -> SceneObject:
+    """A coloured square 0.5-1.0 m in front of one camera, covering ``share`` of its view,
+    wholly inside it at a random place (otherwise as :func:`transient_bar`)."""
+    depth = rng.uniform(0.5, 1.0)
+    half_w_view = depth * np.tan(np.radians(hfov_deg) / 2)
+    half_h_view = half_w_view * aspect
+    side = float(np.sqrt(share * 4 * half_w_view * half_h_view))
+    x = rng.uniform(-1, 1) * max(half_w_view - side / 2, 0.0)
+    y = rng.uniform(-1, 1) * max(half_h_view - side / 2, 0.0)
+    return _occluder(rng, world_from_cam, (x, y, -depth), (side, side, 0.02), object_id, glow)
+
+
+def _occluder(
+    rng: np.random.Generator,
+    world_from_cam: np.ndarray,
+    centre_cam: tuple[float, float, float],
+    size_cam: tuple[float, float, float],
+    object_id: int,
+    glow: float,
+) -> SceneObject:
+    """A flat self-lit box of a random saturated colour, facing the camera, at ``centre_cam`` (m, camera frame)."""
     centre = world_from_cam[:3, :3] @ np.asarray(centre_cam) + world_from_cam[:3, 3]
     colours = ((0.9, 0.1, 0.1), (0.1, 0.8, 0.1), (0.1, 0.2, 0.9), (0.9, 0.8, 0.1), (0.8, 0.1, 0.8), (0.1, 0.8, 0.8))
     colour = _rgb(*colours[int(rng.integers(0, len(colours)))])

@@ -59,14 +59,14 @@ def test_decisions_set_their_model_fields_and_round_trip() -> None:
         decide_saturation(0.0),
         decide_sites({"GRBG"}),
         decide_mask(0.25),
-        decide_transients(None, None, ["a", "b"], "on", 0, lambda_u=0.05),
+        decide_transients(None, 0, ["a", "b"], "on", 0, lambda_u=0.05),
     ]
     model = with_parts(ModelConfig(), decisions)
     assert model.white is None and model.sites == SiteLayout.from_cfa("GRBG")
     assert model.mask == MaskConfig(mean_fraction=0.25) and model.transient == TransientConfig(lambda_u=0.05)
     # Off, a part's field is its "none": no clip, one ray per pixel, no head.
     off = with_parts(model, [decide_saturation(0.5), decide_sites({"RGGB", "GBRG"}), decide_mask(None),
-                             decide_transients(None, None, ["a"], "off", 0)])  # fmt: skip
+                             decide_transients(None, 0, ["a"], "off", 0)])  # fmt: skip
     assert off.white == 1.0 and off.sites == SiteLayout() and off.mask is None and off.transient is None
     for d in decisions:
         again = Decision.from_json(json.loads(json.dumps(d.to_json())))

@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 
 from rawnerf.dataset.ingest import IngestConfig, ingest
-from rawnerf.nerf.model.appearance import APPEARANCE_SPREAD, decide_appearance
-from rawnerf.nerf.model.transient import decide_transients
-from rawnerf.nerf.training.analysis import FRAME_OUTLIER_SHARE, ResidualStats, residual_statistics
+from rawnerf.nerf.model.appearance import APPEARANCE_RATIO, decide_appearance
+from rawnerf.nerf.model.parts import Decision
+from rawnerf.nerf.model.transient import MIN_REGION_PX, decide_transients
+from rawnerf.nerf.training.analysis import ProbeFit, appearance_evidence, transient_evidence
 from rawnerf.nerf.model.appearance import AppearanceConfig, frame_gains, gains, init_appearance
 from rawnerf.nerf.model.field import FieldConfig
 from rawnerf.nerf.model.config import ModelConfig
@@ -202,70 +203,105 @@ def test_appearance_gains_are_centred_per_channel() -> None:
 # --- analysis ---------------------------------------------------------------------------------
 
 
-def _frames(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def _frames(n: int, seed: int = 0, noise: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
     """n (32, 48) renders of a smooth scene and noisy observations of them."""
     rng = np.random.default_rng(seed)
     yy, xx = np.mgrid[0:32, 0:48].astype(np.float32)
     base = 0.2 + 0.1 * np.sin(xx / 7.0)[..., None] * np.ones(3, np.float32) + 0.05 * np.cos(yy / 5.0)[..., None]
     renders = np.repeat(base[None], n, axis=0).astype(np.float32)
-    images = (renders + rng.normal(0.0, 0.01, renders.shape)).astype(np.float32)
+    images = (renders + rng.normal(0.0, noise, renders.shape)).astype(np.float32)
     return images, renders
 
 
-def _outliers(stats: ResidualStats) -> tuple[np.ndarray, np.ndarray]:
-    """What the transient decision reads of the probe's statistics."""
-    return stats.localised(), stats.outlier_share
+def _cameras(n: int) -> np.ndarray:
+    """(n, 4, 4) forward-facing cameras on a 2-row grid, looking down -z."""
+    m = np.repeat(np.eye(4)[None], n, axis=0)
+    m[:, 0, 3] = np.arange(n) // 2 * 0.1
+    m[:, 1, 3] = np.arange(n) % 2 * 0.1
+    return m
 
 
-def test_analysis_finds_a_localised_blob_in_few_frames() -> None:
+def _fit(images: np.ndarray, renders: np.ndarray, saturated: np.ndarray | None = None,
+         groups: np.ndarray | None = None) -> ProbeFit:  # fmt: skip
+    n = images.shape[0]
+    sat = np.zeros(images.shape[:3], bool) if saturated is None else saturated
+    return ProbeFit(images, renders, sat, np.zeros(n, int) if groups is None else groups, None, _cameras(n), 200)
+
+
+def _transients(fit: ProbeFit, names: list[str]) -> tuple[np.ndarray, Decision]:
+    ev = transient_evidence(fit)
+    return ev.region_px, decide_transients(ev.region_px, ev.frame_px, names, "auto", fit.steps)
+
+
+def test_analysis_finds_a_region_in_few_frames() -> None:
     images, renders = _frames(10)
-    images[3, 5:17, 10:22] = [0.9, 0.1, 0.1]  # a red bar in frame 3 only (9 % of its pixels)
-    images[7, 20:30, 30:44] += 0.5  # and a bright one in frame 7
-    stats = residual_statistics(images, renders, np.zeros(images.shape[:3], bool), np.zeros(10, int))
-    assert np.flatnonzero(stats.localised()).tolist() == [3, 7]
-    assert stats.outlier_share[3] >= FRAME_OUTLIER_SHARE and stats.blob_share[3] > 0.9
+    images[3, 5:17, 10:22] = [0.9, 0.1, 0.1]  # a red square in frame 3 only (9 % of its pixels)
+    images[7, 20:24, 30:35] += 0.5  # and a small bright one in frame 7 (1.3 %)
     names = [f"IMG_{i}" for i in range(10)]
-    d = decide_transients(*_outliers(stats), names, "auto", 200)
+    region, d = _transients(_fit(images, renders), names)
+    assert np.flatnonzero(region >= MIN_REGION_PX).tolist() == [3, 7] and region[3] >= 144
     assert d.on and "2 of 10" in d.reason and "IMG_3" in d.reason
     # Forced choices do not look at the data.
-    assert decide_transients(None, None, names, "off", 0).on is False
-    assert decide_transients(None, None, names, "on", 0).reason == "--transients on"
+    assert decide_transients(None, 0, names, "off", 0).on is False
+    assert decide_transients(None, 0, names, "on", 0).reason == "--transients on"
 
 
-def test_analysis_keeps_transients_off_for_noise_and_common_misfit() -> None:
-    images, renders = _frames(10, seed=1)
-    stats = residual_statistics(images, renders, np.zeros(images.shape[:3], bool), np.zeros(10, int))
-    assert not stats.localised().any()
-    assert not decide_transients(*_outliers(stats), [str(i) for i in range(10)], "auto", 200).on
-    # The same misfit in most frames (e.g. a lamp the short probe has not fitted): not transients.
+def test_analysis_finds_a_region_in_every_frame() -> None:
+    """Every frame its own coloured square, 1.3 % of the frame, each somewhere else: on (a share
+    of the frame, or 'most frames have outliers', would have called it the probe's misfit)."""
+    images, renders = _frames(10, seed=5)
+    for i in range(10):
+        y, x = 2 + 3 * i % 26, 3 + 4 * i % 40
+        images[i, y : y + 4, x : x + 5] = [0.1, 0.8, 0.1]
+    region, d = _transients(_fit(images, renders), [str(i) for i in range(10)])
+    assert (region >= MIN_REGION_PX).all() and d.on and "10 of 10" in d.reason
+
+
+def test_analysis_keeps_transients_off_for_noise_and_shared_misfit() -> None:
+    for noise in (0.001, 0.01, 0.05):  # ISO 100 to beyond 102400 at this level
+        images, renders = _frames(10, seed=1, noise=noise)
+        region, d = _transients(_fit(images, renders), [str(i) for i in range(10)])
+        assert region.max() < MIN_REGION_PX and not d.on, noise
+    # The same misfit in every frame (e.g. a lamp the short probe has not fitted): the neighbours share it.
     images[:, 2:12, 2:12] += 0.6
-    stats = residual_statistics(images, renders, np.zeros(images.shape[:3], bool), np.zeros(10, int))
-    assert stats.localised().sum() == 10
-    d = decide_transients(*_outliers(stats), [str(i) for i in range(10)], "auto", 200)
-    assert not d.on and "misfit" in d.reason
-    # Saturated pixels say nothing: a saturated blob is not an outlier.
+    region, d = _transients(_fit(images, renders), [str(i) for i in range(10)])
+    assert not d.on and "neighbouring cameras do not share" in d.reason
+    # Saturated pixels say nothing: a saturated square is not an outlier.
     images, renders = _frames(10, seed=2)
     images[4, 5:17, 10:22] = 1.0
     sat = np.zeros(images.shape[:3], bool)
     sat[4, 5:17, 10:22] = True
-    assert not residual_statistics(images, renders, sat, np.zeros(10, int)).localised().any()
+    assert transient_evidence(_fit(images, renders, sat)).region_px.max() == 0
 
 
-def test_analysis_appearance_from_unexplained_gains() -> None:
-    images, renders = _frames(12, seed=3)
-    groups = np.repeat([0, 1, 2], 4)
-    flat = residual_statistics(images, renders, np.zeros(images.shape[:3], bool), groups)
-    assert flat.appearance_spread() < 0.005 and not decide_appearance(flat.appearance_spread(), "auto", 200).on
+def _appearance(fit: ProbeFit) -> tuple[float, Decision]:
+    ev = appearance_evidence(fit)
+    return ev.ratio, decide_appearance(ev.spread, ev.null, "auto", fit.steps)
+
+
+def test_appearance_null_is_what_noise_gives() -> None:
+    """Without a per-frame change the spread is what the noise makes (ratio about 1), at any noise."""
+    for noise in (0.001, 0.01, 0.05):
+        images, renders = _frames(24, seed=3, noise=noise)
+        ratio, d = _appearance(_fit(images, renders))
+        assert 0.3 < ratio < 2.0 and not d.on, (noise, ratio)
+
+
+def test_appearance_from_gains_not_groups_or_pose() -> None:
+    images, renders = _frames(24, seed=3)
+    groups = np.repeat([0, 1, 2], 8)
     # Per-group brightness is the exposure calibration's business, not appearance.
-    by_group = images * np.float32(1.2) ** groups[:, None, None, None]
-    stats = residual_statistics(by_group, renders, np.zeros(images.shape[:3], bool), groups)
-    assert stats.appearance_spread() < 0.005
-    # +-10 % per frame and channel, beyond any group: on.
+    assert not _appearance(_fit(images * np.float32(1.2) ** groups[:, None, None, None], renders, groups=groups))[1].on
+    # A brightness error that follows the camera's pose is the probe's misfit (neighbours share it).
+    trend = (1 + 0.5 * _cameras(24)[:, 0, 3]).astype(np.float32)
+    assert not _appearance(_fit(images * trend[:, None, None, None], renders))[1].on
+    # +-3 % per frame and channel, beyond any group: on.
     rng = np.random.default_rng(4)
-    flicker = images * rng.uniform(0.9, 1.1, (12, 1, 1, 3)).astype(np.float32)
-    stats = residual_statistics(flicker, renders, np.zeros(images.shape[:3], bool), groups)
-    assert stats.appearance_spread() > APPEARANCE_SPREAD
-    assert decide_appearance(stats.appearance_spread(), "auto", 200).on
+    flicker = images * rng.uniform(0.97, 1.03, (24, 1, 1, 3)).astype(np.float32)
+    ratio, d = _appearance(_fit(flicker, renders, groups=groups))
+    assert ratio > APPEARANCE_RATIO and d.on and "a colour gain is learned per image" in d.reason
+    # Forced choices do not look at the data.
+    assert decide_appearance(None, 0.0, "on", 0).on and not decide_appearance(None, 0.0, "auto", 0).on
 
 
 # --- through train, resume and develop ----------------------------------------------------------

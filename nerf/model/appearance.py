@@ -29,10 +29,13 @@ from .parts import Choice, Decision, Part, forced
 Params = dict[str, Any]
 
 
-#: Robust spread over frames (1.4826 x MAD, natural log units) of the unexplained brightness
-#: that turns on per-image appearance gains: 0.04 = 4 %. Measured: 2-3 % on captures with no
-#: per-frame change (a 200-step probe's own misfit), 5 % on hdr-bracket (+-5 % per frame).
-APPEARANCE_SPREAD = 0.04
+#: Appearance gains come on when the frames' unexplained brightness spreads this many times more
+#: than noise and the probe's misfit make it spread alone
+#: (:class:`rawnerf.nerf.training.analysis.AppearanceEvidence`) ...
+APPEARANCE_RATIO = 2.5
+#: ... and by at least this much (natural log units, 0.01 = 1 %): a smaller per-image change,
+#: even if real, costs less than a part learned for it.
+APPEARANCE_MIN_SPREAD = 0.01
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,18 +63,21 @@ def appearance_penalty(params: Params, cfg: AppearanceConfig) -> jnp.ndarray:
     return cfg.weight * jnp.mean(jnp.square(g - jnp.mean(g, axis=0, keepdims=True)))
 
 
-def decide_appearance(spread: float | None, choice: Choice, probe_steps: int) -> Decision:
+def decide_appearance(spread: float | None, null: float, choice: Choice, probe_steps: int) -> Decision:
     """Per-image gains on or off: ``choice`` forces; "auto" turns them on when the frames'
-    brightness varies beyond the exposure by more than :data:`APPEARANCE_SPREAD`
-    (``spread``: :meth:`rawnerf.nerf.training.analysis.ResidualStats.appearance_spread`
-    after a ``probe_steps``-step probe; None: no probe was run)."""
+    brightness varies beyond the exposure and the camera's pose by :data:`APPEARANCE_RATIO`
+    times what noise and the probe's misfit give alone, and by :data:`APPEARANCE_MIN_SPREAD`
+    at least. ``spread``, ``null``: the robust spread over frames of their unexplained log
+    brightness and the spread noise and misfit give it alone
+    (:class:`rawnerf.nerf.training.analysis.AppearanceEvidence`, after a ``probe_steps``-step
+    probe); ``spread`` None: no probe was run."""
     if (d := forced(Part.APPEARANCE, choice, "--appearance", AppearanceConfig())) is not None:
         return d
     if spread is None:
         return Decision(Part.APPEARANCE, False, "no probe (the run is too short for one)")
-    if spread > APPEARANCE_SPREAD:
-        return Decision(Part.APPEARANCE, True, f"frame brightness varies by {100 * spread:.3g} % (robust std over frames) "
-                        f"beyond what the exposure explains, after a {probe_steps}-step probe: a colour gain is learned "
-                        "per image", AppearanceConfig())  # fmt: skip
-    return Decision(Part.APPEARANCE, False, f"frame brightness varies by {100 * spread:.3g} % beyond the exposure "
-                    f"(under {100 * APPEARANCE_SPREAD:g} %)")  # fmt: skip
+    ratio = spread / max(null, 1e-6)
+    seen = (f"frame brightness varies by {100 * spread:.2g} % (robust std over frames) beyond the exposure, "
+            f"{ratio:.2g}x the {100 * null:.2g} % noise and the {probe_steps}-step probe's misfit give alone")  # fmt: skip
+    if ratio >= APPEARANCE_RATIO and spread >= APPEARANCE_MIN_SPREAD:
+        return Decision(Part.APPEARANCE, True, f"{seen}: a colour gain is learned per image", AppearanceConfig())
+    return Decision(Part.APPEARANCE, False, f"{seen} (on from {APPEARANCE_RATIO:g}x and {100 * APPEARANCE_MIN_SPREAD:g} %)")

@@ -246,32 +246,41 @@ def masked_raw_loss(
     return jnp.mean(keep[:, None] * jnp.square(weighted_residual(prediction, target, weighting)))
 
 
+#: A region of outliers is a transient when it spans at least this many probe pixels: twice the
+#: 3 x 3 footprint one outlier pixel smears to, so noise (which makes isolated outliers) does not
+#: reach it. On the captures without transients of ``bench/decisions.py`` regions no neighbour
+#: shares reach at most 5 (BENCHMARKS.md).
+MIN_REGION_PX = 18
+
+
 def decide_transients(
-    localised: np.ndarray | None, outlier_share: np.ndarray | None, names: Sequence[str], choice: Choice, probe_steps: int,
+    region_px: np.ndarray | None, frame_px: int, names: Sequence[str], choice: Choice, probe_steps: int,
     lambda_u: float = TransientConfig.lambda_u,
 ) -> Decision:
-    """The transient head on or off: ``choice`` forces; "auto" turns it on when some frames,
-    but not most, have localised outliers after a ``probe_steps``-step probe.
+    """The transient head on or off: ``choice`` forces; "auto" turns it on when a frame has a
+    region of outliers its pose neighbours do not share, of :data:`MIN_REGION_PX` or more,
+    after a ``probe_steps``-step probe.
 
-    ``localised``, ``outlier_share``: (N,) bool and (N,) float per training frame
-    (:class:`rawnerf.nerf.training.analysis.ResidualStats`), None when no probe ran;
-    ``names``: the N frames' names, for the reason; ``lambda_u``: the head's density regulariser.
+    ``region_px``: (N,) int per training frame, the area of that region in probe pixels
+    (:class:`rawnerf.nerf.training.analysis.TransientEvidence`), None when no probe ran;
+    ``frame_px``: a probe frame's pixels; ``names``: the N frames' names, for the reason;
+    ``lambda_u``: the head's density regulariser.
     """
     config = TransientConfig(lambda_u=lambda_u)
     if (d := forced(Part.TRANSIENTS, choice, "--transients", config)) is not None:
         return d
-    if localised is None or outlier_share is None:
+    if region_px is None:
         return Decision(Part.TRANSIENTS, False, "no probe (the run is too short for one)")
-    flagged = np.flatnonzero(localised)
-    n = len(names)
-    worst = int(np.argmax(outlier_share))
+    region_px = np.asarray(region_px)
+    flagged = np.flatnonzero(region_px >= MIN_REGION_PX)
     if flagged.size == 0:
-        return Decision(Part.TRANSIENTS, False, f"no frame has localised outliers after a {probe_steps}-step probe "
-                        f"(most: {names[worst]}, {100 * outlier_share[worst]:.2g} % of its pixels)")  # fmt: skip
-    if flagged.size > n // 2:
-        return Decision(Part.TRANSIENTS, False, f"{flagged.size} of {n} frames have outliers after a {probe_steps}-step "
-                        "probe: a misfit common to most frames, not objects that come and go")  # fmt: skip
-    listed = ", ".join(f"{names[i]} {100 * outlier_share[i]:.2g} %" for i in flagged[:4])
+        worst = int(np.argmax(region_px))
+        return Decision(Part.TRANSIENTS, False, f"no frame has a region of outliers its neighbouring cameras do not share "
+                        f"after a {probe_steps}-step probe (largest: {names[worst]}, {region_px[worst]} of {frame_px} px; "
+                        f"a transient spans {MIN_REGION_PX})")  # fmt: skip
+    order = flagged[np.argsort(region_px[flagged])[::-1]]
+    listed = ", ".join(f"{names[i]} {100 * region_px[i] / max(frame_px, 1):.2g} %" for i in order[:4])
     more = ", ..." if flagged.size > 4 else ""
-    return Decision(Part.TRANSIENTS, True, f"{flagged.size} of {n} training frames have localised outliers the static "
-                    f"scene cannot explain after a {probe_steps}-step probe ({listed}{more} of their pixels)", config)  # fmt: skip
+    return Decision(Part.TRANSIENTS, True, f"{flagged.size} of {len(names)} training frames show a region the static "
+                    f"scene cannot explain and no neighbouring camera shares, after a {probe_steps}-step probe "
+                    f"({listed}{more} of the frame)", config)  # fmt: skip

@@ -21,22 +21,33 @@ Decided from the dataset alone (:func:`analyse_dataset`):
 - **pose refinement** (:func:`rawnerf.nerf.model.poserefine.decide_pose_refinement`): only when asked for; it
   has not paid for its cost on the captures measured (its docstring).
 
-Decided from a short probe (:func:`residual_statistics` on renders of the training
-views by a static model trained for a few hundred steps), where the user left
-them on "auto":
+Decided from a short probe (:mod:`rawnerf.nerf.training.probe`: a static model trained
+for a few hundred steps renders the training views at 1/4 resolution, :class:`ProbeFit`),
+where the user left them on "auto". Each is a test against what the sensor's noise and the
+probe's own misfit give alone, estimated from the same frames, not a fixed share:
 
-- **transients**: on when some frames, but not most, have *localised* outliers:
-  connected blobs of pixels the static model cannot explain. A blob in one frame is
-  a transient; outliers in most frames at once are the probe's misfit (it is short),
-  not a transient.
-- **appearance**: on when frames' brightness differs, per channel, from the static
-  model's by more than the metadata's exposure (and its per-group calibration)
-  explains: the spread over frames of log(observed / rendered), each exposure
-  group's mean removed (a robust spread: 1.4826 x the median absolute deviation),
-  above :data:`rawnerf.nerf.model.appearance.APPEARANCE_SPREAD`.
+- **appearance** (:func:`appearance_evidence`): each frame's brightness the probe cannot
+  explain is measured per channel in :data:`TILE`-pixel tiles (log of observed over
+  rendered sums) and split by median polish into a per-frame effect and per-tile residuals;
+  each exposure group's median is removed, and so is the part the frame shares with its
+  :data:`NEIGHBOURS` nearest cameras: a short probe's misfit follows the camera's pose
+  (neighbouring cameras see the same errors; on the forward-facing room a 200-step probe
+  puts 1.5-3 % per frame on the row of cameras it sits in), while a flickering light or a
+  varying shutter is the frame's own. The null is the spread the same estimate has from the
+  residuals alone: the difference between the effects of two halves of each frame, in
+  which a real per-frame gain cancels, or the sensor noise's share from the NoiseProfile
+  where that is larger. On when the spread is :data:`rawnerf.nerf.model.appearance.APPEARANCE_RATIO`
+  times the null and 1 % at least. A slow drift that follows the camera's path cannot be
+  told from the misfit: ``--appearance on``.
+- **transients** (:func:`transient_evidence`): outliers are pixels whose smoothed relative
+  residual is far beyond all frames' (median + :data:`OUTLIER_MADS` MAD: the noise and the
+  misfit set the scale). A transient is a connected *region* of them, of
+  :data:`rawnerf.nerf.model.transient.MIN_REGION_PX` or more, that the frame's pose neighbours
+  do not share (misfit recurs where neighbouring cameras see the same thing). So an object in
+  every frame, each its own, counts as much as one in a single frame, and a 1 % one as much
+  as a 10 % one.
 
-Shapes: images, renders (N, h, w, 3) float32 binned raw at the probe's
-resolution; saturated (N, h, w) bool; groups (N,) int.
+Shapes: as :class:`ProbeFit` (N training frames at the probe's h x w).
 """
 
 from __future__ import annotations
@@ -51,35 +62,145 @@ from scipy import ndimage
 from ..model.camera import decide_calibration, decide_saturation
 from ..model.parts import Decision, Part
 
-#: A pixel is an outlier when its smoothed relative residual exceeds median + OUTLIER_MADS x MAD
-#: of all frames' (robust: transients are a small share of all pixels).
-OUTLIER_MADS = 10.0
-#: A frame has localised outliers when they cover this share of it and mostly form one blob.
-#: Measured with 200-step probes of 24-frame captures (bench/transients.py's scenes and the
-#: other presets): frames with a transient bar had 5-25 % outliers; frames without had at
-#: most 1.6 % (static room, orbit, dark room) and 3 % (the noisiest frames of hdr-bracket).
-FRAME_OUTLIER_SHARE = 0.04
-BLOB_SHARE = 0.4
+@dataclasses.dataclass(frozen=True)
+class ProbeFit:
+    """What the probe's static fit left: the training frames and its renders of them at 1/f resolution.
+
+    Shapes (N training frames at h x w, the probe's resolution): ``images``, ``renders``
+    (N, h, w, 3) float32 binned raw (white 1), the frames as f x f block means;
+    ``saturated`` (N, h, w) bool, blocks with a saturated pixel; ``groups`` (N,) int
+    exposure groups; ``noise_var`` (N, h, w, 3) float32 the variance the sensor's noise
+    alone gives each block mean (its NoiseProfile at the rendered level, divided by the
+    sites averaged), or None when the raws carry no NoiseProfile; ``world_from_cam`` (N, 4, 4)
+    the frames' cameras (OpenGL convention, the scene's normalised world); ``steps`` the probe's steps.
+    """
+
+    images: np.ndarray
+    renders: np.ndarray
+    saturated: np.ndarray
+    groups: np.ndarray
+    noise_var: np.ndarray | None
+    world_from_cam: np.ndarray
+    steps: int
+
+
+#: Probe pixels per side of the tiles whose brightness ratios the appearance test compares.
+TILE = 8
+#: Pose neighbours a frame's gain is compared with: the probe's misfit is smooth in the camera's
+#: pose (neighbouring cameras see the same errors), a camera's own gain is not.
+NEIGHBOURS = 3
 
 
 @dataclasses.dataclass(frozen=True)
-class ResidualStats:
-    """Per training frame: outlier share (N,), largest blob's share of them (N,), and
-    the unexplained log brightness (N, 3) with each exposure group's mean removed."""
+class AppearanceEvidence:
+    """How much frames' brightness varies beyond the exposure, against what noise and misfit give alone.
 
-    outlier_share: np.ndarray
-    blob_share: np.ndarray
-    log_gain: np.ndarray
+    ``gains`` (N, 3): each frame's log brightness (observed / rendered) the static probe
+    cannot explain, per channel, each exposure group's median removed and the part shared
+    with its :data:`NEIGHBOURS` nearest cameras taken off. ``spread``: the largest per-channel
+    robust spread (1.4826 x MAD) of ``gains`` over frames, natural log units (0.03 = 3 %).
+    ``null``: the spread the same estimate has from noise and the probe's misfit alone, in
+    the same channel: the robust spread of the difference of the gains two halves of each
+    frame give, halved (a real gain is the same in both halves and cancels), times the
+    neighbour subtraction's factor sqrt(1 + 1 / k); never less than ``noise``, the spread the
+    sensor's noise alone gives (from the NoiseProfile and the pixels each tile sums; 0 without
+    a NoiseProfile).
+    """
 
-    def localised(self) -> np.ndarray:
-        """(N,) bool: frames whose outliers are many enough and mostly one blob."""
-        return (self.outlier_share >= FRAME_OUTLIER_SHARE) & (self.blob_share >= BLOB_SHARE)
+    gains: np.ndarray
+    spread: float
+    null: float
+    noise: float
 
-    def appearance_spread(self) -> float:
-        """Largest per-channel robust spread of ``log_gain`` over frames (a few transient frames
-        do not move it)."""
-        g = self.log_gain
-        return float(np.max(1.4826 * np.median(np.abs(g - np.median(g, axis=0)), axis=0)))
+    @property
+    def ratio(self) -> float:
+        """``spread`` over ``null``: about 1 when nothing but noise and misfit moves the frames."""
+        return self.spread / max(self.null, 1e-6)
+
+
+def _robust_spread(x: np.ndarray, axis: int | None = None) -> np.ndarray:
+    """1.4826 x the median absolute deviation (the standard deviation for Gaussian data), NaNs ignored."""
+    med = np.nanmedian(x, axis=axis, keepdims=True)
+    return 1.4826 * np.nanmedian(np.abs(x - med), axis=axis)
+
+
+def _tile_log_ratios(fit: ProbeFit, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """(N, ty, tx, 3) log(sum observed / sum rendered) per :data:`TILE` x TILE tile over the ``keep``
+    (N, h, w) pixels, NaN where under half the tile is kept or either sum is not positive; and
+    the variance the sensor's noise alone gives each (None without a NoiseProfile)."""
+    n, h, w, _ = fit.images.shape
+    ty, tx = max(h // TILE, 1), max(w // TILE, 1)
+    t_h, t_w = h // ty, w // tx
+
+    def tile_sums(x: np.ndarray) -> np.ndarray:
+        return x[:, : ty * t_h, : tx * t_w].reshape(n, ty, t_h, tx, t_w, -1).sum(axis=(2, 4))
+
+    k = keep[..., None].astype(np.float32)
+    obs, ren, count = tile_sums(np.nan_to_num(fit.images) * k), tile_sums(fit.renders * k), tile_sums(k)
+    ok = (count >= t_h * t_w / 2) & (obs > 0) & (ren > 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratios = np.where(ok, np.log(obs / ren), np.nan)
+        # The sensor noise's variance of each log ratio: var(sum observed) / (sum rendered)^2.
+        noise = None if fit.noise_var is None else np.where(ok, tile_sums(fit.noise_var * k) / np.square(ren), np.nan)
+    return ratios, noise
+
+
+def _median_polish(table: np.ndarray, sweeps: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """Tukey's median polish of an (N, B) table with NaNs: row effects (N,) and residuals (N, B)."""
+    rows = np.zeros(table.shape[0])
+    e = table.copy()
+    for _ in range(sweeps):
+        r = np.nan_to_num(np.nanmedian(e, axis=1)) if np.isfinite(e).any() else np.zeros(len(rows))
+        rows += r
+        e -= r[:, None]
+        c = np.nanmedian(np.where(np.isfinite(e).any(axis=0), e, 0.0), axis=0)
+        e -= np.nan_to_num(c)[None, :]
+    return rows, e
+
+
+def pose_neighbours(world_from_cam: np.ndarray, k: int) -> np.ndarray:
+    """(N, k) each camera's ``k`` nearest others, by centre distance (in units of the cameras'
+    median distance from their mean) plus the distance between viewing directions."""
+    centres, forward = world_from_cam[:, :3, 3], -world_from_cam[:, :3, 2]
+    scale = max(float(np.median(np.linalg.norm(centres - centres.mean(axis=0), axis=1))), 1e-9)
+    d = np.linalg.norm(centres[:, None] - centres[None], axis=-1) / scale + np.linalg.norm(forward[:, None] - forward[None], axis=-1)
+    np.fill_diagonal(d, np.inf)
+    return np.argsort(d, axis=1)[:, : min(k, len(d) - 1)]
+
+
+def appearance_evidence(fit: ProbeFit, keep: np.ndarray | None = None) -> AppearanceEvidence:
+    """The appearance test's statistic and its null (see :class:`AppearanceEvidence`).
+
+    ``keep``: (N, h, w) bool pixels to use (default: unsaturated, finite); transients'
+    tiles fall out of the medians on their own.
+    """
+    if keep is None:
+        keep = ~np.asarray(fit.saturated, bool) & np.all(np.isfinite(fit.images), axis=-1)
+    ratios, noise = _tile_log_ratios(fit, keep)
+    n, ty, tx, _ = ratios.shape
+    if n < 3:
+        return AppearanceEvidence(np.zeros((n, 3)), 0.0, 0.0, 0.0)
+    nb = pose_neighbours(np.asarray(fit.world_from_cam, np.float64), NEIGHBOURS)
+    factor = np.sqrt(1.0 + 1.0 / nb.shape[1])
+    gains, spreads, nulls, noise_only = np.zeros((n, 3)), np.zeros(3), np.zeros(3), np.zeros(3)
+    for c in range(3):
+        rows, e = _median_polish(ratios[..., c].reshape(n, -1))
+        for g in np.unique(fit.groups):
+            rows[fit.groups == g] -= np.median(rows[fit.groups == g])
+        gains[:, c] = rows - rows[nb].mean(axis=1)
+        e = e.reshape(n, ty, tx)
+        with np.errstate(all="ignore"):
+            halves = [(e[:, :, : tx // 2], e[:, :, tx // 2 :]), (e[:, : ty // 2], e[:, ty // 2 :])]
+            split = [np.nanmedian(a.reshape(n, -1), axis=1) - np.nanmedian(b.reshape(n, -1), axis=1) for a, b in halves]
+        if noise is not None:
+            # A median of B values has pi / 2 the variance of their mean.
+            count = np.maximum(np.sum(np.isfinite(ratios[..., c]), axis=(1, 2)), 1)
+            noise_only[c] = float(np.sqrt(np.pi / 2 * np.nanmedian(np.nanmean(noise[..., c], axis=(1, 2)) / count))) * factor
+        split_null = max(float(np.nan_to_num(_robust_spread(d))) for d in split) / 2 * factor
+        nulls[c] = max(split_null, noise_only[c])
+        spreads[c] = float(np.nan_to_num(_robust_spread(gains[:, c])))
+    c = int(np.argmax(spreads / np.maximum(nulls, 1e-6)))
+    return AppearanceEvidence(gains, float(spreads[c]), float(nulls[c]), float(noise_only[c]))
 
 
 def analyse_dataset(dataset: Any, indices: Sequence[int]) -> list[Decision]:
@@ -116,34 +237,69 @@ def downscale_frames(images: np.ndarray, saturated: np.ndarray, factor: int) -> 
     return _box_mean(images, factor), _box_mean(saturated.astype(np.float32), factor) > 0
 
 
-def residual_statistics(images: np.ndarray, renders: np.ndarray, saturated: np.ndarray, groups: np.ndarray) -> ResidualStats:
-    """What the static probe could not explain, per frame (see the module docstring)."""
-    images = np.asarray(images, np.float32)
-    renders = np.asarray(renders, np.float32)
-    valid = ~np.asarray(saturated, bool) & np.all(np.isfinite(images), axis=-1)
+#: A pixel is an outlier when its smoothed relative residual exceeds median + OUTLIER_MADS x MAD
+#: of all frames' (robust: transients are a small share of all pixels, so the median and MAD
+#: are what noise and the probe's misfit give).
+OUTLIER_MADS = 10.0
+#: A region of outliers is the probe's misfit, not a transient, when at least half of its frame's
+#: pose neighbours have outliers over this share of its pixels: misfit recurs where neighbouring
+#: cameras see the same thing, an object that is in one frame only does not.
+SHARED = 0.5
+
+
+@dataclasses.dataclass(frozen=True)
+class TransientEvidence:
+    """Outlier regions the static probe cannot explain, per training frame.
+
+    ``region_px`` (N,) int: the area, in probe pixels, of each frame's largest connected
+    region of outliers that its pose neighbours do not share; ``outlier_px`` (N,) int: all
+    its outlier pixels; ``frame_px``: pixels in a probe frame. A frame has a transient
+    when its region reaches :data:`rawnerf.nerf.model.transient.MIN_REGION_PX`.
+    """
+
+    region_px: np.ndarray
+    outlier_px: np.ndarray
+    frame_px: int
+
+
+
+def outlier_map(fit: ProbeFit) -> tuple[np.ndarray, np.ndarray]:
+    """(N, h, w) bool outliers (see :data:`OUTLIER_MADS`) and (N, h, w) bool valid pixels."""
+    images = np.asarray(fit.images, np.float32)
+    renders = np.asarray(fit.renders, np.float32)
+    valid = ~np.asarray(fit.saturated, bool) & np.all(np.isfinite(images), axis=-1)
     level = np.mean(renders, axis=-1)
     # Relative residual, floored in the shadows (where noise, not content, dominates it).
     floor = np.float32(max(float(np.percentile(level, 25)), 1e-6))
     rel = np.mean(np.abs(np.nan_to_num(images) - renders), axis=-1) / (level + floor)
     rel = np.where(valid, rel, 0.0)
     smooth = ndimage.uniform_filter(rel, size=(1, 3, 3), mode="nearest")
+    if not valid.any():
+        return np.zeros_like(valid), valid
     med = float(np.median(smooth[valid]))
     mad = float(np.median(np.abs(smooth[valid] - med))) * 1.4826
-    outliers = (smooth > med + OUTLIER_MADS * max(mad, 1e-6)) & valid
-    n = images.shape[0]
-    share, blob = np.zeros(n), np.zeros(n)
+    return (smooth > med + OUTLIER_MADS * max(mad, 1e-6)) & valid, valid
+
+
+def transient_evidence(fit: ProbeFit) -> TransientEvidence:
+    """The transient test's statistic (see :class:`TransientEvidence`)."""
+    outliers, _ = outlier_map(fit)
+    n = outliers.shape[0]
+    nb = pose_neighbours(np.asarray(fit.world_from_cam, np.float64), NEIGHBOURS) if n > 1 else np.zeros((n, 0), int)
+    near = ndimage.binary_dilation(outliers, structure=np.ones((1, 3, 3), bool))
+    region = np.zeros(n, int)
     for i in range(n):
-        count = int(outliers[i].sum())
-        share[i] = count / max(int(valid[i].sum()), 1)
-        if count:
-            labels, k = ndimage.label(outliers[i], structure=np.ones((3, 3)))
-            blob[i] = np.max(np.bincount(labels.ravel())[1:]) / count
-    log_gain = np.zeros((n, 3))
-    keep = valid & ~outliers
-    for i in range(n):
-        obs = np.sum(np.where(keep[i][..., None], images[i], 0.0), axis=(0, 1))
-        ren = np.sum(np.where(keep[i][..., None], renders[i], 0.0), axis=(0, 1))
-        log_gain[i] = np.log(np.maximum(obs, 1e-12) / np.maximum(ren, 1e-12))
-    for g in np.unique(groups):
-        log_gain[groups == g] -= log_gain[groups == g].mean(axis=0)
-    return ResidualStats(outlier_share=share, blob_share=blob, log_gain=log_gain)
+        labels, count = ndimage.label(outliers[i], structure=np.ones((3, 3)))
+        if not count:
+            continue
+        areas = np.bincount(labels.ravel())[1:]
+        for k in np.argsort(areas)[::-1]:
+            pixels = labels == k + 1
+            sharing = sum(float(np.mean(near[j][pixels])) >= SHARED for j in nb[i])
+            if sharing < len(nb[i]) / 2 or not len(nb[i]):
+                region[i] = int(areas[k])
+                break
+    frame_px = int(np.prod(outliers.shape[1:]))
+    return TransientEvidence(region, outliers.reshape(n, -1).sum(axis=1), frame_px)
+
+

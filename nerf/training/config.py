@@ -60,10 +60,12 @@ class RunConfig:
     """Restores allowed before training gives up with an error."""
     transients: Choice = "auto"
     """NeRF-W transient head (objects in some images only): auto = on when the probe
-    finds localised outliers in some frames; renders then show the static scene, and
+    finds, in any frame, a region of outliers its neighbouring cameras do not share;
+    renders then show the static scene, and
     rawnerf-develop --views train writes each image's transient mask."""
     appearance: Choice = "auto"
-    """Per-image colour gains: auto = on when frame brightness varies beyond the exposure."""
+    """Per-image colour gains: auto = on when frame brightness varies beyond the exposure and
+    the camera's pose by well over what noise and the probe's misfit make it vary."""
     pose_refinement: Choice = "auto"
     """Learned correction of each training camera (auto: off; it has not paid for its
     30 % cost on the captures measured). Held-out cameras with SfM poses are aligned

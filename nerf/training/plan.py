@@ -36,7 +36,7 @@ from ..model.render import SceneSpace
 from ..model.sites import decide_sites
 from ..model.transient import decide_transients
 from .rundir import LogLine, RunDir, SavedRun, space_summary
-from .analysis import analyse_dataset
+from .analysis import analyse_dataset, appearance_evidence, transient_evidence
 from .checkpoint import latest_checkpoint, list_checkpoints
 from .config import RunConfig
 from .data import cfa_patterns, space_from_manifest, starting_radiance, train_data
@@ -290,17 +290,20 @@ def decide_parts(
     decisions.append(describe_proposal(model.render, run.sampler))
     decisions.append(decide_pose_refinement(run.pose_refinement))
     decisions.append(decide_mask(None if data.masks is None else float(jnp.mean(data.masks.astype(jnp.float32)))))
-    stats, steps = None, 0
+    fit, steps = None, 0
     if "auto" in (run.transients, run.appearance):
         # A fraction of a short run, at most probe_steps: the probe must not cost more than the run.
         steps = min(run.probe_steps, max(0, total // 5))
         if steps >= 10:
             key = jax.random.fold_in(jax.random.PRNGKey(run.seed), 7)
-            stats = probe_scene(dataset, train_idx, data, space, model, reference_group, radiance, key, steps)
+            fit = probe_scene(dataset, train_idx, data, space, model, reference_group, radiance, key, steps)
     names = [dataset.frames[i].name for i in train_idx]
-    decisions.append(decide_transients(None if stats is None else stats.localised(), None if stats is None else stats.outlier_share,
-                                       names, run.transients, steps, run.lambda_u))  # fmt: skip
-    decisions.append(decide_appearance(None if stats is None else stats.appearance_spread(), run.appearance, steps))
+    tr = None if fit is None else transient_evidence(fit)
+    decisions.append(decide_transients(None if tr is None else tr.region_px, 0 if tr is None else tr.frame_px, names,
+                                       run.transients, steps, run.lambda_u))  # fmt: skip
+    app = None if fit is None else appearance_evidence(fit)
+    decisions.append(decide_appearance(None if app is None else app.spread, 0.0 if app is None else app.null,
+                                       run.appearance, steps))  # fmt: skip
     return decisions
 
 

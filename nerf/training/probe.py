@@ -2,9 +2,10 @@
 
 :func:`probe_scene` trains a plain copy of the run's model (no optional parts, one
 ray per pixel, fewer rays a step) for a few hundred steps, renders every training
-view at 1/``downscale`` resolution and hands the renders, with the training frames
-block-averaged to that size (which also averages their noise down), to
-:func:`rawnerf.nerf.training.analysis.residual_statistics`. Its parameters are then
+view at 1/``downscale`` resolution and returns them with the training frames
+block-averaged to that size (which also averages their noise down) and the noise
+the sensor alone gives those block means (:class:`ProbeFit`), for
+:mod:`rawnerf.nerf.training.analysis` to test against. Its parameters are then
 discarded: the run itself starts from scratch with the parts the probe called for,
 so a resumed run never depends on the probe.
 """
@@ -23,7 +24,7 @@ from ..model.images import make_image_renderer
 from ..model.loss import TrainData
 from ..model.render import SceneSpace
 from ..model.sites import SiteLayout
-from .analysis import ResidualStats, downscale_frames, residual_statistics
+from .analysis import ProbeFit, downscale_frames
 from .step import init_state, make_train_step
 
 PROBE_RAYS = 2048
@@ -53,8 +54,8 @@ def probe_scene(
     key: jax.Array,
     steps: int,
     downscale: int = 4,
-) -> ResidualStats:
-    """Residual statistics of a ``steps``-step static fit (see the module docstring)."""
+) -> ProbeFit:
+    """A ``steps``-step static fit and its renders of the training views (see the module docstring)."""
     cfg = probe_model(model, steps)
     frames = [dataset.frames[i] for i in indices]  # type: ignore[attr-defined]
     num_groups = len(dataset.manifest.exposure.groups)  # type: ignore[attr-defined]
@@ -73,10 +74,17 @@ def probe_scene(
     renders = np.stack(
         [expose(render(params["field"], poses[n])["rgb"], np.float32(f.relative_exposure), calibration, f.exposure_group,
                 reference_group) for n, f in enumerate(frames)]  # fmt: skip
-    )
+    ).astype(np.float32)
     images, saturated = downscale_frames(
         np.asarray(dataset.images[list(indices)]), np.asarray(dataset.saturated[list(indices)]), downscale  # type: ignore[attr-defined]
     )
     h, w = renders.shape[1:3]
+    noise_var = None
+    if data.noise is not None:
+        # A binned pixel is one R site, the mean of two G sites and one B site; a block mean averages f^2 of them.
+        sites = np.array([1.0, 2.0, 1.0], np.float32) * f * f
+        profile = np.asarray(jax.device_get(data.noise), np.float32)  # (N, 3, 2) S, O per channel
+        level = np.maximum(renders, 0.0)
+        noise_var = (profile[:, None, None, :, 0] * level + profile[:, None, None, :, 1]) / sites
     groups = np.array([f.exposure_group for f in frames])
-    return residual_statistics(images[:, :h, :w], renders, saturated[:, :h, :w], groups)
+    return ProbeFit(images[:, :h, :w], renders, saturated[:, :h, :w], groups, noise_var, poses[:, :4, :4], steps)
