@@ -15,7 +15,7 @@ which is what Adobe's converters do and what LibRaw does not:
    blended linearly in *inverse* correlated colour temperature (mired) of the
    white, clamped at the two ends, whichever order the illuminants are stored in
    (some cameras put D65 first, many DNGs carry only one matrix); the white's CCT
-   is that of the nearest black body in CIE 1960 uv (:func:`xy_to_cct`):
+   comes from Robertson's (1968) method, as in the DNG SDK (:func:`xy_to_cct`):
 
        w = (1/T - 1/T2) / (1/T1 - 1/T2),  clamped to [0, 1],   M = w M1 + (1 - w) M2
 
@@ -47,16 +47,18 @@ caller wants to reproduce it.
 
 Conventions: matrices are (3, 3) with rows as output channels, applied as
 ``out = M @ v``; ``xy`` is CIE 1931 2-degree chromaticity; CCTs are kelvin.
-Nothing here imports colour-science: with matplotlib installed, importing it
-takes 2-3 s, longer than a develop. The few pieces needed (Bradford, the sRGB
-primary matrix, the CCT of a white, the DNG illuminant temperatures) are small
-and are tested against colour and colour-hdri as oracles.
+The CCT is colour-science's Robertson (1968), the method of the DNG SDK and of
+colour-hdri, so the interpolated matrices are colour-hdri's. colour is imported
+on the first :func:`xy_to_cct` call, not with this module: with matplotlib
+installed the import takes about 2 s, which a ``--help`` or an EXR develop
+should not pay. The other small pieces (Bradford, the sRGB primary matrix, the
+DNG illuminant temperatures) are written here and tested against colour and
+colour-hdri as oracles.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any
 
 import numpy as np
@@ -95,8 +97,6 @@ LIGHT_SOURCE_CCT = {
     23: 5000.0,  # D50
     24: 3200.0,  # ISO studio tungsten
 }
-#: The CCT search range (K) of :func:`xy_to_cct`, where Krystek's locus formula holds.
-CCT_RANGE_K = (1000.0, 15000.0)
 
 #: Largest condition number accepted for a colour matrix that has to be inverted.
 _MAX_CONDITION = 1e7
@@ -253,42 +253,24 @@ def xy_to_uv(xy: np.ndarray) -> tuple[float, float]:
     return 4.0 * x / d, 6.0 * y / d
 
 
-def planckian_uv(cct_k: float) -> tuple[float, float]:
-    """CIE 1960 uv of a black body at ``cct_k`` kelvin, by Krystek's (1985) rational fit (1000-15000 K, 1e-4)."""
-    t = float(cct_k)
-    u = (0.860117757 + 1.54118254e-4 * t + 1.28641212e-7 * t * t) / (1.0 + 8.42420235e-4 * t + 7.08145163e-7 * t * t)
-    v = (0.317398726 + 4.22806245e-5 * t + 4.20481691e-8 * t * t) / (1.0 - 2.89741816e-5 * t + 1.61456053e-7 * t * t)
-    return u, v
-
-
 def xy_to_cct(xy: np.ndarray) -> float:
-    """Correlated colour temperature (K) of CIE xy: the black body nearest in CIE 1960 uv.
+    """Correlated colour temperature (K) of CIE xy by Robertson's (1968) method (colour-science's).
 
-    That is the definition of CCT; the nearest point is found by golden-section
-    search in mired along Krystek's locus, clamped to CCT_RANGE_K. It agrees with
-    Robertson's method (the DNG SDK's) within 0.25 mired over 2000-10000 K, which
-    moves a calibration weight by about 1e-3 at most.
+    Robertson interpolates between the 31 tabulated isotemperature lines of
+    0-600 mired in CIE 1960 uv, so the answer always lies in [1667, 100000] K (a
+    white redder or bluer than the table gets the table's end). Measured against
+    the exact CCT (uv of colour's ``CCT_to_uv_Ohno2013`` at a given CCT and Duv,
+    every 1 K over 2000-10000 K): at most 0.049 mired off on the Planckian locus
+    and 0.058 mired at |Duv| <= 0.01, which moves the weight of an A/D65
+    calibration pair (197 mired apart) by 3e-4 at most.
+
+    Args:
+        xy: (2,) CIE 1931 xy of the white.
     """
-    u0, v0 = xy_to_uv(xy)
+    from colour.temperature import uv_to_CCT_Robertson1968  # here, not at module import: see the module notes
 
-    def distance(mired: float) -> float:
-        u, v = planckian_uv(1e6 / mired)
-        return (u - u0) ** 2 + (v - v0) ** 2
-
-    lo, hi = 1e6 / CCT_RANGE_K[1], 1e6 / CCT_RANGE_K[0]
-    ratio = (math.sqrt(5.0) - 1.0) / 2.0
-    a, b = lo + (1 - ratio) * (hi - lo), lo + ratio * (hi - lo)
-    fa, fb = distance(a), distance(b)
-    for _ in range(60):  # 0.618^60 of 933 mired: far below 1e-6 mired
-        if fa < fb:
-            hi, b, fb = b, a, fa
-            a = lo + (1 - ratio) * (hi - lo)
-            fa = distance(a)
-        else:
-            lo, a, fa = a, b, fb
-            b = lo + ratio * (hi - lo)
-            fb = distance(b)
-    return 1e6 / (0.5 * (lo + hi))
+    cct_k, _duv = uv_to_CCT_Robertson1968(np.array(xy_to_uv(xy)))
+    return float(cct_k)
 
 
 def calibration_weight(cct_k: float, cct_1: float, cct_2: float) -> float:

@@ -55,9 +55,11 @@ from rawnerf.isp.colour_dng import (
     D50_XY,
     D65_XY,
     BRADFORD,
+    DngProfile,
     LIGHT_SOURCE_CCT,
     bradford,
     calibration_weight,
+    camera_from_xyz,
     illuminant_cct,
     neutral_from_white_xy,
     profile_from_metadata,
@@ -105,18 +107,6 @@ def hdri_xy(neutral, cm1, cm2, cc1=np.eye(3), cc2=np.eye(3), ab=np.ones(3)):
     return colour_hdri.camera_neutral_to_xy(np.asarray(neutral, np.float64), 2850, 6500, cm1, cm2, cc1, cc2, ab)
 
 
-@pytest.fixture
-def hdri_with_our_cct(monkeypatch):
-    """colour-hdri's DNG maths with our CCT in place of Robertson's, to compare the matrix maths exactly."""
-
-    def cct_of_uv(uv):
-        u, v = np.asarray(uv, dtype=np.float64)
-        d = 2 * u - 8 * v + 4
-        return xy_to_cct(np.array([3 * u / d, 2 * v / d])), 0.0
-
-    monkeypatch.setattr(colour_hdri.models.dng, "uv_to_CCT_Robertson1968", cct_of_uv)
-
-
 # --- DNG colour maths ------------------------------------------------------------------------------
 
 
@@ -132,18 +122,25 @@ def test_illuminant_temperatures_follow_the_dng_table():
     assert illuminant_cct(0) is None and illuminant_cct(None) is None
 
 
-def test_cct_is_the_nearest_black_body_and_close_to_robertson():
+def test_cct_is_robertsons_and_within_0_06_mired_of_the_exact_cct():
     from colour.temperature import CCT_to_uv_Ohno2013, uv_to_CCT_Robertson1968
 
-    for cct in (2000.0, 2850.0, 4300.0, 5343.0, 6500.0, 10000.0):
-        for duv in (0.0, 0.005, -0.01):
-            uv = np.asarray(CCT_to_uv_Ohno2013(np.array([cct, duv])))
-            d = 2 * uv[0] - 8 * uv[1] + 4
-            ours = xy_to_cct(np.array([3 * uv[0] / d, 2 * uv[1] / d]))
-            robertson = float(uv_to_CCT_Robertson1968(uv)[0])
-            assert abs(1e6 / ours - 1e6 / robertson) < 0.3, (cct, duv, ours, robertson)
-    assert xy_to_cct(np.array(D65_XY)) == pytest.approx(6504, abs=3)
-    assert xy_to_cct(np.array([0.2, 0.2])) == pytest.approx(15000.0)  # clamped beyond the range
+    def xy_of(uv):
+        d = 2 * uv[..., 0] - 8 * uv[..., 1] + 4
+        return np.stack([3 * uv[..., 0] / d, 2 * uv[..., 1] / d], axis=-1)
+
+    # Every 5 K over 2000-10000 K, on the locus and at Duv +-0.005, +-0.01 (the docstring's
+    # figures, 0.049 and 0.058 mired, come from the same check every 1 K).
+    cct = np.arange(2000.0, 10000.1, 5.0)
+    for duv, bound in ((0.0, 0.050), (0.005, 0.059), (-0.005, 0.059), (0.01, 0.059), (-0.01, 0.059)):
+        uv = np.asarray(CCT_to_uv_Ohno2013(np.stack([cct, np.full_like(cct, duv)], axis=-1)))
+        ours = np.array([xy_to_cct(p) for p in xy_of(uv)])
+        np.testing.assert_allclose(ours, uv_to_CCT_Robertson1968(uv)[:, 0], rtol=1e-12)
+        assert np.max(np.abs(1e6 / ours - 1e6 / cct)) < bound, duv
+    assert xy_to_cct(np.array(D65_XY)) == pytest.approx(6503.7, abs=0.1)
+    # Beyond the ends of Robertson's table (10 and 600 mired) the answer is the table's end.
+    assert xy_to_cct(np.array([0.2, 0.2])) == pytest.approx(1e5)
+    assert xy_to_cct(np.array([0.6, 0.38])) == pytest.approx(1e6 / 600)
 
 
 def test_bradford_and_rec709_matrices_match_colour():
@@ -172,7 +169,7 @@ def test_calibration_weight_is_linear_in_mired_and_clamped_in_either_order():
     assert calibration_weight(float("nan"), 2850, 6500) == 0.0
 
 
-def test_white_xy_from_neutral_matches_colour_hdri(hdri_with_our_cct):
+def test_white_xy_from_neutral_matches_colour_hdri():
     neutral = np.array([0.55, 1.0, 0.62])
     meta = dual_metadata(
         camera_calibration_1=CC_1.astype(np.float32),
@@ -203,7 +200,7 @@ def test_neutral_and_white_xy_are_inverse():
     np.testing.assert_allclose(white_xy_from_neutral(profile, neutral), xy, atol=1e-7)
 
 
-def test_camera_to_xyz_without_forward_matrix_matches_colour_hdri(hdri_with_our_cct):
+def test_camera_to_xyz_without_forward_matrix_matches_colour_hdri():
     meta = dual_metadata(camera_calibration_1=CC_1.astype(np.float32), analog_balance=AB.astype(np.float32))
     profile = profile_from_metadata(meta)
     neutral = np.array([0.5, 1.0, 0.7])
@@ -217,7 +214,7 @@ def test_camera_to_xyz_without_forward_matrix_matches_colour_hdri(hdri_with_our_
     np.testing.assert_allclose(ours, expected, rtol=1e-9, atol=1e-12)
 
 
-def test_camera_to_xyz_with_forward_matrices_matches_colour_hdri(hdri_with_our_cct):
+def test_camera_to_xyz_with_forward_matrices_matches_colour_hdri():
     d50 = np.array([D50_XY[0] / D50_XY[1], 1.0, (1 - sum(D50_XY)) / D50_XY[1]])
     fm = np.array([[0.70, 0.17, 0.09], [0.28, 0.80, -0.08], [0.02, -0.20, 1.00]])
     fm1 = np.diag(d50 / fm.sum(axis=1)) @ fm  # (1, 1, 1) -> D50, as the spec requires
@@ -235,6 +232,75 @@ def test_camera_to_xyz_with_forward_matrices_matches_colour_hdri(hdri_with_our_c
     np.testing.assert_allclose(ours, expected, rtol=2e-6, atol=1e-7)
     # Either way the camera neutral lands on D50.
     np.testing.assert_allclose(ours @ neutral, d50, rtol=1e-6)
+
+
+#: colour-hdri's DNG test profile and vectors (colour_hdri/models/tests/test_adobe_dng.py: a
+#: Canon EOS 5D Mark II, A and D65 calibrations, identical CameraCalibrations and ForwardMatrices).
+HDRI_CM_1 = np.array([[0.5309, -0.0229, -0.0336], [-0.6241, 1.3265, 0.3337], [-0.0817, 0.1215, 0.6664]])
+HDRI_CM_2 = np.array([[0.4716, 0.0603, -0.0830], [-0.7798, 1.5474, 0.2480], [-0.1496, 0.1937, 0.6651]])
+HDRI_CC = np.diag([0.9603, 1.0, 0.9664])
+HDRI_FM = np.array([[0.8924, -0.1041, 0.1760], [0.4351, 0.6621, -0.0972], [0.0505, -0.1562, 0.9308]])
+HDRI_XY = np.array([0.32816244, 0.34698169])
+
+
+def hdri_profile(cms, ccs=(np.eye(3), np.eye(3)), fms=()) -> DngProfile:
+    """A float64 profile straight from colour-hdri's matrices (Metadata would hold them as float32)."""
+    n = len(cms)
+    return DngProfile(tuple(cms), tuple(ccs[:n]), tuple(fms[:n]), (2850.0, 6500.0)[:n], np.ones(3), "colour-hdri")
+
+
+def test_colour_hdri_test_vectors():
+    both = hdri_profile((HDRI_CM_1, HDRI_CM_2))
+    # camera_neutral_to_xy and xy_to_camera_neutral: one white, three profiles, three neutrals.
+    cases = (
+        (both, [0.41306999, 1.0, 0.64646500]),
+        (hdri_profile((HDRI_CM_1,)), [0.42696744, 1.0, 0.63712786]),  # colour-hdri's ColorMatrix2 = identity
+        (hdri_profile((HDRI_CM_1, HDRI_CM_2), (HDRI_CC, HDRI_CC)), [0.39667111, 1.0, 0.62474378]),
+    )
+    for profile, neutral in cases:
+        np.testing.assert_allclose(white_xy_from_neutral(profile, np.array(neutral)), HDRI_XY, atol=1e-7)
+        np.testing.assert_allclose(neutral_from_white_xy(profile, HDRI_XY), neutral, atol=1e-7)
+    # matrix_XYZ_to_camera_space: the ColorMatrix interpolated at that white (8 decimals given).
+    expected = [[0.47823951, 0.05098453, -0.07746894], [-0.76236708, 1.52266698, 0.25759538],
+                [-0.14199759, 0.18561614, 0.66524555]]  # fmt: skip
+    np.testing.assert_allclose(camera_from_xyz(both, HDRI_XY), expected, atol=1e-8)
+    # matrix_camera_space_to_XYZ without ForwardMatrix (colour-hdri's identity means none).
+    neutral = np.array(cases[0][1])
+    ours, method = xyz_d50_from_camera(both, neutral, HDRI_XY)
+    expected = [[2.08092549, -0.08875351, 0.23804475], [1.00983630, 0.63301091, -0.14108066],
+                [0.13472434, -0.17097714, 1.40232276]]  # fmt: skip
+    assert method == "color-matrix"
+    np.testing.assert_allclose(ours, expected, atol=1e-7)
+    # With the ForwardMatrix: its rows sum to D50 only to 4 decimals, and ours rescales them
+    # exactly (xyz_d50_from_camera), which moves the result by up to 6e-6 relative.
+    ours, method = xyz_d50_from_camera(hdri_profile((HDRI_CM_1, HDRI_CM_2), fms=(HDRI_FM, HDRI_FM)), neutral, HDRI_XY)
+    expected = [[2.16040871, -0.10410000, 0.27224985], [1.05333240, 0.66210000, -0.15035617],
+                [0.12225531, -0.15620000, 1.43983046]]  # fmt: skip
+    assert method == "forward-matrix"
+    np.testing.assert_allclose(ours, expected, rtol=7e-6)
+
+
+def test_interpolated_matrices_match_colour_hdri_over_2000_to_10000_k():
+    # The same CCT (Robertson's) gives the same calibration weight, so the same matrices, for any white.
+    d50 = np.array([D50_XY[0] / D50_XY[1], 1.0, (1 - sum(D50_XY)) / D50_XY[1]])
+    fm_2 = HDRI_FM @ np.diag([1.0, 1.02, 0.97])
+    fms = [np.diag(d50 / (f @ np.ones(3))) @ f for f in (HDRI_FM, fm_2)]  # rows summing to D50 exactly
+    cms, ccs, eye = (HDRI_CM_1, HDRI_CM_2), (HDRI_CC, np.diag([1.01, 1.0, 0.99])), np.eye(3)
+    plain, forward = hdri_profile(cms, ccs), hdri_profile(cms, ccs, fms)
+    args = (2850, 6500, *cms, *ccs, np.ones(3))
+    for cct in np.geomspace(2000.0, 10000.0, 15):
+        for duv in (-0.01, 0.0, 0.01):
+            xy = np.asarray(colour.UCS_uv_to_xy(colour.temperature.CCT_to_uv_Ohno2013(np.array([cct, duv]))))
+            neutral = neutral_from_white_xy(plain, xy)
+            to_xyz = colour_hdri.matrix_camera_space_to_XYZ
+            pairs = (
+                (neutral, colour_hdri.xy_to_camera_neutral(xy, *args)),
+                (camera_from_xyz(plain, xy), colour_hdri.matrix_XYZ_to_camera_space(xy, *args)),
+                (xyz_d50_from_camera(plain, neutral, xy)[0], to_xyz(xy, *args, eye, eye)),
+                (xyz_d50_from_camera(forward, neutral, xy)[0], to_xyz(xy, *args, *fms)),
+            )
+            for ours, theirs in pairs:
+                np.testing.assert_allclose(ours, theirs, atol=1e-12, err_msg=f"{cct:.0f} K, Duv {duv}")
 
 
 def test_colour_transform_maps_the_neutral_to_white_with_smallest_gain_one():
@@ -731,19 +797,26 @@ def test_exr_input_develops_with_identity(tmp_path):
     np.testing.assert_allclose(develop_display(loaded.rgb, plan), linear_to_srgb(linear), atol=1e-6)
 
 
-def test_the_develop_does_not_import_colour():
+def test_colour_loads_only_for_a_cct_and_the_develop_never_loads_jax():
     import subprocess
     import sys
 
+    # colour (about 2 s to import) waits for the first CCT: not at import of the isp or the
+    # CLIs (their --help), not for an already-linear input; a DNG-path develop loads it.
     code = (
         "import sys, numpy as np; from rawnerf.isp import *; from rawnerf.isp.colour_dng import *;"
-        "from rawnerf.rawio import Metadata;"
+        "import rawnerf.cli.develop, rawnerf.cli.ingest, rawnerf.cli.train;"
+        "from rawnerf.rawio import Metadata; rgb = np.ones((4, 4, 3), np.float32);"
+        "loaded = ['colour' in sys.modules];"
+        "plan_develop(rgb, None, DevelopParams(), colour=ColourTransform.identity());"
+        "loaded.append('colour' in sys.modules);"
         "m = Metadata(color_matrix_1=np.eye(3, dtype=np.float32) * 0.9, calibration_illuminant_1=21);"
-        "plan_develop(np.ones((4, 4, 3), np.float32), m, DevelopParams(white_balance='daylight'));"
-        "print('colour' in sys.modules, 'jax' in sys.modules)"
+        "plan_develop(rgb, m, DevelopParams(white_balance='daylight'));"
+        "print(*loaded, 'colour' in sys.modules, 'jax' in sys.modules)"
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
-    assert done.stdout.split() == ["False", "False"]
+    assert done.stdout.split() == ["False", "False", "True", "False"]
+    assert "Warning" not in done.stderr
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         load_colour()
