@@ -1178,12 +1178,24 @@ def _worker_main() -> None:
     answers = os.fdopen(os.dup(1), "w", buffering=1)
     os.dup2(2, 1)
     sys.stdout = sys.stderr
+    # Load what the entries use before saying so: a request's time limit is for its work, not
+    # for the interpreter's start and colour's 1.5-2 s import on a loaded machine.
+    import colour  # noqa: F401
+
+    import rawnerf.dataset.ingest  # noqa: F401
+    import rawnerf.isp  # noqa: F401
+
+    answers.write(json.dumps({"ready": True}) + "\n")
     for line in sys.stdin:
         if line.strip():
             answers.write(json.dumps(run_entry(json.loads(line)), default=str) + "\n")
 
 
 # ----- the pool of workers (in the caller) ------------------------------------------------------------
+
+
+#: How long a fresh worker may take to load its libraries (a loaded 2-core machine takes 10-20 s).
+STARTUP_S = 180.0
 
 
 @dataclasses.dataclass
@@ -1193,6 +1205,7 @@ class _Worker:
     request: dict[str, Any] | None = None
     started: float = 0.0
     buffer: bytes = b""
+    ready: bool = False  # it said it has loaded what the entries use (requests go only to ready workers)
 
 
 def _start_worker(log: Path) -> _Worker:
@@ -1229,7 +1242,9 @@ def run_requests(
 ) -> list[dict[str, Any]]:  # fmt: skip
     """Runs each request in a worker process; a dead worker is a crash, a late one a hang (it is killed).
 
-    Results come back in the order of ``requests``.
+    A worker gets requests once it has said it is ready (its imports done), so ``timeout_s``
+    bounds the work of a request, not a fresh interpreter's start. Results come back in the
+    order of ``requests``.
     """
     work.mkdir(parents=True, exist_ok=True)
     todo = list(enumerate(requests))[::-1]
@@ -1258,28 +1273,34 @@ def run_requests(
         sel.unregister(w.proc.stdout)
         _stop(w)
         fresh = _start_worker(w.log)
+        fresh.started = time.monotonic()
         sel.register(fresh.proc.stdout, selectors.EVENT_READ, fresh)
         return fresh
 
     try:
         for w in pool:
+            w.started = time.monotonic()
             sel.register(w.proc.stdout, selectors.EVENT_READ, w)
-            assign(w)
         while len(results) < len(requests):
-            busy = [key.data for key in sel.get_map().values() if key.data.request is not None]
-            if not busy:
+            waiting = [key.data for key in sel.get_map().values() if key.data.request is not None or not key.data.ready]
+            if not waiting:
                 break
-            wait = max(0.05, min(w.started + timeout_s - time.monotonic() for w in busy))
+            wait = max(0.05, min(w.started + (timeout_s if w.ready else STARTUP_S) - time.monotonic() for w in waiting))
             for key, _ in sel.select(timeout=wait):
                 w = key.data
                 chunk = os.read(w.proc.stdout.fileno(), 1 << 16)
+                if not chunk and not w.ready:
+                    raise RuntimeError(f"a harness worker died while starting: {_log_tail(w.log)}")
                 if not chunk:  # the worker died mid-request
                     code = w.proc.wait()
                     what = f"signal {-code}" if code < 0 else f"exit status {code}"
-                    fresh = replace(w, "crash", f"worker died ({what}): {_log_tail(w.log)}")
-                    assign(fresh)
+                    replace(w, "crash", f"worker died ({what}): {_log_tail(w.log)}")
                     continue
                 w.buffer += chunk
+                while b"\n" in w.buffer and not w.ready:
+                    _, w.buffer = w.buffer.split(b"\n", 1)
+                    w.ready = True
+                    assign(w)
                 if b"\n" in w.buffer:
                     line, w.buffer = w.buffer.split(b"\n", 1)
                     assert w.request is not None
@@ -1292,8 +1313,9 @@ def run_requests(
             for key in list(sel.get_map().values()):
                 w = key.data
                 if w.request is not None and now - w.started > timeout_s:
-                    fresh = replace(w, "hang", f"no answer after {timeout_s:.0f} s")
-                    assign(fresh)
+                    replace(w, "hang", f"no answer after {timeout_s:.0f} s")
+                elif not w.ready and now - w.started > STARTUP_S:
+                    raise RuntimeError(f"a harness worker did not start in {STARTUP_S:.0f} s: {_log_tail(w.log)}")
     finally:
         for key in list(sel.get_map().values()):
             _stop(key.data)

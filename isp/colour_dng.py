@@ -50,8 +50,10 @@ Conventions: matrices are (3, 3) with rows as output channels, applied as
 The CCT is colour-science's Robertson (1968), the method of the DNG SDK and of
 colour-hdri, so the interpolated matrices are colour-hdri's. colour is imported
 on the first :func:`xy_to_cct` call, not with this module: with matplotlib
-installed the import takes about 2 s, which a ``--help`` or an EXR develop
-should not pay. The other small pieces (Bradford, the sRGB primary matrix, the
+installed the import takes 1.5-2 s, which a ``--help``, an EXR develop or a
+profile with one calibration (every LibRaw-matrix raw) should not pay; so a
+:class:`ColourTransform` carries ``cct_k`` only when the CCT chose between two
+calibrations. The other small pieces (Bradford, the sRGB primary matrix, the
 DNG illuminant temperatures) are written here and tested against colour and
 colour-hdri as oracles.
 """
@@ -114,7 +116,8 @@ class ColourTransform:
         rec709_from_camera: (3, 3) float32, white-balanced camera RGB -> linear
             Rec.709 (sRGB primaries, D65 white); maps (1, 1, 1) to (1, 1, 1).
         white_xy: CIE xy of the white the transform adapts to D65, None if unknown.
-        cct_k: correlated colour temperature of that white in kelvin, None if unknown.
+        cct_k: correlated colour temperature of that white in kelvin, when it chose between two
+            calibrations (None otherwise: with one it is not computed).
         method: how the matrix was obtained: "forward-matrix", "color-matrix"
             (DNG spec paths), "given" (a caller's matrix) or "identity".
         white_balance: which white was used and where it came from, for people.
@@ -459,7 +462,9 @@ def colour_transform_from_neutral(
         wb_gains=gains.astype(np.float32),
         rec709_from_camera=matrix.astype(np.float32),
         white_xy=(float(xy[0]), float(xy[1])),
-        cct_k=xy_to_cct(xy),
+        # The CCT only decides the matrix between two calibrations; with one it is not needed,
+        # and a single-calibration develop does not pay colour's import for a number it ignores.
+        cct_k=xy_to_cct(xy) if len(profile.cct_k) > 1 else None,
         method=method,
         white_balance=white_balance,
     )

@@ -802,7 +802,8 @@ def test_colour_loads_only_for_a_cct_and_the_develop_never_loads_jax():
     import sys
 
     # colour (about 2 s to import) waits for the first CCT: not at import of the isp or the
-    # CLIs (their --help), not for an already-linear input; a DNG-path develop loads it.
+    # CLIs (their --help), not for an already-linear input, not for a profile with one
+    # calibration; a DNG-path develop between two calibrations loads it.
     code = (
         "import sys, numpy as np; from rawnerf.isp import *; from rawnerf.isp.colour_dng import *;"
         "import rawnerf.cli.develop, rawnerf.cli.ingest, rawnerf.cli.train;"
@@ -812,10 +813,14 @@ def test_colour_loads_only_for_a_cct_and_the_develop_never_loads_jax():
         "loaded.append('colour' in sys.modules);"
         "m = Metadata(color_matrix_1=np.eye(3, dtype=np.float32) * 0.9, calibration_illuminant_1=21);"
         "plan_develop(rgb, m, DevelopParams(white_balance='daylight'));"
+        "loaded.append('colour' in sys.modules);"
+        "m = Metadata(color_matrix_1=np.eye(3, dtype=np.float32) * 0.9, calibration_illuminant_1=17,"
+        "             color_matrix_2=np.eye(3, dtype=np.float32) * 0.8, calibration_illuminant_2=21);"
+        "plan_develop(rgb, m, DevelopParams(white_balance='daylight'));"
         "print(*loaded, 'colour' in sys.modules, 'jax' in sys.modules)"
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
-    assert done.stdout.split() == ["False", "False", "True", "False"]
+    assert done.stdout.split() == ["False", "False", "False", "True", "False"]
     assert "Warning" not in done.stderr
     with warnings.catch_warnings():
         warnings.simplefilter("error")
