@@ -172,12 +172,35 @@ def main(args: Args) -> None:
         rows.append(row)
         print(f"{row['case']:34s} appearance {'on ' if row['appearance'] else 'off'}  transients {'on ' if row['transients'] else 'off'}"
               f"  {'ok' if row['correct'] else 'WRONG'}  | {row['appearance_why']} | {row['transients_why']}", flush=True)  # fmt: skip
-    table = [[r["case"], r["kind"], "on" if r["appearance"] else "off", "on" if r["transients"] else "off",
-              "yes" if r["correct"] else "NO"] for r in rows]  # fmt: skip
-    print_table("decisions", ["case", "effect", "appearance", "transients", "right"], table)
+    header, table = summary_rows(rows)
+    print_table("decisions", header, table)
     wrong = sum(not r["correct"] for r in rows)
-    print(f"{len(rows) - wrong} of {len(rows)} cases decided right")
+    print(f"{len(rows) - wrong} of {len(rows)} cases decided right\n")
+    print(markdown(header, table))
     write_json("decisions", {"cases": rows, "wrong": wrong, "seconds": time.perf_counter() - t0})
+
+
+def summary_rows(rows: list[dict[str, Any]]) -> tuple[list[str], list[list[str]]]:
+    """The table: per case, its effect, each decision with the number it was made on, and whether it was right."""
+    header = ["scene", "ISO", "effect", "appearance (spread / null)", "transients (largest unshared region)", "right"]
+
+    def effect(r: dict[str, Any]) -> str:
+        if r["kind"] == "gains":
+            return f"gains +-{100 * r['gain']:g} %"
+        if r["kind"] == "transients":
+            return f"square {100 * r['share']:g} %, {'4 frames' if r['frames'] == 'some' else 'every frame'}"
+        return "none"
+
+    table = [[r["scene"], f"{r['iso']:g}", effect(r),
+              f"{'on' if r['appearance'] else 'off'} ({100 * r['spread']:.2g} % / {100 * r['null']:.2g} % = {r['spread'] / max(r['null'], 1e-6):.2g}x)",
+              f"{'on' if r['transients'] else 'off'} ({max(r['region_px'])} of {r['frame_px']} px)",
+              "yes" if r["correct"] else "NO"] for r in rows]  # fmt: skip
+    return header, table
+
+
+def markdown(header: list[str], table: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in table])
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ import pytest
 from rawnerf.dataset.ingest import IngestConfig, ingest
 from rawnerf.nerf.model.appearance import APPEARANCE_RATIO, decide_appearance
 from rawnerf.nerf.model.parts import Decision
-from rawnerf.nerf.model.transient import MIN_REGION_PX, decide_transients
+from rawnerf.nerf.model.transient import decide_transients, min_region_px
 from rawnerf.nerf.training.analysis import ProbeFit, appearance_evidence, transient_evidence
 from rawnerf.nerf.model.appearance import AppearanceConfig, frame_gains, gains, init_appearance
 from rawnerf.nerf.model.field import FieldConfig
@@ -239,7 +239,7 @@ def test_analysis_finds_a_region_in_few_frames() -> None:
     images[7, 20:24, 30:35] += 0.5  # and a small bright one in frame 7 (1.3 %)
     names = [f"IMG_{i}" for i in range(10)]
     region, d = _transients(_fit(images, renders), names)
-    assert np.flatnonzero(region >= MIN_REGION_PX).tolist() == [3, 7] and region[3] >= 144
+    assert np.flatnonzero(region >= min_region_px(32 * 48)).tolist() == [3, 7] and region[3] >= 144
     assert d.on and "2 of 10" in d.reason and "IMG_3" in d.reason
     # Forced choices do not look at the data.
     assert decide_transients(None, 0, names, "off", 0).on is False
@@ -254,14 +254,14 @@ def test_analysis_finds_a_region_in_every_frame() -> None:
         y, x = 2 + 3 * i % 26, 3 + 4 * i % 40
         images[i, y : y + 4, x : x + 5] = [0.1, 0.8, 0.1]
     region, d = _transients(_fit(images, renders), [str(i) for i in range(10)])
-    assert (region >= MIN_REGION_PX).all() and d.on and "10 of 10" in d.reason
+    assert (region >= min_region_px(32 * 48)).all() and d.on and "10 of 10" in d.reason
 
 
 def test_analysis_keeps_transients_off_for_noise_and_shared_misfit() -> None:
     for noise in (0.001, 0.01, 0.05):  # ISO 100 to beyond 102400 at this level
         images, renders = _frames(10, seed=1, noise=noise)
         region, d = _transients(_fit(images, renders), [str(i) for i in range(10)])
-        assert region.max() < MIN_REGION_PX and not d.on, noise
+        assert region.max() < min_region_px(32 * 48) and not d.on, noise
     # The same misfit in every frame (e.g. a lamp the short probe has not fitted): the neighbours share it.
     images[:, 2:12, 2:12] += 0.6
     region, d = _transients(_fit(images, renders), [str(i) for i in range(10)])

@@ -89,6 +89,7 @@ static scene (NeRF-W uses 0.01).
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -246,11 +247,20 @@ def masked_raw_loss(
     return jnp.mean(keep[:, None] * jnp.square(weighted_residual(prediction, target, weighting)))
 
 
-#: A region of outliers is a transient when it spans at least this many probe pixels: twice the
-#: 3 x 3 footprint one outlier pixel smears to, so noise (which makes isolated outliers) does not
-#: reach it. On the captures without transients of ``bench/decisions.py`` regions no neighbour
-#: shares reach at most 5 (BENCHMARKS.md).
-MIN_REGION_PX = 18
+#: A region of outliers is a transient when it spans at least this many probe pixels: more than
+#: the 3 x 3 footprint one outlier pixel smears to, so noise (which makes isolated outliers) does
+#: not reach it ...
+MIN_REGION_PX = 12
+#: ... and this share of the frame: the probe's misfit (soft edges, highlights) grows with the
+#: resolution in pixels, not as a share. On the captures without transients of
+#: ``bench/decisions.py`` (ISO 100 to 102400, two scenes) regions no neighbour shares reach
+#: at most NULL_MAX_PX; a square of 1 % of the frame leaves 10-21 (BENCHMARKS.md).
+MIN_REGION_SHARE = 0.003
+
+
+def min_region_px(frame_px: int) -> int:
+    """The area (probe pixels) a region of outliers needs to count as a transient in a frame of ``frame_px``."""
+    return max(MIN_REGION_PX, math.ceil(MIN_REGION_SHARE * frame_px))
 
 
 def decide_transients(
@@ -258,7 +268,7 @@ def decide_transients(
     lambda_u: float = TransientConfig.lambda_u,
 ) -> Decision:
     """The transient head on or off: ``choice`` forces; "auto" turns it on when a frame has a
-    region of outliers its pose neighbours do not share, of :data:`MIN_REGION_PX` or more,
+    region of outliers its pose neighbours do not share, of :func:`min_region_px` or more,
     after a ``probe_steps``-step probe.
 
     ``region_px``: (N,) int per training frame, the area of that region in probe pixels
@@ -272,12 +282,13 @@ def decide_transients(
     if region_px is None:
         return Decision(Part.TRANSIENTS, False, "no probe (the run is too short for one)")
     region_px = np.asarray(region_px)
-    flagged = np.flatnonzero(region_px >= MIN_REGION_PX)
+    least = min_region_px(frame_px)
+    flagged = np.flatnonzero(region_px >= least)
     if flagged.size == 0:
         worst = int(np.argmax(region_px))
         return Decision(Part.TRANSIENTS, False, f"no frame has a region of outliers its neighbouring cameras do not share "
                         f"after a {probe_steps}-step probe (largest: {names[worst]}, {region_px[worst]} of {frame_px} px; "
-                        f"a transient spans {MIN_REGION_PX})")  # fmt: skip
+                        f"a transient spans {least})")  # fmt: skip
     order = flagged[np.argsort(region_px[flagged])[::-1]]
     listed = ", ".join(f"{names[i]} {100 * region_px[i] / max(frame_px, 1):.2g} %" for i in order[:4])
     more = ", ..." if flagged.size > 4 else ""

@@ -42,7 +42,8 @@ probe's own misfit give alone, estimated from the same frames, not a fixed share
 - **transients** (:func:`transient_evidence`): outliers are pixels whose smoothed relative
   residual is far beyond all frames' (median + :data:`OUTLIER_MADS` MAD: the noise and the
   misfit set the scale). A transient is a connected *region* of them, of
-  :data:`rawnerf.nerf.model.transient.MIN_REGION_PX` or more, that the frame's pose neighbours
+  :func:`rawnerf.nerf.model.transient.min_region_px` or more (12 pixels and 0.3 % of the
+  frame), that the frame's pose neighbours
   do not share (misfit recurs where neighbouring cameras see the same thing). So an object in
   every frame, each its own, counts as much as one in a single frame, and a 1 % one as much
   as a 10 % one.
@@ -254,7 +255,7 @@ class TransientEvidence:
     ``region_px`` (N,) int: the area, in probe pixels, of each frame's largest connected
     region of outliers that its pose neighbours do not share; ``outlier_px`` (N,) int: all
     its outlier pixels; ``frame_px``: pixels in a probe frame. A frame has a transient
-    when its region reaches :data:`rawnerf.nerf.model.transient.MIN_REGION_PX`.
+    when its region reaches :func:`rawnerf.nerf.model.transient.min_region_px`.
     """
 
     region_px: np.ndarray
