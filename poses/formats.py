@@ -17,12 +17,20 @@ except for a transforms.json written by rawnerf, which records its normalisation
   capture, and the file does not name its images: the caller supplies the names.
 - nerfstudio (:func:`read_transforms_json`, :func:`write_transforms_json`):
   ``frames[i].transform_matrix`` is the 4x4 OpenGL camera-to-world, ``file_path``
-  names the image; intrinsics ``fl_x, fl_y, cx, cy, w, h`` (and ``k1, k2, p1, p2``
-  for ``camera_model: "OPENCV"``) sit at the top level when shared or in each frame.
-  A Blender-style ``camera_angle_x`` with ``w`` also works. rawnerf adds
-  ``rawnerf_near_far`` per frame and ``rawnerf_world_from_source`` at the top level,
-  which other tools ignore. Writing then reading gives back the same numbers bit for
-  bit (JSON keeps float64 exactly).
+  names the image (relative to the JSON's folder: nerfstudio resolves it there);
+  intrinsics ``fl_x, fl_y, cx, cy, w, h`` (and ``k1, k2, p1, p2`` for
+  ``camera_model: "OPENCV"``) sit at the top level when shared or in each frame.
+  A Blender-style ``camera_angle_x`` with ``w`` also works. The writer records the
+  similarity already applied to the source's world as nerfstudio's
+  ``applied_transform`` (3x4 ``[R | t / s]``) and ``applied_scale`` (``s``): saved
+  = ``applied_scale * applied_transform @ source``, which is how nerfstudio undoes
+  them (``transform_poses_to_original_space``); optionally per-frame ``mask_path``
+  and the ``train_filenames``/``val_filenames``/``test_filenames`` lists. rawnerf
+  adds ``rawnerf_near_far`` per frame and ``rawnerf_world_from_source`` at the top
+  level (the same similarity, exactly), which other tools ignore; the reader takes
+  the similarity from that key only, so a foreign file's poses stay in its own saved
+  frame. Writing then reading gives back the same numbers bit for bit (JSON keeps
+  float64 exactly).
 
 :func:`read_poses` picks the reader from what a path holds, including a folder laid
 out like the RawNeRF reference scenes (``raw/*.dng``, ``sparse/0``,
@@ -36,7 +44,7 @@ import dataclasses
 import json
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -274,32 +282,78 @@ def _intrinsics_to_json(k: Intrinsics) -> dict[str, Any]:
     return entry
 
 
-def write_transforms_json(path: PathLike, poses: CameraPoses, file_paths: Sequence[str] | None = None) -> None:
+#: The split lists nerfstudio reads; a file that has one of them must have all three.
+NERFSTUDIO_SPLITS = ("train", "val", "test")
+
+
+def _applied_transform(s: Similarity) -> tuple[list[list[float]], float]:
+    """nerfstudio's (3, 4) ``applied_transform`` and ``applied_scale`` of ``x_new = s R x + t``.
+
+    nerfstudio scales after the rigid part: ``x_new = scale * (R x + t / scale)``.
+    """
+    matrix = np.concatenate([s.rotation, (s.translation / s.scale)[:, None]], axis=1)
+    return matrix.tolist(), s.scale
+
+
+def write_transforms_json(
+    path: PathLike,
+    poses: CameraPoses,
+    file_paths: Sequence[str] | None = None,
+    *,
+    mask_paths: Sequence[str] | None = None,
+    splits: Mapping[str, Sequence[str]] | None = None,
+) -> None:
     """Writes ``poses`` as a nerfstudio ``transforms.json`` (atomically).
 
     Args:
         path: the output file.
-        poses: the cameras; OpenGL camera-to-world goes out as ``transform_matrix``.
+        poses: the cameras; OpenGL camera-to-world goes out as ``transform_matrix``,
+            ``poses.world_from_source`` as ``applied_transform``/``applied_scale``.
         file_paths: per image, the ``file_path`` to write (relative to the json's
             folder, by nerfstudio's rule); default: ``poses.names``.
+        mask_paths: per image, its ``mask_path`` (relative to the json's folder);
+            None for none. nerfstudio wants every frame masked or none.
+        splits: ``{"train": [...], "val": [...], "test": [...]}``, each a list of
+            ``file_paths`` entries, written as ``train_filenames`` etc.; None lets
+            nerfstudio split by itself.
+
+    Raises:
+        ValueError: lists whose lengths differ from the poses, a split that is
+            missing or unknown, or a split entry that names no frame.
     """
-    file_paths = list(poses.names if file_paths is None else file_paths)
+    file_paths = [str(f) for f in (poses.names if file_paths is None else file_paths)]
     if len(file_paths) != len(poses):
         raise ValueError(f"{len(file_paths)} file paths for {len(poses)} poses")
+    if mask_paths is not None and len(mask_paths) != len(poses):
+        raise ValueError(f"{len(mask_paths)} mask paths for {len(poses)} poses")
+    if splits is not None:
+        if sorted(splits) != sorted(NERFSTUDIO_SPLITS):
+            raise ValueError(f"splits must be exactly {', '.join(NERFSTUDIO_SPLITS)}; got {', '.join(splits) or 'none'}")
+        known = set(file_paths)
+        for split, listed in splits.items():
+            stray = [f for f in listed if str(f) not in known]
+            if stray:
+                raise ValueError(f"split {split} names {stray[0]!r}, which is no frame's file_path")
     shared = poses.shared_intrinsics
     pinhole = all(k.is_pinhole for k in poses.intrinsics)
     data: dict[str, Any] = {"camera_model": "PINHOLE" if pinhole else "OPENCV"}
     if shared is not None:
         data.update(_intrinsics_to_json(shared))
     s = poses.world_from_source
+    data["applied_transform"], data["applied_scale"] = _applied_transform(s)
     data["rawnerf_world_from_source"] = {
         "scale": s.scale,
         "rotation": s.rotation.tolist(),
         "translation": s.translation.tolist(),
     }
+    if splits is not None:
+        for split in NERFSTUDIO_SPLITS:
+            data[f"{split}_filenames"] = [str(f) for f in splits[split]]
     frames = []
     for i, (file_path, m) in enumerate(zip(file_paths, poses.world_from_cam)):
-        frame: dict[str, Any] = {"file_path": str(file_path), "transform_matrix": m.tolist()}
+        frame: dict[str, Any] = {"file_path": file_path, "transform_matrix": m.tolist()}
+        if mask_paths is not None:
+            frame["mask_path"] = str(mask_paths[i])
         if shared is None:
             frame.update(_intrinsics_to_json(poses.intrinsics[i]))
         if poses.bounds is not None:
