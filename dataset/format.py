@@ -8,11 +8,15 @@ Layout of a dataset directory::
     saturated.npy      (N, H, W) bool, True where a site of the 2x2 tile reached white
     masks.npy          (N, H, W) float16 in [0, 1], the fraction of each pixel that is the
                        object; only when ingested with --masks (``masks_file`` in the manifest)
-    transforms.json    the poses in nerfstudio's conventions, for other tools
+    transforms.json    the posed frames for nerfstudio (``ns-train nerfacto --data DATASET``):
+                       poses, intrinsics, split lists, ``file_path`` = images/NAME.png
+    images/NAME.png    (H, W, 3) uint8 sRGB of each posed frame, one develop for the scene
+    masks/NAME.png     (H, W) uint8 nerfstudio mask of each posed frame (only with --masks)
     sfm/               SfM proxies, database and log (only when SfM was run)
 
-``H, W`` are the *binned* (half-resolution) sizes; intrinsics in the manifest are
-for that resolution. Arrays are ``.npy`` (no pickles: loaded with
+``H, W`` are the *binned* (half-resolution) sizes; intrinsics in the manifest and in
+transforms.json are for that resolution. The PNGs are for nerfstudio and people, not
+read by rawnerf (:mod:`.nerfstudio` says how they are developed). Arrays are ``.npy`` (no pickles: loaded with
 ``allow_pickle=False``). float16 keeps about 3 significant digits, far finer than
 the shot noise of any real pixel, and halves the size of float32.
 

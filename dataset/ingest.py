@@ -11,7 +11,9 @@ Stages, each timed and reported:
    dropping (and reporting) frames that fail to register (:mod:`rawnerf.poses`);
 5. **masks** (only with ``IngestConfig.masks``): one object mask per posed frame,
    read and reduced to the binned resolution (:func:`.decode.read_mask`);
-6. **write** the manifest, the split and ``transforms.json``.
+6. **write** the manifest, the split and ``transforms.json``;
+7. **nerfstudio**: the 8-bit sRGB image (and mask) of every posed frame that
+   ``transforms.json`` names, one develop shared by the scene (:mod:`.nerfstudio`).
 
 Masks: a folder holding one image per frame, named by the frame's stem
 (``IMG_0001.ARW`` -> ``IMG_0001.png``; ``.png``, ``.tif``/``.tiff`` or
@@ -462,6 +464,10 @@ def _ingest_into(
         mask_mean = float(np.mean(stored)) if stored else None
     posed.write_transforms(tmp / TRANSFORMS, records)
     timings["write_s"] = time.perf_counter() - t3
+
+    t4 = time.perf_counter()
+    _write_nerfstudio_images(tmp, records, plan.reference_group, masks_file, progress)
+    timings["nerfstudio_s"] = time.perf_counter() - t4
     manifest = Manifest(
         format=FORMAT_NAME,
         version=FORMAT_VERSION,
@@ -498,6 +504,19 @@ def _ingest_into(
         pose_report=posed.report,
         masks=sum(e is not None for e in mask_entries),
     )
+
+
+def _write_nerfstudio_images(
+    root: Path, records: Sequence[Frame], reference_group: int, masks_file: str | None, progress: Progress
+) -> None:
+    """The 8-bit images (and masks) of the posed frames that transforms.json names (:mod:`.nerfstudio`)."""
+    from .nerfstudio import plan_scene_display, write_display_frames
+
+    images = np.load(root / IMAGES, mmap_mode="r", allow_pickle=False)
+    saturated = np.load(root / SATURATED, mmap_mode="r", allow_pickle=False)
+    masks = None if masks_file is None else np.load(root / masks_file, mmap_mode="r", allow_pickle=False)
+    display = plan_scene_display(images, records, reference_group)
+    write_display_frames(root, images, saturated, masks, records, display, progress)
 
 
 def _compact_arrays(root: Path, kept: list[int], n: int) -> None:

@@ -44,11 +44,27 @@ class PosedFrames:
     poses: CameraPoses
 
     def write_transforms(self, path: Path, frames: Sequence[Frame]) -> None:
-        """nerfstudio's transforms.json of the posed frames (``file_path`` = source image)."""
-        from ..poses.formats import write_transforms_json
+        """nerfstudio's transforms.json of the posed frames, beside their images (see :mod:`.nerfstudio`).
 
-        by_name = {f.name: f.source for f in frames}
-        write_transforms_json(path, self.poses, file_paths=[by_name[n] for n in self.poses.names])
+        ``path`` sits in the dataset folder, which nerfstudio resolves ``file_path``
+        and ``mask_path`` against; the images themselves are written by
+        :func:`.nerfstudio.write_display_frames`.
+        """
+        from ..poses.formats import write_transforms_json
+        from .nerfstudio import image_file, mask_file, nerfstudio_splits
+
+        by_name = {f.name: f for f in frames}
+        names = self.poses.names
+        masked = [by_name[n].mask is not None for n in names]
+        if any(masked) and not all(masked):
+            raise ValueError("nerfstudio wants a mask for every frame or for none")
+        write_transforms_json(
+            path,
+            self.poses,
+            file_paths=[image_file(n) for n in names],
+            mask_paths=[mask_file(n) for n in names] if all(masked) else None,
+            splits=nerfstudio_splits([by_name[n] for n in names]),
+        )
 
 
 def _space(rig: str, poses: CameraPoses) -> SceneDescription:

@@ -47,7 +47,8 @@ def test_ingest_killed_three_times_reruns_to_identical_output(work: Path) -> Non
     # Kills at 13 %, 50 % and 60 % of an uninterrupted run (seeded).
     result = crash.ingest_crash(work, kills=3, seed=11, views=16, width=128, height=96)
     assert result["uninterrupted_repeat_identical"]
-    assert result["files"] == ["images.npy", "manifest.json", "saturated.npy", "transforms.json"]
+    pngs = [f"images/IMG_{i:04d}.png" for i in range(16)]  # every frame posed: one image each for nerfstudio
+    assert result["files"] == sorted(["images.npy", "manifest.json", "saturated.npy", "transforms.json", *pngs])
     trials = result["trials"]
     assert sum(t["killed"] for t in trials) == 3 and {t["overwrite"] for t in trials} == {False, True}
     for t in trials:

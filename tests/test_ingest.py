@@ -97,7 +97,10 @@ def test_ingest_with_sfm(dataset: Path, capture: Path) -> None:
     assert all(f.develop is not None and f.develop.rec709_from_raw.shape == (3, 3) for f in ds.frames)
     assert all(f.sha256 and f.source.startswith("raw/") for f in ds.frames)
     t = json.loads((dataset / "transforms.json").read_text())
-    assert len(t["frames"]) == len(posed) and t["frames"][0]["file_path"].startswith("raw/")
+    # nerfstudio resolves file_path against the JSON's folder: the 8-bit images inside the dataset.
+    assert len(t["frames"]) == len(posed) and t["frames"][0]["file_path"] == f"images/{posed[0].name}.png"
+    assert all((dataset / f["file_path"]).is_file() for f in t["frames"])
+    assert sorted(t["test_filenames"]) == sorted(f"images/{f.name}.png" for f in posed if f.split == "test")
     # Poses agree with the truth up to a similarity.
     gt = _gt_poses(capture)
     names = [f.name for f in posed]
