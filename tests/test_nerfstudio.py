@@ -105,8 +105,11 @@ def ns_parse(data: Path, split: str, downscale_factor: int | None = None) -> NsP
                 with Image.open(data_dir / file_path) as probe:
                     longer = max(probe.size)
                 df = 0
-                while longer / 2**df > NS_MAX_AUTO_RESOLUTION and (data_dir / f"{prefix}{2 ** (df + 1)}" / file_path.name).exists():
+                # Halve while the image is too large and the next smaller copy exists.
+                smaller = data_dir / f"{prefix}{2 ** (df + 1)}" / file_path.name
+                while longer / 2**df > NS_MAX_AUTO_RESOLUTION and smaller.exists():
                     df += 1
+                    smaller = data_dir / f"{prefix}{2 ** (df + 1)}" / file_path.name
                 chosen.append(2**df)
             else:
                 chosen.append(downscale_factor)
@@ -388,3 +391,18 @@ def test_scene_display_plan_keeps_its_gain_per_frame() -> None:
     display = SceneDisplay(colour=colour, gain=2.0)
     plan = display.plan_for(_frame("A", 0.5, 0))
     assert plan.exposure_gain == 4.0 and plan.colour is colour and plan.tonemap == "none"
+
+
+def test_large_images_stay_at_full_size_without_downscaled_copies(tmp_path: Path) -> None:
+    # An 18 Mpix camera's binned frames are 2592 px wide, over nerfstudio's 1600 px automatic limit: it
+    # halves them only where an images_2/ copy exists, which ingest never writes.
+    k = Intrinsics(2000.0, 2000.0, 1296.0, 866.0, 2592, 1732)
+    poses = CameraPoses(("a",), np.eye(4)[None], (k,))
+    write_transforms_json(tmp_path / "transforms.json", poses, ["images/a.png"])
+    (tmp_path / "images").mkdir()
+    Image.fromarray(np.zeros((1732, 2592, 3), np.uint8)).save(tmp_path / "images" / "a.png")
+    parsed = ns_parse(tmp_path, "train")
+    assert parsed.downscale_factor == 1 and parsed.image_filenames == [tmp_path / "images" / "a.png"]
+    (tmp_path / "images_2").mkdir()
+    Image.fromarray(np.zeros((866, 1296, 3), np.uint8)).save(tmp_path / "images_2" / "a.png")
+    assert ns_parse(tmp_path, "train").image_filenames == [tmp_path / "images_2" / "a.png"]
