@@ -466,7 +466,7 @@ def _ingest_into(
     timings["write_s"] = time.perf_counter() - t3
 
     t4 = time.perf_counter()
-    _write_nerfstudio_images(tmp, records, plan.reference_group, masks_file, progress)
+    _write_nerfstudio_images(tmp, records, plan.reference_group, masks_file, config.workers, progress)
     timings["nerfstudio_s"] = time.perf_counter() - t4
     manifest = Manifest(
         format=FORMAT_NAME,
@@ -507,7 +507,7 @@ def _ingest_into(
 
 
 def _write_nerfstudio_images(
-    root: Path, records: Sequence[Frame], reference_group: int, masks_file: str | None, progress: Progress
+    root: Path, records: Sequence[Frame], reference_group: int, masks_file: str | None, workers: int, progress: Progress
 ) -> None:
     """The 8-bit images (and masks) of the posed frames that transforms.json names (:mod:`.nerfstudio`)."""
     from .nerfstudio import plan_scene_display, write_display_frames
@@ -516,7 +516,7 @@ def _write_nerfstudio_images(
     saturated = np.load(root / SATURATED, mmap_mode="r", allow_pickle=False)
     masks = None if masks_file is None else np.load(root / masks_file, mmap_mode="r", allow_pickle=False)
     display = plan_scene_display(images, records, reference_group)
-    write_display_frames(root, images, saturated, masks, records, display, progress)
+    write_display_frames(root, images, saturated, masks, records, display, progress, workers)
 
 
 def _compact_arrays(root: Path, kept: list[int], n: int) -> None:

@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -55,8 +56,7 @@ import numpy as np
 
 from ..isp.colour_dng import ColourTransform
 from ..isp.develop import STATISTICS_PIXELS, DevelopParams, DevelopPlan, develop_display_codes, plan_develop
-from ..isp.output import write_display_image
-from ..rawio import atomic_output
+from ..rawio import RawnerfError, atomic_output
 from .manifest import AsShotColour, Frame
 
 IMAGES_DIR = "images"
@@ -161,6 +161,22 @@ def write_mask_png(path: Path, codes: np.ndarray) -> None:
         Image.fromarray(np.ascontiguousarray(codes)).save(tmp, format="PNG")
 
 
+def write_png(path: Path, codes: np.ndarray) -> None:
+    """Writes (H, W, 3) uint8 sRGB codes as PNG, atomically, compressed on the calling thread.
+
+    Frames are encoded in parallel one per thread (:func:`write_display_frames`), so
+    one thread each: starting the encoder's own threads for every small frame cost
+    3-4x its compression. The bytes then do not depend on the machine's CPU count.
+    """
+    from ..isp.png import encode_png
+
+    try:
+        with atomic_output(path) as tmp:
+            tmp.write_bytes(encode_png(codes, threads=1))
+    except OSError as exc:
+        raise RawnerfError(path, f"cannot write the file ({exc.strerror or exc})") from None
+
+
 def write_display_frames(
     root: Path,
     images: np.ndarray,
@@ -169,6 +185,7 @@ def write_display_frames(
     frames: Sequence[Frame],
     display: SceneDisplay,
     progress: Callable[[str, int, int], None],
+    workers: int = 0,
 ) -> int:
     """Writes ``images/NAME.png`` (and ``masks/NAME.png``) of every posed frame under ``root``; returns how many.
 
@@ -176,16 +193,27 @@ def write_display_frames(
         images: (N, H, W, 3) float16 binned camera RGB; saturated: (N, H, W) bool;
             masks: (N, H, W) float16 object fractions, or None.
         frames: the N frames, in the arrays' order.
+        workers: frames developed at once (threads; 0: one per CPU).
     """
+    from concurrent.futures import ThreadPoolExecutor
+
     posed = [k for k, f in enumerate(frames) if f.posed]
-    for done, k in enumerate(posed):
+    (root / IMAGES_DIR).mkdir(parents=True, exist_ok=True)
+    if masks is not None:
+        (root / MASKS_DIR).mkdir(parents=True, exist_ok=True)
+
+    def write(k: int) -> None:
         frame = frames[k]
         rgb = np.asarray(images[k], dtype=np.float32)
         codes = develop_display_codes(rgb, display.plan_for(frame), 8, saturated=np.asarray(saturated[k]))
-        write_display_image(root / image_file(frame.name), codes)
+        write_png(root / image_file(frame.name), codes)
         if masks is not None:
             write_mask_png(root / mask_file(frame.name), mask_codes(masks[k]))
-        progress("nerfstudio images", done + 1, len(posed))
+
+    # numpy and zlib release the GIL. Each task returns nothing: only the frames being developed are in memory.
+    with ThreadPoolExecutor(max(1, workers or os.cpu_count() or 1)) as pool:
+        for done, _ in enumerate(pool.map(write, posed)):
+            progress("nerfstudio images", done + 1, len(posed))
     return len(posed)
 
 

@@ -309,6 +309,16 @@ def test_one_exposure_makes_a_surface_the_same_code_in_every_frame(dataset: Path
             assert np.median(np.abs(code_a[usable] - code_b[usable])) <= 8.0
             compared += 1
     assert compared >= 4
+    # Each image is isp's develop of the stored binned frame with the scene's plan, whose colour is the
+    # reference frame's as-shot transform.
+    display = plan_scene_display(ds.images, ds.frames, ds.manifest.exposure.reference_group)
+    ref = next(f for f in ds.frames if f.exposure_group == ds.manifest.exposure.reference_group)
+    assert display.reference == ref.name and ref.develop is not None
+    np.testing.assert_array_equal(display.colour.rec709_from_camera, ref.develop.rec709_from_camera.astype(np.float32))
+    for k, f in enumerate(ds.frames):
+        rgb = np.asarray(ds.images[k], np.float32)
+        codes = develop_display_codes(rgb, display.plan_for(f), 8, saturated=np.asarray(ds.saturated[k]))
+        np.testing.assert_array_equal(ns_image(dataset / "images" / f"{f.name}.png"), codes)
 
 
 def _frame(name: str, relative: float, group: int) -> Frame:
