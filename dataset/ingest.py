@@ -11,9 +11,10 @@ Stages, each timed and reported:
    dropping (and reporting) frames that fail to register (:mod:`rawnerf.poses`);
 5. **masks** (only with ``IngestConfig.masks``): one object mask per posed frame,
    read and reduced to the binned resolution (:func:`.decode.read_mask`);
-6. **write** the manifest, the split and ``transforms.json``;
+6. **write** the split and ``transforms.json``;
 7. **nerfstudio**: the 8-bit sRGB image (and mask) of every posed frame that
-   ``transforms.json`` names, one develop shared by the scene (:mod:`.nerfstudio`).
+   ``transforms.json`` names, one develop shared by the scene (:mod:`.nerfstudio`);
+   then the manifest, with these stage times.
 
 Masks: a folder holding one image per frame, named by the frame's stem
 (``IMG_0001.ARW`` -> ``IMG_0001.png``; ``.png``, ``.tif``/``.tiff`` or

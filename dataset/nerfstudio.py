@@ -10,7 +10,7 @@ state. Ingest therefore writes, inside the dataset::
     masks/NAME.png     (H, W) uint8, 255 where any part of the pixel is the object, else 0
                        (only with --masks)
 
-and ``transforms.json`` (:func:`write_transforms`) names them as ``file_path``
+and ``transforms.json`` (:meth:`.posing.PosedFrames.write_transforms`) names them as ``file_path``
 ``images/NAME.png`` and ``mask_path`` ``masks/NAME.png``, with the split lists
 ``train_filenames`` (the manifest's train frames), ``val_filenames`` and
 ``test_filenames`` (both its test frames; without a test split, the train frames,
