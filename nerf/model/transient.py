@@ -254,7 +254,8 @@ MIN_REGION_PX = 12
 #: ... and this share of the frame: the probe's misfit (soft edges, highlights) grows with the
 #: resolution in pixels, not as a share. On the captures without transients of
 #: ``bench/decisions.py`` (ISO 100 to 102400, two scenes) regions no neighbour shares reach
-#: at most NULL_MAX_PX; a square of 1 % of the frame leaves 10-21 (BENCHMARKS.md).
+#: at most 7 of 3072 px; a square of 1 % of the frame leaves 10-44 on the forward-facing room
+#: (BENCHMARKS.md).
 MIN_REGION_SHARE = 0.003
 
 
