@@ -6,21 +6,36 @@
 A thin wrapper over :mod:`rawnerf.isp`: each input is classified and loaded
 (:func:`rawnerf.isp.expand_inputs`, :func:`rawnerf.isp.load_input`), its develop
 resolved (:func:`rawnerf.isp.plan_develop`) and written
-(:func:`rawnerf.isp.write_developed`). While one image develops, the next one is
-decoded in a background thread (LibRaw releases the GIL). A bad input is
-reported on one line and skipped; the exit status is 1 if any input failed.
+(:func:`rawnerf.isp.write_developed`). A bad input is reported on one line and
+skipped; the exit status is 1 if any input failed.
+
+Several inputs are developed in worker processes (``--workers``, default one per
+CPU core, fewer when memory is short, none for a few small files): each worker reads, develops, encodes and
+writes one file at a time and sends back a small :class:`JobResult`, so at most
+one file per worker is in memory. Workers are started with "spawn" (the parent
+may hold threads, or JAX, that fork would copy mid-state); they import no JAX. With
+one worker (or one input) everything runs in this process instead, the next input
+decoded in a background thread while one develops (LibRaw releases the GIL).
+Ctrl-C stops the workers at once; their unfinished outputs are removed (every
+output is written to a temporary name and renamed).
 """
 
 from __future__ import annotations
 
+import collections
+import contextlib
 import dataclasses
+import multiprocessing
 import os
+import signal
 import sys
 import time
 import warnings
-from concurrent.futures import Future, ThreadPoolExecutor
+from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
+from multiprocessing.connection import Connection, wait
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import tyro
 
@@ -34,7 +49,7 @@ from ..isp import (
     write_developed,
 )
 from ..isp.output import SUFFIX_FORMATS
-from ..rawio import Limits, RawnerfError
+from ..rawio import Limits, RawnerfError, input_file_size
 
 PROG = "rawnerf-develop"
 # The library's defaults, so the options cannot drift from them (this command maps its flags
@@ -101,6 +116,9 @@ class DevelopConfig:
     """For reinhard: the (exposed) luminance that becomes white."""
     bit_depth: Literal[8, 16] = _OUTPUT.png_bits
     """Bits per channel of PNG outputs (TIFF is always 16, JPEG 8)."""
+    png_compression: Literal["huffman", "none"] = _OUTPUT.png_compression
+    """PNG compression: huffman (entropy-coded rows), or none (stored rows: encoding ~15x
+    faster, files ~1.4x larger; for a folder developed to be read once)."""
     jpeg_quality: int = _OUTPUT.jpeg_quality
     """JPEG quality, 1-100."""
     exr_pixel: Literal["half", "float"] = _OUTPUT.exr_pixel
@@ -110,6 +128,9 @@ class DevelopConfig:
     (a spiral for forward-facing captures, an orbit for 360 ones)."""
     path_frames: int = 60
     """For a trained run with --views path: frames of the path."""
+    workers: int = 0
+    """Files developed at once, each in its own process (0: one per CPU core, fewer when
+    memory is short, none for a few small files); 1 develops everything in this process."""
     limits: Annotated[Limits, tyro.conf.OmitArgPrefixes] = Limits()
     """File size and declared dimensions refused before decoding (the library's limits)."""
 
@@ -125,11 +146,17 @@ class Job:
 
 @dataclasses.dataclass(frozen=True)
 class JobResult:
+    """What developing one input gave: its time (s) and size (Mpix) and note, or its one-line error.
+
+    Small, so that a worker process sends it back instead of the image.
+    """
+
     job: Job
     seconds: float
     megapixels: float = 0.0
     note: str = ""
     error: str = ""
+    warnings: tuple[str, ...] = ()
 
 
 def _resolved(path: Path) -> Path:
@@ -190,7 +217,10 @@ def params_from_config(config: DevelopConfig) -> tuple[DevelopParams, OutputOpti
         tonemap=config.tonemap,
         tonemap_white=config.tonemap_white,
     )
-    options = OutputOptions(png_bits=config.bit_depth, jpeg_quality=config.jpeg_quality, exr_pixel=config.exr_pixel)
+    options = OutputOptions(png_bits=config.bit_depth, png_compression=config.png_compression,
+                            jpeg_quality=config.jpeg_quality, exr_pixel=config.exr_pixel)  # fmt: skip
+    if config.workers < 0:
+        raise RawnerfError(None, f"--workers {config.workers} must be 0 (one per CPU core) or more")
     return params, options
 
 
@@ -213,6 +243,260 @@ def develop_job(job: Job, loaded: LoadedInput, params: DevelopParams, options: O
     colour = plan.colour
     white = f"{colour.white_balance}" + (f" {colour.cct_k:.0f} K" if colour.cct_k else "")
     return f"{white}; exposure x{plan.exposure_gain:.3g}"
+
+
+def _develop(job: Job, load: Callable[[], LoadedInput], params: DevelopParams, options: OutputOptions) -> JobResult:
+    """Loads (``load``) and develops one input; a bad input gives its one-line error instead of raising."""
+    start = time.perf_counter()
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            loaded = load()
+            note = develop_job(job, loaded, params, options)
+    except RawnerfError as exc:
+        # A develop stage's error may not know the file: the line must name it.
+        named = exc if exc.path is not None else RawnerfError(job.source, exc.reason)
+        return JobResult(job, time.perf_counter() - start, error=str(named))
+    messages = tuple(str(w.message) for w in caught)
+    return JobResult(job, time.perf_counter() - start, loaded.megapixels, note, warnings=messages)
+
+
+def develop_file(job: Job, params: DevelopParams, options: OutputOptions, limits: Limits = Limits()) -> JobResult:
+    """Reads, develops, encodes and writes one input (what a worker does with each job)."""
+    return _develop(job, lambda: load_input(job.source, job.kind, limits=limits), params, options)
+
+
+def develop_in_process(
+    jobs: list[Job], params: DevelopParams, options: OutputOptions, limits: Limits
+) -> Iterator[tuple[int, JobResult]]:
+    """Develops ``jobs`` in turn in this process; yields (index, result) as each is done.
+
+    The next input is decoded in a background thread while one develops.
+    """
+    with ThreadPoolExecutor(1) as reader:
+        pending = reader.submit(load_input, jobs[0].source, jobs[0].kind, limits=limits)
+        for i, job in enumerate(jobs):
+            current = pending
+            if i + 1 < len(jobs):
+                pending = reader.submit(load_input, jobs[i + 1].source, jobs[i + 1].kind, limits=limits)
+            yield i, _develop(job, current.result, params, options)
+
+
+# Peak memory of one worker developing one file, measured on an 18 Mpix ARW: 151 MiB
+# above the imports for an 8-bit PNG, 245 MiB for a 16-bit one (8.8 and 14.2 bytes per
+# sensor site), on top of the ~100 MiB that Python, numpy, LibRaw and OpenImageIO take.
+_PEAK_BYTES_PER_SITE = 16
+_WORKER_BYTES = 128 << 20
+_SITES_PER_EXR_PIXEL = 4  # an EXR pixel is a developed 2x2 tile's worth
+# A worker takes ~0.5 s (and a core) to start, about what developing 15 Mpix takes:
+# below this many sensor sites in all, one process with its decode thread is as quick.
+_POOL_MIN_SITES = 50_000_000
+
+
+def _declared_sites(job: Job) -> int | None:
+    """The sensor sites an input's header declares (4 per EXR pixel), or None when it cannot be read."""
+    try:
+        if job.kind == "exr":
+            import OpenImageIO as oiio
+
+            inp = oiio.ImageInput.open(str(job.source))
+            if inp is None:
+                return None
+            spec = inp.spec()
+            inp.close()
+            return _SITES_PER_EXR_PIXEL * int(spec.width) * int(spec.height)
+        import rawpy
+
+        raw = rawpy.RawPy()
+        try:
+            raw.open_file(str(job.source))  # the header only: nothing is decoded
+            return int(raw.sizes.raw_width) * int(raw.sizes.raw_height)
+        finally:
+            raw.close()
+    except Exception:  # noqa: BLE001 - an estimate: the worker reports what is wrong with the file
+        return None
+
+
+def largest_input_sites(jobs: list[Job], limits: Limits) -> int:
+    """Sensor sites of the largest input (by bytes), from its header: what sizes a worker's memory and work.
+
+    Inputs that are not readable regular files are left out (they fail on their own
+    line); an unreadable header counts one site per byte of the file, about what
+    losslessly compressed raws hold.
+    """
+    sizes = []
+    for job in jobs:
+        with contextlib.suppress(RawnerfError):
+            sizes.append((input_file_size(job.source, limits), job))
+    if not sizes:
+        return 0
+    size, job = max(sizes, key=lambda s: s[0])
+    return min(_declared_sites(job) or size, limits.max_pixels)
+
+
+def peak_bytes_per_file(sites: int) -> int:
+    """An estimate of one worker's peak memory (bytes) developing an input of ``sites`` sensor sites."""
+    return _WORKER_BYTES + _PEAK_BYTES_PER_SITE * sites
+
+
+def _available_memory_bytes() -> int | None:
+    """Memory available to new processes without swapping (Linux's MemAvailable), or None."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _cpu_cores() -> int:
+    """CPU cores this process may run on (its affinity, e.g. under taskset or a container's cpuset)."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return os.cpu_count() or 1
+
+
+def choose_workers(
+    requested: int, n_jobs: int, sites: int, *, cores: int | None = None, available_bytes: int | None = None
+) -> tuple[int, str]:
+    """How many worker processes to use, and why fewer than the default when memory caps them ("" otherwise).
+
+    Args:
+        requested: ``--workers``; a number given is used as it is (at most one per
+            input). 0 asks for one per CPU core, capped so that the workers' peaks
+            (:func:`peak_bytes_per_file`) fit in half the available memory, and 1
+            when the inputs are too small to repay starting workers.
+        n_jobs: inputs.
+        sites: sensor sites of the largest input (:func:`largest_input_sites`).
+        cores: CPU cores (default: this process's).
+        available_bytes: memory available (default: the system's, when known).
+    """
+    if requested > 0:
+        return max(1, min(requested, n_jobs)), ""
+    wanted = max(1, min(cores or _cpu_cores(), n_jobs))
+    if wanted == 1 or n_jobs * sites < _POOL_MIN_SITES:
+        return 1, ""
+    available = available_bytes if available_bytes is not None else _available_memory_bytes()
+    if available is None:
+        return wanted, ""
+    peak = peak_bytes_per_file(sites)
+    fit = max(1, (available // 2) // peak)
+    if fit >= wanted:
+        return wanted, ""
+    gib = 1 << 30
+    return fit, (f"{fit} worker(s), not {wanted}: a file may take ~{peak / gib:.2g} GiB and "
+                 f"{available / gib:.3g} GiB of memory is available (half of it is used)")  # fmt: skip
+
+
+def _stop_on_sigterm(signum: int, frame: Any) -> None:
+    raise SystemExit(128 + signum)
+
+
+def _worker_main(conn: Connection, params: DevelopParams, options: OutputOptions, limits: Limits) -> None:
+    """A worker process: develops each :class:`Job` ``conn`` brings and sends back its :class:`JobResult`.
+
+    It ends on None, or when the parent is gone. SIGINT is ignored (the parent
+    decides what Ctrl-C does, whether it came from the terminal or from ``kill``);
+    SIGTERM stops it at once, as an exception, so that the output being written
+    removes its temporary file.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    signal.signal(signal.SIGTERM, _stop_on_sigterm)
+    try:
+        while (job := conn.recv()) is not None:
+            try:
+                result = develop_file(job, params, options, limits)
+            except Exception as exc:  # noqa: BLE001 - a bug, reported on the file's line instead of ending the run
+                result = JobResult(job, 0.0, error=f"{job.source}: unexpected {type(exc).__name__}: {exc} "
+                                                   "(a bug; --workers 1 shows where)")  # fmt: skip
+            conn.send(result)
+    except (EOFError, BrokenPipeError):
+        pass  # the parent is gone
+
+
+def _exit_reason(code: int | None) -> str:
+    if code is not None and code < 0:
+        with contextlib.suppress(ValueError):
+            return f"killed by {signal.Signals(-code).name}"
+    return f"exit status {code}"
+
+
+def develop_in_workers(
+    jobs: list[Job], workers: int, params: DevelopParams, options: OutputOptions, limits: Limits
+) -> Iterator[tuple[int, JobResult]]:
+    """Develops ``jobs`` in ``workers`` processes, one file each at a time; yields (index, result) as each is done.
+
+    A worker that dies (a crash in a decoder) fails only the file it held, with a
+    one-line error, and is replaced. When the generator is closed early (Ctrl-C),
+    the workers are stopped with SIGTERM and waited for. Use it in
+    ``contextlib.closing``.
+    """
+    ctx = multiprocessing.get_context("spawn")
+    pending = collections.deque(enumerate(jobs))
+    idle: list[tuple[Any, Connection]] = []
+    holding: dict[Connection, tuple[Any, int]] = {}  # a busy worker's connection -> (its process, its job's index)
+
+    def start() -> tuple[Any, Connection]:
+        ours, theirs = ctx.Pipe()
+        process = ctx.Process(target=_worker_main, args=(theirs, params, options, limits), daemon=True,
+                              name="rawnerf-develop-worker")  # fmt: skip
+        # Started with SIGINT blocked, so a Ctrl-C while it imports cannot print a traceback.
+        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            process.start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+        theirs.close()  # the worker's end: its EOF is how a dead worker shows
+        return process, ours
+
+    try:
+        idle = [start() for _ in range(min(workers, len(jobs)))]
+        while pending or holding:
+            while pending and idle:
+                process, conn = idle.pop()
+                i, job = pending.popleft()
+                try:
+                    conn.send(job)
+                except OSError:  # it died while idle: replace it, the job waits
+                    pending.appendleft((i, job))
+                    conn.close()
+                    idle.append(start())
+                    continue
+                holding[conn] = (process, i)
+            for conn in wait(list(holding)):
+                process, i = holding.pop(conn)
+                try:
+                    result = conn.recv()
+                except EOFError:
+                    process.join()
+                    conn.close()
+                    reason = f"the develop process died ({_exit_reason(process.exitcode)}) while reading or developing it"
+                    result = JobResult(jobs[i], 0.0, error=str(RawnerfError(jobs[i].source, reason)))
+                    if pending:
+                        idle.append(start())
+                else:
+                    idle.append((process, conn))
+                yield i, result
+    finally:
+        for process, _ in holding.values():
+            process.terminate()
+        for process, conn in idle:
+            with contextlib.suppress(OSError):
+                conn.send(None)
+        everyone = [p for p, _ in idle] + [p for p, _ in holding.values()]
+        deadline = time.monotonic() + 10.0
+        for process in everyone:
+            process.join(max(0.0, deadline - time.monotonic()))
+            if process.is_alive():  # stuck in a C call: its temporary output may stay
+                process.kill()
+                process.join()
+        for conn in [c for _, c in idle] + list(holding):
+            conn.close()
 
 
 def render_run(config: DevelopConfig) -> int:
@@ -241,6 +525,20 @@ def render_run(config: DevelopConfig) -> int:
     return 0
 
 
+def _may_be_run_dir(path: Path) -> bool:
+    """A folder with a config.json, as every run has: only then is the run check worth importing JAX (~2 s)."""
+    return path.is_dir() and (path / "config.json").is_file()
+
+
+def develop_all(
+    jobs: list[Job], workers: int, params: DevelopParams, options: OutputOptions, limits: Limits
+) -> Iterator[tuple[int, JobResult]]:
+    """(index, result) of every job as it is done: in ``workers`` processes, or in this one for 1."""
+    if workers <= 1:
+        return develop_in_process(jobs, params, options, limits)
+    return develop_in_workers(jobs, workers, params, options, limits)
+
+
 def run(config: DevelopConfig) -> int:
     """Develops every input with a progress bar, prints a summary; returns the exit status."""
     from rich.console import Console
@@ -252,11 +550,12 @@ def run(config: DevelopConfig) -> int:
         TimeElapsedColumn,
     )
 
-    if len(config.inputs) == 1 and config.inputs[0].is_dir():
+    if len(config.inputs) == 1 and _may_be_run_dir(config.inputs[0]):
         from ..nerf.training.rundir import is_run_dir
 
         if is_run_dir(config.inputs[0]):
             return render_run(config)
+    start = time.perf_counter()
     err = Console(stderr=True, highlight=False)
     try:
         params, options = params_from_config(config)
@@ -265,39 +564,40 @@ def run(config: DevelopConfig) -> int:
     except RawnerfError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 1
+    sites = largest_input_sites(jobs, limits) if config.workers == 0 and len(jobs) > 1 else 0
+    workers, why = choose_workers(config.workers, len(jobs), sites)
+    if why:
+        print(f"{PROG}: note: {why}", file=sys.stderr)
 
-    results: list[JobResult] = []
+    results: dict[int, JobResult] = {}
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
-    with Progress(*columns, console=err, transient=True) as progress, ThreadPoolExecutor(1) as reader:
-        task = progress.add_task("developing", total=len(jobs))
-        pending: Future | None = reader.submit(load_input, jobs[0].source, jobs[0].kind, limits=limits)
-        for i, job in enumerate(jobs):
-            progress.update(task, description=f"developing {job.source.name}")
-            start = time.perf_counter()
-            current, pending = pending, None
-            if i + 1 < len(jobs):
-                # Decode the next input while this one develops.
-                pending = reader.submit(load_input, jobs[i + 1].source, jobs[i + 1].kind, limits=limits)
-            try:
-                with warnings.catch_warnings(record=True) as caught:
-                    warnings.simplefilter("always")
-                    loaded = current.result()
-                    note = develop_job(job, loaded, params, options)
-                for w in caught:
-                    progress.console.print(f"{PROG}: warning: {w.message}", markup=False, soft_wrap=True)
-                results.append(JobResult(job, time.perf_counter() - start, loaded.megapixels, note))
-            except RawnerfError as exc:
-                # A develop stage's error may not know the file: the line must name it.
-                named = exc if exc.path is not None else RawnerfError(job.source, exc.reason)
-                progress.console.print(f"{PROG}: error: {named} (skipped)", markup=False, soft_wrap=True)
-                results.append(JobResult(job, time.perf_counter() - start, error=str(named)))
-            progress.advance(task)
-    print_summary(results)
-    return 1 if any(r.error for r in results) else 0
+    with Progress(*columns, console=err, transient=True) as progress:
+        def doing(i: int) -> str:
+            return f"developing in {workers} processes" if workers > 1 else f"developing {jobs[i].source.name}"
+
+        task = progress.add_task(doing(0), total=len(jobs))
+        with contextlib.closing(develop_all(jobs, workers, params, options, limits)) as done:
+            for i, result in done:
+                for message in result.warnings:
+                    progress.console.print(f"{PROG}: warning: {message}", markup=False, soft_wrap=True)
+                if result.error:
+                    progress.console.print(f"{PROG}: error: {result.error} (skipped)", markup=False, soft_wrap=True)
+                results[i] = result
+                progress.update(task, advance=1, description=doing(min(i + 1, len(jobs) - 1)))
+    ordered = [results[i] for i in range(len(jobs))]
+    print_summary(ordered, wall_s=time.perf_counter() - start, workers=workers)
+    return 1 if any(r.error for r in ordered) else 0
 
 
-def print_summary(results: list[JobResult]) -> None:
-    """A table of every input: outputs, size, time and throughput, and the totals."""
+def print_summary(results: list[JobResult], *, wall_s: float | None = None, workers: int = 1) -> None:
+    """A table of every input: outputs, size, time and throughput, and the totals.
+
+    Args:
+        results: in input order.
+        wall_s: the whole run's seconds, for the totals (default: the inputs' own
+            seconds added up, which several workers overlap).
+        workers: processes that developed them, for the totals' note.
+    """
     from rich.console import Console
     from rich.table import Table
 
@@ -316,12 +616,14 @@ def print_summary(results: list[JobResult]) -> None:
             table.add_row(r.job.source.name, outputs, f"{r.megapixels:.1f}", f"{r.seconds:.2f}", f"{rate:.1f}", r.note)
     ok = [r for r in results if not r.error]
     if len(results) > 1:
-        total_s = sum(r.seconds for r in results)
+        total_s = wall_s if wall_s is not None else sum(r.seconds for r in results)
         total_mp = sum(r.megapixels for r in ok)
         per = total_s / max(len(results), 1)
+        rate = f"{len(results) / total_s:.2f} files/s" if total_s > 0 else "-"
+        where = f" with {workers} processes" if workers > 1 else ""
         table.add_row(
             "total", f"{len(ok)} ok, {len(results) - len(ok)} failed", f"{total_mp:.1f}", f"{total_s:.2f}",
-            f"{total_mp / total_s:.1f}" if total_s > 0 else "-", f"{per:.2f} s per image",
+            f"{total_mp / total_s:.1f}" if total_s > 0 else "-", f"{per:.2f} s per image, {rate}{where}",
         )  # fmt: skip
     Console(highlight=False, width=max(100, Console().width)).print(table)
 
@@ -332,7 +634,13 @@ def main(argv: list[str] | None = None) -> None:
     except RawnerfError as exc:  # an option the library's config refuses (a limit that is not positive)
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         sys.exit(1)
-    sys.exit(run(config))
+    try:
+        status = run(config)
+    except KeyboardInterrupt:
+        # Outputs being written have removed their temporary files on the way out.
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        sys.exit(130)
+    sys.exit(status)
 
 
 if __name__ == "__main__":

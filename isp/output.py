@@ -3,7 +3,8 @@
 ========  ==========================================  ============================
 suffix    what is written                             how
 ========  ==========================================  ============================
-.png      sRGB, 8 or 16 bit (``OutputOptions``)       :mod:`rawnerf.isp.png`
+.png      sRGB, 8 or 16 bit, Huffman-coded or stored  :mod:`rawnerf.isp.png`
+          (``OutputOptions``)
 .jpg      sRGB, 8 bit, quality ``jpeg_quality``       OpenImageIO (libjpeg)
 .tif      sRGB, 16 bit, uncompressed                  tifffile
 .exr      linear Rec.709, half or float, unclipped,   :func:`rawnerf.rawio.write_exr`
@@ -28,7 +29,7 @@ import numpy as np
 
 from ..rawio import Metadata, RawnerfError, atomic_output, write_exr
 from .develop import DevelopPlan, develop_display_codes, develop_linear
-from .png import encode_png
+from .png import PngCompression, encode_png
 from .stages import orient
 
 OutputFormat = Literal["png", "jpg", "tif", "exr"]
@@ -49,18 +50,23 @@ class OutputOptions:
 
     Attributes:
         png_bits: 8 or 16 bits per channel for PNG.
+        png_compression: "huffman" (the default) or "none": stored rows, ~15x
+            faster to encode and ~1.4x the bytes (see :mod:`rawnerf.isp.png`).
         jpeg_quality: 1..100 for JPEG.
         exr_pixel: "half" (16-bit float) or "float" (32-bit) for EXR; half values
             beyond 65504 are written as float with a warning, never as Inf.
     """
 
     png_bits: Literal[8, 16] = 8
+    png_compression: PngCompression = "huffman"
     jpeg_quality: int = 95
     exr_pixel: Literal["half", "float"] = "half"
 
     def __post_init__(self) -> None:
         if self.png_bits not in (8, 16):
             raise RawnerfError(None, f"PNG bit depth {self.png_bits} must be 8 or 16")
+        if self.png_compression not in ("huffman", "none"):
+            raise RawnerfError(None, f"PNG compression {self.png_compression!r} must be 'huffman' or 'none'")
         if not (1 <= int(self.jpeg_quality) <= 100):
             raise RawnerfError(None, f"JPEG quality {self.jpeg_quality} must be within 1..100")
         if self.exr_pixel not in ("half", "float"):
@@ -108,7 +114,7 @@ def write_display_image(
     try:
         with atomic_output(path) as tmp:
             if fmt == "png":
-                tmp.write_bytes(encode_png(codes))
+                tmp.write_bytes(encode_png(codes, compression=options.png_compression))
             elif fmt == "tif":
                 import tifffile
 

@@ -180,3 +180,159 @@ def test_console_script_runs_as_a_module(tmp_path):
     )  # fmt: skip
     assert done.returncode == 0, done.stderr
     assert "Warning" not in done.stderr and (tmp_path / "a.png").is_file()
+
+
+# --- several inputs in worker processes ---------------------------------------------------------
+
+
+def _three_shots(folder: Path) -> Path:
+    """Three different small DNGs (sizes, orientations) in ``folder``."""
+    folder.mkdir()
+    make_dng(folder / "a.dng")
+    make_dng(folder / "b.dng", orientation=6, height=32, width=48)
+    make_dng(folder / "c.dng", orientation=3, height=40, width=24)
+    return folder
+
+
+def _listing(folder: Path) -> list[str]:
+    """Every name in ``folder``, hidden ones (temporary files) included."""
+    return sorted(p.name for p in folder.iterdir())
+
+
+def _exr_without_write_time(path: Path) -> tuple[bytes, dict]:
+    """An EXR's pixel bytes and header, less the DateTime of its writing (the one field two runs differ in)."""
+    pixels, attributes = read_exr(path)
+    attributes.pop("DateTime")
+    return pixels.tobytes(), attributes
+
+
+def test_two_workers_write_the_same_bytes_as_one(tmp_path, capsys):
+    shots = _three_shots(tmp_path / "shots")
+    outputs = {}
+    for workers in (1, 2):
+        out = tmp_path / f"w{workers}"
+        assert run(config(shots, output=out, format=("png", "exr", "tif"), workers=workers)) == 0
+        outputs[workers] = {name: (out / name).read_bytes() for name in _listing(out) if not name.endswith(".exr")}
+        outputs[workers] |= {name: _exr_without_write_time(out / name) for name in _listing(out) if name.endswith(".exr")}
+    assert sorted(outputs[1]) == [f"{s}.{f}" for s in "abc" for f in ("exr", "png", "tif")]
+    assert outputs[1] == outputs[2]
+    table = capsys.readouterr().out
+    assert "with 2 processes" in table and "files/s" in table
+
+
+def test_a_damaged_file_among_good_ones_in_workers(tmp_path, capsys):
+    shots = _three_shots(tmp_path / "shots")
+    whole = make_dng(tmp_path / "whole.dng", height=64, width=96).read_bytes()
+    (shots / "bad.dng").write_bytes(whole[: len(whole) // 2])  # pixel data cut short
+    assert run(config(shots, output=tmp_path / "dev", workers=2)) == 1
+    captured = capsys.readouterr()
+    lines = [line for line in captured.err.splitlines() if "error:" in line]
+    assert len(lines) == 1 and lines[0].startswith("rawnerf-develop: error:"), captured.err
+    assert "bad.dng" in lines[0] and lines[0].endswith("(skipped)")
+    assert _listing(tmp_path / "dev") == ["a.png", "b.png", "c.png"]
+    assert "FAILED" in captured.out and "3 ok, 1 failed" in captured.out
+
+
+def test_stored_png_has_the_same_pixels(tmp_path):
+    src = make_dng(tmp_path / "a.dng", height=64, width=96)
+    assert run(config(src, output=tmp_path / "h.png", bit_depth=16)) == 0
+    assert run(config(src, output=tmp_path / "n.png", bit_depth=16, png_compression="none")) == 0
+    np.testing.assert_array_equal(read_png(tmp_path / "n.png"), read_png(tmp_path / "h.png"))
+    # Stored: the rows (a filter byte and 6 bytes a pixel) plus the block headers and chunks.
+    assert 64 * (1 + 96 * 6) < (tmp_path / "n.png").stat().st_size < 64 * (1 + 96 * 6) + 200
+
+
+def test_worker_count(tmp_path):
+    from rawnerf.cli.develop import choose_workers, largest_input_sites, peak_bytes_per_file
+    from rawnerf.rawio import Limits
+
+    gib, arw = 1 << 30, 18_000_000
+    assert choose_workers(3, 10, 100) == (3, "")  # a number given is used...
+    assert choose_workers(8, 2, 100) == (2, "")  # ...at most one per input
+    assert choose_workers(0, 10, arw, cores=4, available_bytes=64 * gib) == (4, "")
+    assert choose_workers(0, 3, arw, cores=4, available_bytes=64 * gib) == (3, "")
+    assert choose_workers(0, 2, arw, cores=4, available_bytes=64 * gib) == (1, "")  # too little work for a pool
+    assert choose_workers(0, 10, arw, cores=1, available_bytes=64 * gib) == (1, "")
+    count, why = choose_workers(0, 10, 150_000_000, cores=16, available_bytes=16 * gib)
+    assert peak_bytes_per_file(150_000_000) == (128 << 20) + 16 * 150_000_000  # 2.4 GiB
+    assert count == 3 and "not 10" in why and "2.4 GiB" in why and "16 GiB" in why
+    assert choose_workers(0, 10, 500_000_000, cores=16, available_bytes=8 * gib)[0] == 1
+    shots = _three_shots(tmp_path / "shots")
+    jobs = plan_jobs(config(shots, output=tmp_path / "out"))
+    assert largest_input_sites(jobs, Limits()) == 64 * 96  # b.dng, binned to 32x48
+    (shots / "b.dng").write_bytes(b"x" * 100_000)  # a header LibRaw cannot read: a site per byte
+    assert largest_input_sites(jobs, Limits()) == 100_000
+
+
+def test_workers_option_errors(tmp_path, capsys):
+    src = make_dng(tmp_path / "a.dng")
+    assert run(config(src, output=tmp_path / "a.png", workers=-1)) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("rawnerf-develop: error:") and "--workers -1" in err and "\n" not in err
+
+
+def test_the_develop_path_imports_no_jax(tmp_path):
+    """What a spawned worker imports (this module and the library), and what developing a raw file adds."""
+    src = make_dng(tmp_path / "a.dng")
+    code = (
+        "import sys; from pathlib import Path\n"
+        "from rawnerf.cli.develop import DevelopConfig, develop_file, params_from_config, plan_jobs\n"
+        f"config = DevelopConfig(inputs=(Path({str(src)!r}),), output=Path({str(tmp_path / 'a.png')!r}))\n"
+        "params, options = params_from_config(config)\n"
+        "assert not develop_file(plan_jobs(config)[0], params, options).error\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('jax', 'jaxlib', 'optax')))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]" and (tmp_path / "a.png").is_file()
+
+
+def _live_processes_in_group(pgid: int) -> list[int]:
+    live = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[2]) == pgid and fields[0] != "Z":  # fields: state, ppid, pgrp, ...
+            live.append(int(stat.parent.name))
+    return live
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads the process table from /proc")
+def test_ctrl_c_stops_the_workers_and_leaves_no_temporary_file(tmp_path):
+    import os
+    import shutil
+    import signal
+    import time
+
+    shots = tmp_path / "shots"
+    shots.mkdir()
+    first = make_dng(shots / "s00.dng", height=256, width=384)
+    for k in range(1, 40):
+        shutil.copy(first, shots / f"s{k:02d}.dng")
+    out = tmp_path / "dev"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rawnerf.cli.develop", str(shots), "-o", str(out), "--workers", "2"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while not (out.is_dir() and any(p.suffix == ".png" and not p.name.startswith(".") for p in out.iterdir())):
+            assert proc.poll() is None and time.monotonic() < deadline, "no output appeared"
+            time.sleep(0.005)
+        os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does: the whole process group
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines()[-1] == "rawnerf-develop: interrupted" and "Traceback" not in err
+    names = _listing(out)
+    assert all(n.endswith(".png") and not n.startswith(".") for n in names), names  # no temporary file
+    assert len(names) < 40  # it stopped early
+    deadline = time.monotonic() + 10
+    while _live_processes_in_group(proc.pid) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not _live_processes_in_group(proc.pid)  # the workers are gone too
