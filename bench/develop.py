@@ -12,6 +12,21 @@ given as the first argument; output 16-bit sRGB arrays of the same size:
   itself, without the LibRaw decode both share;
 - ``rawnerf file -> PNG`` (8 and 16 bit): the whole command's work, file written.
 
+Per stage, for one file as ``rawnerf-develop`` handles it (interleaved rounds,
+median, one process): decode (``load_input``: LibRaw's decode and our 2x2 bin),
+develop (``plan_develop`` + ``develop_display_codes`` + orientation), encode
+(``encode_png``, Huffman-coded and stored) and write (the bytes to a temporary
+name, renamed); their sum against ``develop_file``, the job a worker runs.
+
+A folder: ``rawnerf-develop DIR/*.arw -o OUT`` on ``--copies`` copies of the file,
+each variant a fresh process timed from start to exit (interleaved rounds, median),
+with ``--workers 1`` (in this process, the next file decoded in a thread),
+``--workers 2`` (two worker processes), each with ``--png-compression huffman`` and
+``none``, and a plain sequential ``rawpy.postprocess(half_size=True)`` loop that
+writes nothing. The outputs of ``--workers 1`` and ``--workers 2`` must be
+byte-identical, and their pixels those of the library's develop, so the colour
+agreement below holds for them unchanged.
+
 Agreement with LibRaw (mean and 95th-percentile CIEDE2000 and PSNR of the sRGB
 images, Lab under D65, colour's ``delta_E``), for the real ARW and three
 synthetic DNGs written with ``write_dng`` from a colour chart
@@ -52,14 +67,19 @@ with Bradford in XYZ (not a diagonal in camera space), the ColorMatrix is
 interpolated for the white's temperature, and ForwardMatrix is used when
 present. Both are exact for a D65 white with a D65 matrix (``syn-d65``).
 
-Run: ``.venv/bin/python -m bench.develop`` (writes bench/results/develop.json).
+Run: ``.venv/bin/python -m bench.develop [FILE] [--copies 8] [--rounds 3]`` (writes
+bench/results/develop.json).
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
+import hashlib
 import os
+import shutil
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -72,18 +92,22 @@ import rawpy
 
 from .common import print_table, write_json
 
+from rawnerf.cli.develop import DevelopConfig, develop_file, params_from_config, plan_jobs
 from rawnerf.isp import (
     DevelopParams,
     OutputOptions,
     colour_transform_from_matrix,
     develop_display_codes,
+    encode_png,
+    load_input,
     plan_develop,
     srgb_to_linear,
     write_developed,
 )
+from rawnerf.isp.stages import orient
 from rawnerf.isp.colour_dng import D65_XY, neutral_from_white_xy, profile_from_metadata
 from .colour_oracle import colour_chart, load_colour, raw_from_rec709
-from rawnerf.rawio import Metadata, bin_bayer, read_raw, write_dng
+from rawnerf.rawio import Metadata, atomic_output, bin_bayer, read_raw, write_dng
 
 DEFAULT = Path(__file__).resolve().parents[2] / "shared" / "data" / "sony_ilce7rm3.arw"
 LIBRAW_ARGS = dict(half_size=True, use_camera_wb=True, no_auto_bright=True, gamma=(2.4, 12.92), output_bps=16)
@@ -297,6 +321,121 @@ def speed(path: Path, workdir: Path) -> dict[str, dict[str, float]]:
         unpacked.close()
 
 
+def stages(path: Path, workdir: Path, rounds: int = 7) -> dict[str, Any]:
+    """Seconds of each stage of one file's develop to an 8-bit PNG (see the module docstring), and the PNG sizes."""
+    params = DevelopParams()
+    loaded = load_input(path, "raw")
+    plan = plan_develop(loaded.rgb, loaded.metadata, params, saturated=loaded.saturated, source=str(path))
+    codes = np.ascontiguousarray(orient(develop_display_codes(loaded.rgb, plan, 8, loaded.saturated), loaded.orientation))
+    encoded = {c: encode_png(codes, compression=c) for c in ("huffman", "none")}
+    config = DevelopConfig(inputs=(path,), output=workdir / "job.png")
+    job, (job_params, job_options) = plan_jobs(config)[0], params_from_config(config)
+
+    def develop() -> None:
+        p = plan_develop(loaded.rgb, loaded.metadata, params, saturated=loaded.saturated, source=str(path))
+        orient(develop_display_codes(loaded.rgb, p, 8, loaded.saturated), loaded.orientation)
+
+    def write(data: bytes) -> None:
+        with atomic_output(workdir / "stage.png") as tmp:
+            tmp.write_bytes(data)
+
+    variants = {
+        "decode (read_raw + bin)": lambda: load_input(path, "raw"),
+        "develop (plan + codes + orient)": develop,
+        "encode PNG huffman": lambda: encode_png(codes, compression="huffman"),
+        "encode PNG none": lambda: encode_png(codes, compression="none"),
+        "write huffman": lambda: write(encoded["huffman"]),
+        "write none": lambda: write(encoded["none"]),
+        "whole job (develop_file)": lambda: develop_file(job, job_params, job_options),
+    }
+    times = time_wall_and_cpu(variants, rounds=rounds)
+    return {"seconds": times, "png_bytes": {c: len(b) for c, b in encoded.items()}}
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _read_png(path: Path) -> np.ndarray:
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(str(path))
+    spec = inp.spec()
+    pixels = np.asarray(inp.read_image(0, 0, 0, spec.nchannels, spec.format))
+    inp.close()
+    return pixels.reshape(spec.height, spec.width, spec.nchannels)
+
+
+_RAWPY_LOOP = """
+import sys, rawpy
+for p in sys.argv[1:]:
+    with rawpy.imread(p) as r:
+        r.postprocess(half_size=True)
+"""
+
+
+def folder(path: Path, workdir: Path, copies: int, rounds: int) -> dict[str, Any]:
+    """Files per second on ``copies`` copies of ``path`` for each variant (see the module docstring)."""
+    shots = workdir / "shots"
+    shots.mkdir()
+    files = [str(shutil.copyfile(path, shots / f"shot{k:02d}{path.suffix.lower()}")) for k in range(copies)]
+    develop = [str(Path(sys.executable).parent / "rawnerf-develop"), *files, "-o"]
+    variants = {
+        "rawpy postprocess loop (writes nothing)": lambda out: [sys.executable, "-c", _RAWPY_LOOP, *files],
+        "rawnerf-develop --workers 1": lambda out: [*develop, str(out), "--workers", "1"],
+        "rawnerf-develop --workers 2": lambda out: [*develop, str(out), "--workers", "2"],
+        "rawnerf-develop --workers 1 --png-compression none": lambda out: [*develop, str(out), "--workers", "1",
+                                                                           "--png-compression", "none"],
+        "rawnerf-develop --workers 2 --png-compression none": lambda out: [*develop, str(out), "--workers", "2",
+                                                                           "--png-compression", "none"],
+    }  # fmt: skip
+    wall: dict[str, list[float]] = {name: [] for name in variants}
+    cpu: dict[str, list[float]] = {name: [] for name in variants}
+    loads: list[float] = []
+    hashes: dict[str, dict[str, str]] = {}
+    outs = {name: workdir / f"out{k}" for k, name in enumerate(variants)}
+    for r in range(rounds):
+        for name, command in variants.items():
+            out = outs[name]
+            shutil.rmtree(out, ignore_errors=True)
+            loads.append(os.getloadavg()[0])
+            before = os.times()
+            t0 = time.perf_counter()
+            subprocess.run(command(out), check=True, capture_output=True, env=dict(os.environ, COLUMNS="200"))
+            wall[name].append(time.perf_counter() - t0)
+            after = os.times()
+            cpu[name].append(after.children_user + after.children_system - before.children_user - before.children_system)
+            if r == 0 and out.is_dir():
+                hashes[name] = {p.name: _sha256(p) for p in sorted(out.iterdir())}
+    for name in variants:
+        if "--workers 2" in name:
+            same = hashes[name] == hashes[name.replace("--workers 2", "--workers 1")]
+            assert same and len(hashes[name]) == copies, f"{name}: outputs differ from --workers 1"
+    # The written pixels are the library's develop (what the agreement rows measure).
+    loaded = load_input(path, "raw")
+    plan = plan_develop(loaded.rgb, loaded.metadata, DevelopParams(), saturated=loaded.saturated)
+    codes = orient(develop_display_codes(loaded.rgb, plan, 8, loaded.saturated), loaded.orientation)
+    first = f"{Path(files[0]).stem}.png"
+    written = _read_png(outs["rawnerf-develop --workers 2"] / first)
+    stored = _read_png(outs["rawnerf-develop --workers 2 --png-compression none"] / first)
+    same_pixels = bool(np.array_equal(written, codes) and np.array_equal(stored, codes))
+    base = statistics.median(wall["rawnerf-develop --workers 1"])
+    rows = {
+        name: {
+            "median_s": statistics.median(wall[name]),
+            "min_s": min(wall[name]),
+            "max_s": max(wall[name]),
+            "median_cpu_s": statistics.median(cpu[name]),
+            "files_per_s": copies / statistics.median(wall[name]),
+            "speedup_vs_workers_1": base / statistics.median(wall[name]),
+            "rounds": rounds,
+        }
+        for name in variants
+    }
+    return {"copies": copies, "variants": rows, "outputs_identical_across_workers": True,
+            "written_pixels_equal_library_develop": same_pixels, "load_average_1min": loads}  # fmt: skip
+
+
 def time_wall_and_cpu(variants: dict[str, Any], rounds: int = 7, warmup: int = 1) -> dict[str, dict[str, float]]:
     """Like ``common.time_interleaved``, also recording process CPU seconds (all threads).
 
@@ -325,11 +464,18 @@ def time_wall_and_cpu(variants: dict[str, Any], rounds: int = 7, warmup: int = 1
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(prog="python -m bench.develop", description=__doc__.split("\n")[0])
+    parser.add_argument("file", nargs="?", type=Path, default=DEFAULT, help="a raw file (default: the shared ARW)")
+    parser.add_argument("--copies", type=int, default=8, help="copies of the file in the folder benchmark")
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds of the folder benchmark")
+    args = parser.parse_args()
     warnings.filterwarnings("ignore", message=".*Matplotlib.*")
-    path = Path(sys.argv[1]) if len(sys.argv) > 1 else DEFAULT
+    path = args.file
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         times = speed(path, work)
+        per_stage = stages(path, work)
+        throughput = folder(path, work, args.copies, args.rounds)
         rows = agreement_rows(path, work)
     with rawpy.imread(str(path)) as r:
         megapixels = r.sizes.iheight * r.sizes.iwidth / 4e6
@@ -375,6 +521,27 @@ def main() -> None:
                 table.append([row["case"], key, m["mean_dE2000"], m["p95_dE2000"], m["max_dE2000"], m["psnr_db"]])
     header = ["case", "comparison", "mean dE00", "p95 dE00", "max dE00", "PSNR dB"]
     print_table("agreement (sRGB 16-bit, half size)", header, table)
+    job_s = per_stage["seconds"]["whole job (develop_file)"]["median_s"]
+    stage_rows = [
+        [name, t["median_s"] * 1e3, t["median_cpu_s"] * 1e3, 100 * t["median_s"] / job_s]
+        for name, t in per_stage["seconds"].items()
+    ]
+    print_table(
+        f"stages of one file to an 8-bit PNG, median of {next(iter(per_stage['seconds'].values()))['rounds']} "
+        f"(PNG huffman {per_stage['png_bytes']['huffman'] / 1e6:.2f} MB, none {per_stage['png_bytes']['none'] / 1e6:.2f} MB)",
+        ["stage", "median ms", "cpu ms", "% of the job"],
+        stage_rows,
+    )
+    loads = throughput["load_average_1min"]
+    print_table(
+        f"a folder: {throughput['copies']} copies, each variant a fresh process, median of {args.rounds} interleaved "
+        f"rounds (load average {min(loads):.1f}-{max(loads):.1f})",
+        ["variant", "median s", "min s", "cpu s", "files/s", "x --workers 1"],
+        [[name, t["median_s"], t["min_s"], t["median_cpu_s"], t["files_per_s"], t["speedup_vs_workers_1"]]
+         for name, t in throughput["variants"].items()],
+    )  # fmt: skip
+    print(f"outputs byte-identical across --workers: {throughput['outputs_identical_across_workers']}; "
+          f"written pixels equal the library's develop: {throughput['written_pixels_equal_library_develop']}")
     write_json(
         "develop",
         {
@@ -384,6 +551,8 @@ def main() -> None:
             "speed": {name: {**t, "mpix_per_s": megapixels / t["median_s"]} for name, t in times.items()},
             "load_average_1min": load,
             "speedups": ratios,
+            "stages": per_stage,
+            "folder": throughput,
             "agreement": rows,
         },
     )

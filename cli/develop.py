@@ -25,6 +25,7 @@ from __future__ import annotations
 import collections
 import contextlib
 import dataclasses
+import glob
 import multiprocessing
 import os
 import signal
@@ -412,8 +413,8 @@ def _worker_main(conn: Connection, params: DevelopParams, options: OutputOptions
             try:
                 result = develop_file(job, params, options, limits)
             except Exception as exc:  # noqa: BLE001 - a bug, reported on the file's line instead of ending the run
-                result = JobResult(job, 0.0, error=f"{job.source}: unexpected {type(exc).__name__}: {exc} "
-                                                   "(a bug; --workers 1 shows where)")  # fmt: skip
+                bug = RawnerfError(job.source, f"unexpected {type(exc).__name__}: {exc} (a bug; --workers 1 shows where)")
+                result = JobResult(job, 0.0, error=f"{bug.path}: {bug.reason}")
             conn.send(result)
     except (EOFError, BrokenPipeError):
         pass  # the parent is gone
@@ -424,6 +425,13 @@ def _exit_reason(code: int | None) -> str:
         with contextlib.suppress(ValueError):
             return f"killed by {signal.Signals(-code).name}"
     return f"exit status {code}"
+
+
+def _remove_temporaries(job: Job) -> None:
+    """Removes what a killed worker may have left of ``job``'s outputs (``rawio.atomic_output``'s temporary names)."""
+    for target in job.outputs:
+        for leftover in target.parent.glob(f".{glob.escape(target.stem)}.*.tmp{glob.escape(target.suffix)}"):
+            leftover.unlink(missing_ok=True)
 
 
 def develop_in_workers(
@@ -472,11 +480,12 @@ def develop_in_workers(
                 process, i = holding.pop(conn)
                 try:
                     result = conn.recv()
-                except EOFError:
+                except (EOFError, OSError):  # the worker died: end of file, or a reset
                     process.join()
                     conn.close()
                     reason = f"the develop process died ({_exit_reason(process.exitcode)}) while reading or developing it"
                     result = JobResult(jobs[i], 0.0, error=str(RawnerfError(jobs[i].source, reason)))
+                    _remove_temporaries(jobs[i])
                     if pending:
                         idle.append(start())
                 else:

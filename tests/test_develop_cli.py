@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import os
+import shutil
+import signal
 import subprocess
 import sys
+import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -299,19 +305,17 @@ def _live_processes_in_group(pgid: int) -> list[int]:
     return live
 
 
-@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads the process table from /proc")
-def test_ctrl_c_stops_the_workers_and_leaves_no_temporary_file(tmp_path):
-    import os
-    import shutil
-    import signal
-    import time
-
-    shots = tmp_path / "shots"
-    shots.mkdir()
-    first = make_dng(shots / "s00.dng", height=256, width=384)
+def _forty_shots(folder: Path) -> Path:
+    folder.mkdir()
+    first = make_dng(folder / "s00.dng", height=256, width=384)
     for k in range(1, 40):
-        shutil.copy(first, shots / f"s{k:02d}.dng")
-    out = tmp_path / "dev"
+        shutil.copy(first, folder / f"s{k:02d}.dng")
+    return folder
+
+
+@contextlib.contextmanager
+def _developing_in_two_workers(shots: Path, out: Path) -> Iterator[subprocess.Popen]:
+    """``rawnerf-develop SHOTS -o OUT --workers 2`` in its own process group, once its first output is written."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "rawnerf.cli.develop", str(shots), "-o", str(out), "--workers", "2"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
@@ -321,12 +325,22 @@ def test_ctrl_c_stops_the_workers_and_leaves_no_temporary_file(tmp_path):
         while not (out.is_dir() and any(p.suffix == ".png" and not p.name.startswith(".") for p in out.iterdir())):
             assert proc.poll() is None and time.monotonic() < deadline, "no output appeared"
             time.sleep(0.005)
-        os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does: the whole process group
-        _, err = proc.communicate(timeout=30)
+        yield proc
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
+
+
+needs_proc = pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads the process table from /proc")
+
+
+@needs_proc
+def test_ctrl_c_stops_the_workers_and_leaves_no_temporary_file(tmp_path):
+    shots, out = _forty_shots(tmp_path / "shots"), tmp_path / "dev"
+    with _developing_in_two_workers(shots, out) as proc:
+        os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does: the whole process group
+        _, err = proc.communicate(timeout=30)
     assert proc.returncode == 130, err
     assert err.strip().splitlines()[-1] == "rawnerf-develop: interrupted" and "Traceback" not in err
     names = _listing(out)
@@ -336,3 +350,23 @@ def test_ctrl_c_stops_the_workers_and_leaves_no_temporary_file(tmp_path):
     while _live_processes_in_group(proc.pid) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not _live_processes_in_group(proc.pid)  # the workers are gone too
+
+
+@needs_proc
+def test_a_worker_killed_fails_only_its_file(tmp_path):
+    shots, out = _forty_shots(tmp_path / "shots"), tmp_path / "dev"
+    with _developing_in_two_workers(shots, out) as proc:
+        children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
+        workers = [int(c) for c in children if b"spawn_main" in Path(f"/proc/{c}/cmdline").read_bytes()]
+        assert len(workers) == 2
+        os.kill(workers[0], signal.SIGKILL)  # as a crash in a decoder would end it
+        stdout, err = proc.communicate(timeout=120)
+    assert "Traceback" not in err, err
+    errors = [line for line in err.splitlines() if "error:" in line]
+    names = _listing(out)
+    assert all(n.endswith(".png") and not n.startswith(".") for n in names), names  # no temporary file
+    # The worker dies holding a file, which alone fails; killed between two files, it fails none.
+    assert proc.returncode == len(errors) == 40 - len(names) <= 1, (proc.returncode, err)
+    if errors:
+        assert "the develop process died (killed by SIGKILL)" in errors[0] and errors[0].endswith("(skipped)")
+        assert "39 ok, 1 failed" in stdout
