@@ -76,6 +76,8 @@ option --bit-depth), .jpg, .tif (16 bit) or .exr (linear and unclipped, Rec.709 
 see the option --exr-pixel). With several inputs or a folder, OUTPUT is a folder and each input
 is written as NAME.FORMAT for every --format given. Existing outputs are replaced, inputs are
 never touched. A bad input is reported on one line and skipped; the exit status is then 1.
+Several inputs are developed in parallel, one file per worker process (--workers: one per CPU
+core by default, fewer when memory is short); Ctrl-C stops them and leaves no partial file.
 
 A trained run's directory (from rawnerf-train) as the one INPUT renders the scene instead:
 OUTPUT is a folder that receives, per view, NAME.exr (linear), NAME.png (developed with one
