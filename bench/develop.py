@@ -536,9 +536,9 @@ def main() -> None:
     print_table(
         f"a folder: {throughput['copies']} copies, each variant a fresh process, median of {args.rounds} interleaved "
         f"rounds (load average {min(loads):.1f}-{max(loads):.1f})",
-        ["variant", "median s", "min s", "cpu s", "files/s", "x --workers 1"],
-        [[name, t["median_s"], t["min_s"], t["median_cpu_s"], t["files_per_s"], t["speedup_vs_workers_1"]]
-         for name, t in throughput["variants"].items()],
+        ["variant", "median s", "min s", "cpu s", "cores busy", "files/s", "x --workers 1"],
+        [[name, t["median_s"], t["min_s"], t["median_cpu_s"], t["median_cpu_s"] / t["median_s"], t["files_per_s"],
+          t["speedup_vs_workers_1"]] for name, t in throughput["variants"].items()],
     )  # fmt: skip
     print(f"outputs byte-identical across --workers: {throughput['outputs_identical_across_workers']}; "
           f"written pixels equal the library's develop: {throughput['written_pixels_equal_library_develop']}")
