@@ -580,12 +580,12 @@ def run(config: DevelopConfig) -> int:
     if why:
         print(f"{PROG}: note: {why}", file=sys.stderr)
 
+    def doing(i: int) -> str:
+        return f"developing in {workers} processes" if workers > 1 else f"developing {jobs[i].source.name}"
+
     results: dict[int, JobResult] = {}
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*columns, console=err, transient=True) as progress:
-        def doing(i: int) -> str:
-            return f"developing in {workers} processes" if workers > 1 else f"developing {jobs[i].source.name}"
-
         task = progress.add_task(doing(0), total=len(jobs))
         with contextlib.closing(develop_all(jobs, workers, params, options, limits)) as done:
             for i, result in done:
