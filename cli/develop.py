@@ -76,8 +76,9 @@ option --bit-depth), .jpg, .tif (16 bit) or .exr (linear and unclipped, Rec.709 
 see the option --exr-pixel). With several inputs or a folder, OUTPUT is a folder and each input
 is written as NAME.FORMAT for every --format given. Existing outputs are replaced, inputs are
 never touched. A bad input is reported on one line and skipped; the exit status is then 1.
-Several inputs are developed in parallel, one file per worker process (--workers: one per CPU
-core by default, fewer when memory is short); Ctrl-C stops them and leaves no partial file.
+Several inputs are developed in parallel, one file per worker process (--workers: one per two
+CPU cores by default, since one develop keeps two threads busy; fewer when memory is short);
+Ctrl-C stops them and leaves no partial file.
 
 A trained run's directory (from rawnerf-train) as the one INPUT renders the scene instead:
 OUTPUT is a folder that receives, per view, NAME.exr (linear), NAME.png (developed with one
@@ -132,8 +133,9 @@ class DevelopConfig:
     path_frames: int = 60
     """For a trained run with --views path: frames of the path."""
     workers: int = 0
-    """Files developed at once, each in its own process (0: one per CPU core, fewer when
-    memory is short, none for a few small files); 1 develops everything in this process."""
+    """Files developed at once, each in its own process (0: one per two CPU cores, since one
+    develop already keeps two threads busy, fewer when memory is short, none for a few small
+    files); 1 develops everything in this process."""
     limits: Annotated[Limits, tyro.conf.OmitArgPrefixes] = Limits()
     """File size and declared dimensions refused before decoding (the library's limits)."""
 
@@ -223,7 +225,7 @@ def params_from_config(config: DevelopConfig) -> tuple[DevelopParams, OutputOpti
     options = OutputOptions(png_bits=config.bit_depth, png_compression=config.png_compression,
                             jpeg_quality=config.jpeg_quality, exr_pixel=config.exr_pixel)  # fmt: skip
     if config.workers < 0:
-        raise RawnerfError(None, f"--workers {config.workers} must be 0 (one per CPU core) or more")
+        raise RawnerfError(None, f"--workers {config.workers} must be 0 (one per two CPU cores) or more")
     return params, options
 
 
@@ -363,6 +365,13 @@ def _cpu_cores() -> int:
     return os.cpu_count() or 1
 
 
+#: Cores one develop keeps busy: it decodes the next file on a thread while the current one is
+#: developed and encoded on two (1.8 runnable threads on average, sampled on the 18 Mpix ARW),
+#: so on 2 cores a second worker process only adds its start-up (0.87x the files/s of one,
+#: measured under load; bench/develop.py).
+CORES_PER_WORKER = 2
+
+
 def choose_workers(
     requested: int, n_jobs: int, sites: int, *, cores: int | None = None, available_bytes: int | None = None
 ) -> tuple[int, str]:
@@ -370,7 +379,7 @@ def choose_workers(
 
     Args:
         requested: ``--workers``; a number given is used as it is (at most one per
-            input). 0 asks for one per CPU core, capped so that the workers' peaks
+            input). 0 asks for one per :data:`CORES_PER_WORKER` CPU cores, capped so that the workers' peaks
             (:func:`peak_bytes_per_file`) fit in half the available memory, and 1
             when the inputs are too small to repay starting workers.
         n_jobs: inputs.
@@ -380,7 +389,7 @@ def choose_workers(
     """
     if requested > 0:
         return max(1, min(requested, n_jobs)), ""
-    wanted = max(1, min(cores or _cpu_cores(), n_jobs))
+    wanted = max(1, min((cores or _cpu_cores()) // CORES_PER_WORKER, n_jobs))
     if wanted == 1 or n_jobs * sites < _POOL_MIN_SITES:
         return 1, ""
     available = available_bytes if available_bytes is not None else _available_memory_bytes()

@@ -255,13 +255,14 @@ def test_worker_count(tmp_path):
     gib, arw = 1 << 30, 18_000_000
     assert choose_workers(3, 10, 100) == (3, "")  # a number given is used...
     assert choose_workers(8, 2, 100) == (2, "")  # ...at most one per input
-    assert choose_workers(0, 10, arw, cores=4, available_bytes=64 * gib) == (4, "")
-    assert choose_workers(0, 3, arw, cores=4, available_bytes=64 * gib) == (3, "")
-    assert choose_workers(0, 2, arw, cores=4, available_bytes=64 * gib) == (1, "")  # too little work for a pool
+    assert choose_workers(0, 10, arw, cores=8, available_bytes=64 * gib) == (4, "")  # one per two cores
+    assert choose_workers(0, 3, arw, cores=8, available_bytes=64 * gib) == (3, "")
+    assert choose_workers(0, 2, arw, cores=8, available_bytes=64 * gib) == (1, "")  # too little work for a pool
+    assert choose_workers(0, 10, arw, cores=2, available_bytes=64 * gib) == (1, "")  # this machine: in-process
     assert choose_workers(0, 10, arw, cores=1, available_bytes=64 * gib) == (1, "")
     count, why = choose_workers(0, 10, 150_000_000, cores=16, available_bytes=16 * gib)
     assert peak_bytes_per_file(150_000_000) == (128 << 20) + 16 * 150_000_000  # 2.4 GiB
-    assert count == 3 and "not 10" in why and "2.4 GiB" in why and "16 GiB" in why
+    assert count == 3 and "not 8" in why and "2.4 GiB" in why and "16 GiB" in why
     assert choose_workers(0, 10, 500_000_000, cores=16, available_bytes=8 * gib)[0] == 1
     shots = _three_shots(tmp_path / "shots")
     jobs = plan_jobs(config(shots, output=tmp_path / "out"))
