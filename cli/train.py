@@ -35,6 +35,12 @@ class TrainCommand:
     decision is printed with its reason (lines starting "model:") and saved in
     config.json; --transients, --appearance and --pose-refinement (a learned
     correction of each camera) force a part on or off.
+
+    --minutes M bounds the whole command, from its start to metrics.json: loading,
+    the probe (at most a tenth of M), compiling and timing the step, training and
+    the final evaluation (its time estimated and set aside). If the machine slows
+    down, training stops early at the step the time runs out. The last lines
+    ("time: ...") say how the time was spent; metrics.json holds them ("time").
     """
 
     dataset_dir: Annotated[Path, tyro.conf.Positional]
@@ -55,11 +61,16 @@ def _fmt_time(s: float) -> str:
     return f"{int(s // 60)}m{int(s % 60):02d}s" if s >= 60 else f"{s:.0f}s"
 
 
-def run(args: TrainCommand) -> int:
+def run(args: TrainCommand, start: float | None = None) -> int:
+    """The command; ``start``: when it started (a perf_counter reading; default now), where
+    its ``--minutes`` budget begins."""
+    start = time.perf_counter() if start is None else start
     from ..nerf.outputs.evaluate import evaluate_run
     from ..nerf.outputs.report import describe_held_out
+    from ..nerf.training.budget import Budget, time_lines, time_record
     from ..nerf.training.rundir import LogLine
-    from ..nerf.training.loop import train
+    from ..nerf.training.loop import run_plan
+    from ..nerf.training.plan import plan_run
     from ..rawio import RawnerfError
 
     if args.distributed:
@@ -78,17 +89,28 @@ def run(args: TrainCommand) -> int:
     def warn(message: str) -> None:
         print(f"rawnerf-train: warning: {message}", file=sys.stderr, flush=True)
 
-    t0 = time.perf_counter()
     try:
-        result = train(args.dataset_dir, args.output, args.run, resume=args.resume, on_log=show,
-                       on_note=lambda note: print(f"model: {note}", flush=True), on_warning=warn)  # fmt: skip
-        metrics = evaluate_run(result)
+        # A resumed run keeps its saved step count: no budget.
+        budget = None if args.run.minutes is None or args.resume else Budget.of_minutes(args.run.minutes, start)
+        plan = plan_run(args.dataset_dir, args.output, args.run, resume=args.resume, budget=budget,
+                        on_note=lambda note: print(f"model: {note}", flush=True), on_warning=warn)  # fmt: skip
+        result = run_plan(plan, on_log=show, on_warning=warn)
+        spent = plan.spent.plus(training=result.train_seconds)
+        stopped = result.step < plan.saved.total_steps
+
+        def record(evaluation_s: float) -> dict:
+            return time_record(spent.plus(evaluation=evaluation_s), time.perf_counter() - start, budget,
+                               evaluation_reserved_s=plan.evaluation_reserved_s, planned_steps=plan.saved.total_steps,
+                               stopped_at=result.step if stopped else None,
+                               step=None if plan.timing is None else dataclasses.asdict(plan.timing))  # fmt: skip
+
+        metrics = evaluate_run(result, time_record=record)
     except RawnerfError as exc:
         print(f"rawnerf-train: error: {exc}", file=sys.stderr)
         return 1
     h = metrics["held_out"]
     print(f"trained {result.step} steps in {_fmt_time(result.train_seconds)} ({result.rays_per_s / 1000:.1f}k rays/s), "
-          f"peak memory {metrics['peak_memory_mib']:.0f} MiB, total {_fmt_time(time.perf_counter() - t0)}")  # fmt: skip
+          f"peak memory {metrics['peak_memory_mib']:.0f} MiB, total {_fmt_time(time.perf_counter() - start)}")  # fmt: skip
     if "held_out_poses" in metrics:
         print(metrics["held_out_poses"]["note"])
     for line in describe_held_out(h):
@@ -96,12 +118,15 @@ def run(args: TrainCommand) -> int:
     for c in metrics["calibration"]:
         if not c["reference"]:
             print(f"exposure group {c['group']}: learned per-channel scale {[round(v, 4) for v in c['scale']]}")
+    for line in time_lines(metrics["time"]):
+        print(line)
     print(f"outputs: {args.output}/metrics.json, {args.output}/plots/")
     return 0
 
 
 def main(argv: list[str] | None = None) -> None:
-    sys.exit(run(tyro.cli(TrainCommand, args=argv, prog="rawnerf-train")))
+    start = time.perf_counter()  # --minutes counts from here: before JAX is imported (in run)
+    sys.exit(run(tyro.cli(TrainCommand, args=argv, prog="rawnerf-train"), start))
 
 
 if __name__ == "__main__":

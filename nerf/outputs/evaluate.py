@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import resource
 import time
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -91,8 +92,16 @@ def transient_mask_scores(result: TrainedRun, dataset: Dataset) -> list[dict[str
     return scores
 
 
-def evaluate_run(result: TrainedRun, *, max_sheet_rows: int = 4) -> dict[str, Any]:
-    """Renders every held-out view, scores it, writes metrics.json, plots and the contact sheet."""
+def evaluate_run(
+    result: TrainedRun, *, max_sheet_rows: int = 4, time_record: Callable[[float], dict[str, Any]] | None = None
+) -> dict[str, Any]:
+    """Renders every held-out view, scores it, writes metrics.json, plots and the contact sheet.
+
+    ``time_record``: called with the seconds this evaluation took, just before
+    metrics.json is written; what it returns is stored as its ``time`` object
+    (:func:`rawnerf.nerf.training.budget.time_record`).
+    """
+    t_start = time.perf_counter()
     dataset = result.dataset
     ref_group = dataset.manifest.exposure.reference_group
     calibration = np.asarray(jax.device_get(result.state.params["calibration"]))
@@ -155,5 +164,7 @@ def evaluate_run(result: TrainedRun, *, max_sheet_rows: int = 4) -> dict[str, An
         payload["held_out_poses"] = {"note": pose_note, "world_from_cam": {n: poses[k].tolist() for k, n in enumerate(names)}}
     if result.model.transient is not None:
         payload["transient_masks"] = transient_mask_scores(result, dataset)
+    if time_record is not None:
+        payload["time"] = time_record(time.perf_counter() - t_start)
     write_metrics(result.files.metrics, payload)
     return payload

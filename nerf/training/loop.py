@@ -21,6 +21,13 @@ step should never produce) goes back to the last good state, rebuilds the step
 with both learning rates cut by ``lr_cut`` and goes on; after ``max_restores``
 such restores it stops with an error. No checkpoint, and no finished run, has
 non-finite parameters.
+
+Time budget: a plan made under one (:mod:`.budget`) has a ``deadline``. If the clock
+passes it before the last step (a machine slower than when the step was timed), the
+loop stops at that step (not before step :data:`.plan.MIN_STEPS`) as it would at the
+last: health check, log line, checkpoint,
+and an event line ``{"event": "deadline", ...}``; the run is finished and evaluable
+at that step, and ``resume`` would continue it to the planned total.
 """
 
 from __future__ import annotations
@@ -39,9 +46,10 @@ import numpy as np
 from ...rawio import RawnerfError
 from .rundir import LogLine, RunDir, TrainedRun
 from .checkpoint import save_checkpoint
+from .budget import Budget
 from .config import RunConfig
 from .health import Health, params_finite, skip_runs, with_lr_scale
-from .plan import MakeStep, RunPlan, plan_run
+from .plan import MIN_STEPS, MakeStep, RunPlan, plan_run
 from .step import make_train_step
 
 
@@ -60,6 +68,7 @@ def train(
     on_warning: Callable[[str], None] = _warn,
     stop_after: int | None = None,
     make_step: MakeStep = make_train_step,
+    budget: Budget | None = None,
 ) -> TrainedRun:
     """Trains the dataset into ``run_dir``: :func:`.plan.plan_run`, then :func:`run_plan`.
 
@@ -73,13 +82,17 @@ def train(
             tests of interruption and resumption.
         make_step: builds the jitted train step of a model config; the default is
             the real one (tests wrap it).
+        budget: the time budget of the whole command this training is part of (the
+            steps are sized so that it ends, final evaluation included, in time);
+            None: ``run.minutes`` from this call, if given.
 
     Raises:
         RawnerfError: an unusable dataset, a run directory in the way (or nothing
             to resume), or a run that keeps producing non-finite steps after
             ``run.max_restores`` restores.
     """
-    plan = plan_run(dataset_dir, run_dir, run, resume=resume, on_note=on_note, on_warning=on_warning, make_step=make_step)
+    plan = plan_run(dataset_dir, run_dir, run, resume=resume, on_note=on_note, on_warning=on_warning, make_step=make_step,
+                    budget=budget)  # fmt: skip
     return run_plan(plan, on_log=on_log, on_warning=on_warning, stop_after=stop_after)
 
 
@@ -89,8 +102,10 @@ def run_plan(
     on_log: Callable[[LogLine], None] = lambda line: None,
     on_warning: Callable[[str], None] = _warn,
     stop_after: int | None = None,
+    clock: Callable[[], float] = time.perf_counter,
 ) -> TrainedRun:
-    """Runs ``plan`` to its last step (or ``stop_after``); see the module docstring."""
+    """Runs ``plan`` to its last step, ``stop_after``, or the step at which ``clock()``
+    passes ``plan.deadline`` (told to ``on_warning``); see the module docstring."""
     files, run, model, total = plan.files, plan.run, plan.model, plan.saved.total_steps
     _open_log(plan)
     origin = plan.origin
@@ -100,7 +115,7 @@ def run_plan(
     step_fn = plan.make_step(with_lr_scale(model, health.lr_scale))
     end = total if stop_after is None else min(total, stop_after)
     check_every = max(1, min(run.log_every, run.max_consecutive_skips))
-    t_start = time.perf_counter()
+    t_start = clock()
     elapsed0 = history[-1].elapsed_s if history else 0.0
     t_last, step_last, steps_run = t_start, step, 0
     good = (state, step)  # the newest state that passed a health check with its last step applied
@@ -116,6 +131,10 @@ def run_plan(
             pending.append(metrics["skipped"])
             step += 1
             steps_run += 1
+            if plan.deadline is not None and MIN_STEPS <= step < end and _past(plan.deadline, pending, clock):
+                end = step
+                log_record({"event": "deadline", "step": step, "total": total})
+                on_warning(f"time budget reached at step {step} of {total}: training stops here (--resume would go on to {total})")
             if step % check_every and step % run.log_every and step % run.checkpoint_every and step != end:
                 continue
             health, reason = _check_health(pending, health, state, step, run, log_record, on_warning)
@@ -128,12 +147,12 @@ def run_plan(
                             "restores": health.restores, "reason": reason})  # fmt: skip
                 on_warning(f"step {failed}: {reason}; restored the state of step {step} and cut the learning rate to "
                            f"{health.lr_scale:g}x (restore {health.restores} of at most {run.max_restores})")  # fmt: skip
-                t_last, step_last = time.perf_counter(), step
+                t_last, step_last = clock(), step
                 continue
             if health.consecutive == 0:
                 good = (state, step)
             if step % run.log_every == 0 or step == end:
-                now = time.perf_counter()
+                now = clock()
                 rays_s = model.rays_per_step * (step - step_last) / max(now - t_last, 1e-9)
                 t_last, step_last = now, step
                 line = LogLine(
@@ -154,10 +173,21 @@ def run_plan(
                 save_checkpoint(files.checkpoints, state, plan.base_key, step, keep=run.keep_checkpoints, run=sidecar)
     if not params_finite(state.params):  # the loop restores before this could happen; never hand one out
         raise RawnerfError(files.root, "training ended with non-finite parameters")
-    seconds = time.perf_counter() - t_start
+    seconds = clock() - t_start
     return TrainedRun(run_dir=files.root, saved=plan.saved, dataset=plan.dataset, space=plan.space, state=state, step=end,
                       history=tuple(history), health=health, train_seconds=seconds,
                       rays_per_s=model.rays_per_step * steps_run / max(seconds, 1e-9))  # fmt: skip
+
+
+def _past(deadline: float, pending: list[jax.Array], clock: Callable[[], float]) -> bool:
+    """Whether the clock has passed ``deadline`` once the step before the newest is done.
+
+    Steps are queued ahead of the device; waiting for the one before the newest keeps
+    one step in flight and makes the clock read work done, not work queued.
+    """
+    if len(pending) > 1:
+        jax.block_until_ready(pending[-2])
+    return clock() >= deadline
 
 
 def _open_log(plan: RunPlan) -> None:

@@ -7,6 +7,12 @@ step to set the length of its schedule. A resumed run takes all of that from its
 ``config.json`` and its state from the newest valid checkpoint. Planning writes
 nothing: the loop (:mod:`.loop`) starts by writing the config (new runs) or cutting
 the log back to the checkpoint (resumed ones).
+
+Under a time budget (:class:`.budget.Budget`: ``--minutes``, counted from the start of
+the command) the probe gets at most :data:`PROBE_SHARE` of it, and the steps are what
+fits in the time left once the final evaluation's estimated time
+(:func:`evaluation_seconds`) and the checkpoints are set aside; the plan's ``deadline``
+stops the loop there if the machine slows down.
 """
 
 from __future__ import annotations
@@ -34,9 +40,11 @@ from ..model.poserefine import decide_pose_refinement
 from ..model.proposal import ProposalConfig, describe_proposal
 from ..model.render import SceneSpace
 from ..model.sites import decide_sites
+from ..model.poserefine import AlignConfig
 from ..model.transient import decide_transients
 from .rundir import LogLine, RunDir, SavedRun, space_summary
-from .analysis import analyse_dataset
+from .analysis import SFM_POSE_SOURCES, analyse_dataset
+from .budget import Budget, Spent
 from .checkpoint import latest_checkpoint, list_checkpoints
 from .config import RunConfig
 from .data import cfa_patterns, space_from_manifest, starting_radiance, train_data
@@ -44,6 +52,37 @@ from .devices import data_parallel_mesh, ray_sharding, replicate
 from .health import Health
 from .presets import fit_to_images, preset
 from .step import StepFn, TrainState, init_state, make_train_step
+
+#: The most of a time budget the analysis probe's training may take. The probe only
+#: tells a static scene from one with transients or varying brightness (its 200 steps
+#: do that on the captures measured); a larger share would cost the run more
+#: training than its decisions can win back. Its compile and its 1/4-resolution
+#: renders come on top (seconds), and are counted when the steps are sized.
+PROBE_SHARE = 0.10
+#: No probe when its share of the budget is shorter than this: its compilation and
+#: renders alone took 15-25 s on 2 loaded cores (the demo's 256x192 dataset), so a
+#: shorter share would be all overhead and a handful of steps.
+MIN_PROBE_SHARE_S = 10.0
+#: Fewer probe steps than this tell nothing: the decisions then fall back to "no probe".
+MIN_PROBE_STEPS = 10
+#: A run trains at least this many steps, whatever its budget (fewer are no use to evaluate).
+MIN_STEPS = 10
+#: Steps timed (after the compiling one) to size a run to its budget.
+TIMED_STEPS = 5
+#: A held-out pixel's render costs this many times a training step's time per ray:
+#: measured on the fast, balanced and quality presets, on 256x192 and 64x48
+#: dark-room datasets (see :func:`evaluation_seconds`).
+RENDER_PER_TRAIN_RAY = 1.0
+#: The render's jit compilation, as a share of the train step's (same measurements).
+RENDER_COMPILE_SHARE = 0.25
+#: Evaluation's seconds besides rendering: reading the clean truth, the contact
+#: sheet, the two plots (matplotlib's import) and metrics.json (measured, see above).
+EVALUATION_FIXED_S = 4.0
+#: The renderer's chunk of pixels (:func:`rawnerf.nerf.model.images.make_image_renderer`'s
+#: default): an image's last chunk is padded, and rendered whole.
+RENDER_CHUNK = 8192
+#: Writing a checkpoint, bytes a second (42 MB in 0.3 s measured on 2 loaded cores).
+CHECKPOINT_BYTES_PER_S = 140e6
 
 #: Builds the jitted step of a model config for a scene space and reference group
 #: (:func:`.step.make_train_step`'s signature); tests pass a wrapper of the real one.
@@ -71,7 +110,10 @@ class RunPlan:
     ``saved``: the run and model config (every optional part decided), the total steps
     and the decisions with their reasons, as ``config.json`` holds them. ``make_step``
     builds the compiled step of a model config (bound to this scene, reference group
-    and devices). ``origin``: the :class:`StartPoint`.
+    and devices). ``origin``: the :class:`StartPoint`. Under a time ``budget``:
+    ``spent``, the seconds planning took by stage; ``deadline``, the perf_counter time
+    the loop must stop by (the budget less ``evaluation_reserved_s``, the seconds set
+    aside for the final evaluation); ``timing``, the step's measured cost.
     """
 
     files: RunDir
@@ -83,6 +125,11 @@ class RunPlan:
     make_step: Callable[[ModelConfig], StepFn]
     base_key: jax.Array
     origin: StartPoint
+    budget: Budget | None = None
+    spent: Spent = Spent()
+    deadline: float | None = None
+    evaluation_reserved_s: float | None = None
+    timing: StepTiming | None = None
 
     @property
     def model(self) -> ModelConfig:
@@ -107,13 +154,23 @@ def plan_run(
     on_note: Callable[[str], None] = lambda note: None,
     on_warning: Callable[[str], None] = lambda message: None,
     make_step: MakeStep = make_train_step,
+    budget: Budget | None = None,
 ) -> RunPlan:
     """The plan of a new run (``run``) or of resuming the one in ``run_dir``.
+
+    ``budget``: the time budget the whole command must keep to (the steps are sized
+    to it, see the module docstring); None: ``run.minutes`` from now, if given. A
+    resumed run keeps its saved step count and has no budget.
 
     Raises:
         RawnerfError: an unusable dataset, a run directory in the way (or nothing to
             resume), an impossible device split or ``--preset auto`` without ``--minutes``.
     """
+    t0 = time.perf_counter()
+    if budget is None and run.minutes is not None and not resume:
+        budget = Budget.of_minutes(run.minutes, t0)
+    if resume:
+        budget = None
     dataset = load_dataset(dataset_dir)
     files = RunDir(Path(run_dir))
     if run.rays_per_step is not None and run.rays_per_step < 1:
@@ -152,11 +209,23 @@ def plan_run(
 
     if resume:
         origin = _resume_point(files, fresh_state(saved.model), mesh, on_warning)
+        times = _Times(Spent(load=time.perf_counter() - t0))
     else:
-        saved, origin = _new_run(dataset, train_idx, data, space, model, reference_group, radiance, run, size_why,
-                                 step_of, fresh_state, step_key, Path(dataset_dir), on_note)  # fmt: skip
+        saved, origin, times = _new_run(dataset, train_idx, data, space, model, reference_group, radiance, run, size_why,
+                                        step_of, fresh_state, step_key, Path(dataset_dir), on_note, on_warning, budget, t0)  # fmt: skip
     return RunPlan(files=files, saved=saved, dataset=dataset, space=space, data=data, mesh=mesh, make_step=step_of,
-                   base_key=step_key, origin=origin)  # fmt: skip
+                   base_key=step_key, origin=origin, budget=budget, spent=times.spent, deadline=times.deadline,
+                   evaluation_reserved_s=times.evaluation_reserved_s, timing=times.timing)  # fmt: skip
+
+
+@dataclasses.dataclass(frozen=True)
+class _Times:
+    """What planning spent and, under a budget, when the loop must stop and what is kept for the evaluation."""
+
+    spent: Spent
+    deadline: float | None = None
+    evaluation_reserved_s: float | None = None
+    timing: StepTiming | None = None
 
 
 def _new_run(
@@ -174,18 +243,35 @@ def _new_run(
     step_key: jax.Array,
     dataset_dir: Path,
     on_note: Callable[[str], None],
-) -> tuple[SavedRun, StartPoint]:
-    """A new run's saved config (its parts decided, its length set) and its fresh start."""
+    on_warning: Callable[[str], None],
+    budget: Budget | None,
+    t0: float,
+) -> tuple[SavedRun, StartPoint, _Times]:
+    """A new run's saved config (its parts decided, its length set), its fresh start and
+    the seconds planning took (with, under a budget, the loop's deadline)."""
     total = run.steps or model.optim.total_steps
-    decisions = decide_parts(dataset, train_idx, data, space, model, reference_group, radiance, run, total, size_why)
+    decisions, probe_s = decide_parts(dataset, train_idx, data, space, model, reference_group, radiance, run, total,
+                                      size_why, budget, on_note)  # fmt: skip
     model = with_parts(model, decisions)
     for d in decisions:
         on_note(d.line())
     state = fresh_state(model)
-    if run.minutes is not None and run.steps is None:
-        total = steps_for_minutes(step_of(model), state, data, step_key, run.minutes)
-        # Only the schedule changes (the step compiled for timing is reused, the fresh state stands).
-        model = dataclasses.replace(model, optim=preset(run.preset, total).optim)
+    spent = Spent(load=time.perf_counter() - t0 - probe_s, probe=probe_s)
+    times = _Times(spent)
+    if budget is not None:
+        t1 = time.perf_counter()
+        timing = time_step(step_of(model), state, data, step_key, model.rays_per_step)
+        reserve = evaluation_seconds(timing, model, dataset, space)
+        left = budget.left() - reserve
+        if run.steps is None:
+            total = steps_for_budget(timing, left, run.checkpoint_every, _state_bytes(state))
+            # Only the schedule changes (the step compiled for timing is reused, the fresh state stands).
+            model = dataclasses.replace(model, optim=preset(run.preset, total).optim)
+        if left < MIN_STEPS * timing.step_s:
+            on_warning(f"the time budget ({budget.seconds / 60:g} min) is too short for this dataset and machine: "
+                       f"{budget.seconds - budget.left():.0f} s went on loading, the probe and compiling, and the "
+                       f"evaluation needs about {reserve:.0f} s; the run trains {MIN_STEPS} steps and ends late")  # fmt: skip
+        times = _Times(spent.plus(compile=time.perf_counter() - t1), budget.deadline - reserve, reserve, timing)
     saved = SavedRun(
         run=run,
         model=model,
@@ -195,7 +281,7 @@ def _new_run(
         devices=tuple(str(d) for d in jax.devices()),
         analysis=tuple(decisions),
     )
-    return saved, StartPoint(state)
+    return saved, StartPoint(state), times
 
 
 def _resume_point(files: RunDir, fresh: TrainState, mesh: Mesh | None, on_warning: Callable[[str], None]) -> StartPoint:
@@ -213,16 +299,67 @@ def _resume_point(files: RunDir, fresh: TrainState, mesh: Mesh | None, on_warnin
                       f"{found.path.name} (step {found.step})")  # fmt: skip
 
 
-def steps_for_minutes(step_fn: StepFn, state: TrainState, data: TrainData, key: jax.Array, minutes: float) -> int:
-    """Times a few steps (after compiling) to turn a time budget into a step count."""
+@dataclasses.dataclass(frozen=True)
+class StepTiming:
+    """A compiled step's cost: ``compile_s``, the first step's excess over a timed one;
+    ``step_s``, seconds a step (the mean of :data:`TIMED_STEPS`); its ``rays_per_step``."""
+
+    compile_s: float
+    step_s: float
+    rays_per_step: int
+
+
+def time_step(step_fn: StepFn, state: TrainState, data: TrainData, key: jax.Array, rays_per_step: int) -> StepTiming:
+    """Compiles the step and times :data:`TIMED_STEPS` more (their state is thrown away)."""
+    t0 = time.perf_counter()
     s, m = step_fn(state, data, key)
     jax.block_until_ready(m["loss"])
+    first = time.perf_counter() - t0
     t0 = time.perf_counter()
-    for _ in range(5):
+    for _ in range(TIMED_STEPS):
         s, m = step_fn(s, data, key)
     jax.block_until_ready(m["loss"])
-    per_step = (time.perf_counter() - t0) / 5
-    return max(10, int(minutes * 60.0 / per_step))
+    per_step = (time.perf_counter() - t0) / TIMED_STEPS
+    return StepTiming(max(0.0, first - per_step), per_step, rays_per_step)
+
+
+def steps_for_budget(timing: StepTiming, seconds: float, checkpoint_every: int, state_bytes: int) -> int:
+    """The steps that fit in ``seconds`` of training, checkpoints included (one every
+    ``checkpoint_every`` steps and one at the end, each ``state_bytes`` to write); at least :data:`MIN_STEPS`."""
+    checkpoint_s = state_bytes / CHECKPOINT_BYTES_PER_S
+    per_step = timing.step_s + checkpoint_s / max(checkpoint_every, 1)
+    return max(MIN_STEPS, int((seconds - checkpoint_s) / per_step))
+
+
+def evaluation_seconds(timing: StepTiming, model: ModelConfig, dataset: Dataset, space: SceneSpace) -> float:
+    """Estimated seconds of :func:`rawnerf.nerf.outputs.evaluate.evaluate_run` for this run.
+
+    Rendering every held-out pixel (each image padded to whole chunks of
+    :data:`RENDER_CHUNK`) at :data:`RENDER_PER_TRAIN_RAY` times the measured step's
+    time per ray, plus the renderer's compilation (:data:`RENDER_COMPILE_SHARE` of the
+    step's), plus aligning the held-out cameras where evaluation does (SfM poses or
+    refined cameras: :class:`AlignConfig`'s steps of its rays, at the train step's
+    cost per ray, and a compilation like the step's), plus the transient masks'
+    renders of the training views with a transient head, plus
+    :data:`EVALUATION_FIXED_S`. The ratios were measured on 2 loaded cores
+    (load average 5-6): fast 1.0 / 0.21, balanced ... ; the estimate against
+    evaluate_run's own time is in BENCHMARKS.md (``bench/minutes.py``).
+    """
+    k = space.intrinsics
+    padded = -(-k.width * k.height // RENDER_CHUNK) * RENDER_CHUNK
+    per_ray = timing.step_s / max(timing.rays_per_step, 1)
+    views = len(dataset.indices("test"))
+    if model.transient is not None:
+        views += len(dataset.indices("train"))
+    seconds = views * padded * per_ray * RENDER_PER_TRAIN_RAY + RENDER_COMPILE_SHARE * timing.compile_s if views else 0.0
+    if views and (dataset.manifest.pose_source in SFM_POSE_SOURCES or model.poses is not None):
+        align = AlignConfig()
+        seconds += align.steps * align.rays * per_ray + timing.compile_s
+    return seconds + EVALUATION_FIXED_S
+
+
+def _state_bytes(state: TrainState) -> int:
+    return int(sum(x.size * x.dtype.itemsize for x in jax.tree_util.tree_leaves(state) if hasattr(x, "dtype")))
 
 
 def model_for_run(model: ModelConfig, run: RunConfig) -> ModelConfig:
@@ -236,7 +373,8 @@ def model_for_run(model: ModelConfig, run: RunConfig) -> ModelConfig:
 
 
 def auto_preset(run: RunConfig, run_dir: Path, on_note: Callable[[str], None]) -> str:
-    """``--preset auto``: the preset the shipped measurements say is best in ``run.minutes``."""
+    """``--preset auto``: the preset the shipped measurements say is best for ``run.minutes``
+    of the whole command (the table's points are on the command's clock, :mod:`.auto`)."""
     from .auto import choose_preset, load_preset_table
     from .presets import PRESETS
 
@@ -274,8 +412,12 @@ def decide_parts(
     run: RunConfig,
     total: int,
     size_why: str,
-) -> list[Decision]:
-    """Every optional part on or off, with its reason (:mod:`rawnerf.nerf.model.parts`); probes if "auto" asks."""
+    budget: Budget | None = None,
+    on_note: Callable[[str], None] = lambda note: None,
+) -> tuple[list[Decision], float]:
+    """Every optional part on or off, with its reason (:mod:`rawnerf.nerf.model.parts`), and the
+    seconds the probe took; probes if "auto" asks (under a ``budget``, for at most
+    :data:`PROBE_SHARE` of it)."""
     from .probe import probe_scene
 
     decisions = analyse_dataset(dataset, train_idx)
@@ -290,18 +432,32 @@ def decide_parts(
     decisions.append(describe_proposal(model.render, run.sampler))
     decisions.append(decide_pose_refinement(run.pose_refinement))
     decisions.append(decide_mask(None if data.masks is None else float(jnp.mean(data.masks.astype(jnp.float32)))))
-    stats, steps = None, 0
+    stats, steps, probe_s = None, 0, 0.0
     if "auto" in (run.transients, run.appearance):
         # A fraction of a short run, at most probe_steps: the probe must not cost more than the run.
-        steps = min(run.probe_steps, max(0, total // 5))
-        if steps >= 10:
+        # Under a budget the run's length is not known yet: a share of the time bounds it instead.
+        steps = min(run.probe_steps, max(0, total // 5)) if budget is None else run.probe_steps
+        if budget is not None and PROBE_SHARE * budget.seconds < MIN_PROBE_SHARE_S and steps:
+            on_note(f"probe: none, its share of the time budget ({100 * PROBE_SHARE:.0f} %, {PROBE_SHARE * budget.seconds:.0f} s) "
+                    f"is under the {MIN_PROBE_SHARE_S:.0f} s its compilation and renders take")  # fmt: skip
+            steps = 0
+        if steps >= MIN_PROBE_STEPS:
             key = jax.random.fold_in(jax.random.PRNGKey(run.seed), 7)
-            stats = probe_scene(dataset, train_idx, data, space, model, reference_group, radiance, key, steps)
+            t0 = time.perf_counter()
+            deadline = None if budget is None else t0 + PROBE_SHARE * budget.seconds
+            found, ran = probe_scene(dataset, train_idx, data, space, model, reference_group, radiance, key, steps,
+                                     deadline=deadline)  # fmt: skip
+            probe_s = time.perf_counter() - t0
+            if ran < steps:
+                on_note(f"probe: stopped after {ran} of {steps} steps, its share of the time budget "
+                        f"({100 * PROBE_SHARE:.0f} %, {PROBE_SHARE * budget.seconds:.0f} s) spent"  # type: ignore[union-attr]
+                        + ("" if ran >= MIN_PROBE_STEPS else f"; too few to judge by (under {MIN_PROBE_STEPS})"))  # fmt: skip
+            stats, steps = (found, ran) if ran >= MIN_PROBE_STEPS else (None, ran)
     names = [dataset.frames[i].name for i in train_idx]
     decisions.append(decide_transients(None if stats is None else stats.localised(), None if stats is None else stats.outlier_share,
                                        names, run.transients, steps, run.lambda_u))  # fmt: skip
     decisions.append(decide_appearance(None if stats is None else stats.appearance_spread(), run.appearance, steps))
-    return decisions
+    return decisions, probe_s
 
 
 def placed(state: TrainState, mesh: Mesh | None) -> TrainState:

@@ -12,7 +12,8 @@ so a resumed run never depends on the probe.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 
 import jax
 import numpy as np
@@ -53,15 +54,23 @@ def probe_scene(
     key: jax.Array,
     steps: int,
     downscale: int = 4,
-) -> ResidualStats:
-    """Residual statistics of a ``steps``-step static fit (see the module docstring)."""
+    *,
+    deadline: float | None = None,
+    clock: Callable[[], float] = time.perf_counter,
+) -> tuple[ResidualStats, int]:
+    """Residual statistics of a static fit of up to ``steps`` steps (see the module docstring),
+    and the steps it ran: fewer when ``clock()`` passes ``deadline`` first (a time budget)."""
     cfg = probe_model(model, steps)
     frames = [dataset.frames[i] for i in indices]  # type: ignore[attr-defined]
     num_groups = len(dataset.manifest.exposure.groups)  # type: ignore[attr-defined]
     step = make_train_step(cfg, space, reference_group)
     state = init_state(key, cfg, num_groups, radiance)
-    for _ in range(steps):
-        state, _ = step(state, data, key)
+    ran = 0
+    while ran < steps and (deadline is None or clock() < deadline):
+        state, metrics = step(state, data, key)
+        if deadline is not None:  # the clock must see the step done, not just queued
+            jax.block_until_ready(metrics["loss"])
+        ran += 1
     k = space.intrinsics
     # Block means of f x f pixels, the remainder cropped: the grid shares the top-left corner.
     f = downscale
@@ -79,4 +88,4 @@ def probe_scene(
     )
     h, w = renders.shape[1:3]
     groups = np.array([f.exposure_group for f in frames])
-    return residual_statistics(images[:, :h, :w], renders, saturated[:, :h, :w], groups)
+    return residual_statistics(images[:, :h, :w], renders, saturated[:, :h, :w], groups), ran
