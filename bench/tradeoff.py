@@ -13,7 +13,10 @@ One run on this machine:
    exposure calibration frozen. Each records PSNR (raw and sRGB) over wall-clock,
    rays/s, peak memory and model size. On ``dark-room`` each preset is also run
    at several budgets, each with its schedule sized to the budget: the table
-   behind ``--preset auto`` (written to ``nerf/training/preset_table.json``).
+   behind ``--preset auto`` (written to ``nerf/training/preset_table.json``), with
+   each preset's overheads on the command's clock: the real ``rawnerf-train
+   --minutes`` run once per preset on the same dataset (:func:`command_overheads`),
+   its seconds besides training (load+analysis, probe, compile, evaluation, other).
 3. **Baselines**: the noisy input, oracle-tuned non-local means, the camera JPEG.
 4. **Scaling** (``bench/scaling.py``): cost per step against image count,
    resolution, samples per ray and grid size, render and ingest time, time to a
@@ -28,7 +31,9 @@ Run: ``.venv/bin/python -m bench.tradeoff`` (the full run: two to three hours on
 2 cores) or ``--quick`` (tiny captures, 15-second budgets, a subset of the methods
 off dark-room, two or three points a scaling sweep: about 10 minutes on 2 cores
 shared with other work, most of it jit compilation). ``--from-json FILE`` only
-regenerates the documents from an earlier run's JSON.
+regenerates the documents from an earlier run's JSON. ``--overheads-only``
+measures only the presets' command overheads on the dark-room dataset and writes
+them into the shipped ``preset_table.json`` (its points untouched).
 """
 
 from __future__ import annotations
@@ -51,6 +56,7 @@ import tyro
 from . import extremes as extremes_bench
 from . import scaling as scaling_bench
 from .common import machine, print_table, write_json
+from .minutes import command_time
 from .scoring import NLM_H_GRID, baselines, held_out_set, log, make_dataset
 from .trade_worker import Job, jpeg_input_scores
 
@@ -70,6 +76,8 @@ BENCHMARKS = REPO / "BENCHMARKS.md"
 PRESET_TABLE = REPO / "nerf" / "training" / "preset_table.json"
 SCENES = ("dark-room", "hdr-bracket", "orbit")
 AUTO_MINUTES = (0.25, 0.5, 1.0, 2.0, 5.0, 10.0, 30.0)
+#: The stages of the command besides training (:mod:`rawnerf.nerf.training.budget`).
+OVERHEAD_STAGES = ("load", "probe", "compile", "evaluation", "other")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -117,6 +125,11 @@ class TradeoffConfig:
     seed: int = 0
     workdir: Path | None = None
     """Keep captures, datasets and job files here (default: a temporary folder, removed)."""
+    overhead_minutes: float = 3.0
+    """The --minutes of the command runs that measure each preset's overheads."""
+    overheads_only: bool = False
+    """Only measure the presets' command overheads on dark-room and write them into the
+    shipped nerf/training/preset_table.json (no other training)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -272,6 +285,46 @@ def run_extremes(root: Path, s: Settings) -> dict[str, Any]:
 # --- the auto-preset table ----------------------------------------------------------------------
 
 
+def command_overheads(dataset: Path, work: Path, minutes: float) -> dict[str, Any]:
+    """Each preset's seconds besides training in a real ``rawnerf-train --minutes`` run on ``dataset``.
+
+    From the command's own record (metrics.json ``time``); ``other`` also takes the
+    interpreter's start and exit, which the command's clock cannot see (its wall
+    time from outside less the seconds it counted).
+    """
+    out: dict[str, Any] = {}
+    for name in PRESETS:
+        log(f"overheads: rawnerf-train --preset {name} --minutes {minutes:g}")
+        r = command_time(dataset, work / f"overhead_{name}", minutes, name)
+        if r["time"] is None:
+            raise SystemExit(f"{r['command']} failed (exit {r['returncode']}): {' '.join(r['warnings'])}")
+        st = r["time"]["stages_s"]
+        seconds = {k: float(st[k]) for k in OVERHEAD_STAGES}
+        seconds["other"] += max(0.0, r["wall_s"] - r["time"]["used_s"])
+        out[name] = {"overhead_s": seconds, "training_s": st["training"], "wall_s": r["wall_s"], "budget_s": r["budget_s"],
+                     "steps": r["steps"], "load_before": r["load_before"], "load_after": r["load_after"]}  # fmt: skip
+    return out
+
+
+def clock_note(overheads: dict[str, Any] | None, minutes: float, date: str) -> str:
+    """The table's ``clock`` field: what its seconds mean and how the overheads were measured."""
+    if not overheads:
+        return "the run's --minutes budget in seconds (steps sized by the same probe), jit compilation excluded"
+    load = " ".join(f"{v:.1f}" for v in next(iter(overheads.values()))["load_before"])
+    return ("the command's: a point's seconds are seconds of training steps (its budget of steps in bench/tradeoff.py, "
+            "compilation excluded); each preset's overhead_s are the seconds the real command spends besides training "
+            f"(rawnerf-train --minutes {minutes:g} --preset P on this dataset, {date}, load average {load} at the first), "
+            "added by --preset auto: a budget of M minutes gives a preset M*60 - sum(overhead_s) seconds of training")  # fmt: skip
+
+
+def with_overheads(table: dict[str, Any], overheads: dict[str, Any], minutes: float, date: str) -> dict[str, Any]:
+    """``table`` with each measured preset's ``overhead_s`` and the ``clock`` saying how they were measured."""
+    presets = {name: {**entry, **({"overhead_s": overheads[name]["overhead_s"]} if name in overheads else {})}
+               for name, entry in table["presets"].items()}  # fmt: skip
+    return {**table, "clock": clock_note(overheads, minutes, date), "presets": presets,
+            "overheads": {"minutes": minutes, "date": date, "runs": overheads}}  # fmt: skip
+
+
 def _is_preset_run(run: dict[str, Any], name: str) -> bool:
     """A run of preset ``name`` exactly as it is (not a variant of it)."""
     return run["method"] == "preset" and run["preset"] == name and run.get("calibration_lr_scale") is None
@@ -306,18 +359,20 @@ def preset_table(result: dict[str, Any]) -> dict[str, Any]:
                       for p in runs[0]["curve"] if p["step"] > 0]  # fmt: skip
         presets[name] = {"rays_per_s": runs[-1]["rays_per_s"], "points": points}
     c = scene["capture"]
-    return {
+    table = {
         "format": "rawnerf-preset-table",
         "version": 1,
         "metric": "raw_psnr",
         "scene": f"dark-room, {c['train_views']} training views of {c['binned'][0]}x{c['binned'][1]} binned px",
-        "clock": "the run's --minutes budget in seconds (steps sized by the same probe), jit compilation excluded",
+        "clock": clock_note(None, 0.0, ""),
         "made_by": result["command"],
         "mode": result["mode"],
         "date": result["date"],
         "machine": {k: result["machine"][k] for k in ("cpu_model", "cpus", "ram_gib", "versions")},
         "presets": presets,
     }
+    measured = result.get("overheads")
+    return table if not measured else with_overheads(table, measured["runs"], measured["minutes"], measured["date"])
 
 
 # --- documents ----------------------------------------------------------------------------------
@@ -641,14 +696,33 @@ def main(cfg: TradeoffConfig) -> None:
     load: dict[str, Any] = {"start": os.getloadavg()}
     root = Path(cfg.workdir) if cfg.workdir else Path(tempfile.mkdtemp(prefix="bench-tradeoff-"))
     root.mkdir(parents=True, exist_ok=True)
+    if cfg.overheads_only:
+        try:
+            ds_dir, _ = make_dataset(root / "dark-room", s.views, s.width, s.seed, "file", scene="dark-room", jpeg=True,
+                                     holdout_every=s.holdout_every)  # fmt: skip
+            runs = command_overheads(ds_dir, root, cfg.overhead_minutes)
+            table = with_overheads(json.loads(PRESET_TABLE.read_text()), runs, cfg.overhead_minutes, time.strftime("%Y-%m-%d %H:%M %Z"))
+            with atomic_output(PRESET_TABLE) as tmp:
+                Path(tmp).write_text(json.dumps(table, indent=1) + "\n")
+            print(json.dumps(table["overheads"], indent=1))
+            print(f"wrote {PRESET_TABLE.relative_to(REPO)}")
+        finally:
+            if cfg.workdir is None:
+                shutil.rmtree(root, ignore_errors=True)
+        return
     try:
         import jax
 
         step_s: dict[str, float] = {}
         scenes = {}
+        overheads = None
         for scene in s.scenes:
             scenes[scene] = run_scene(scene, root, s, step_s)
             load[f"after {scene}"] = os.getloadavg()
+            if scene == "dark-room":
+                runs = command_overheads(root / scene / "dataset_file", root / scene, cfg.overhead_minutes)
+                overheads = {"minutes": cfg.overhead_minutes, "date": time.strftime("%Y-%m-%d %H:%M %Z"), "runs": runs}
+                load["after the overheads"] = os.getloadavg()
         ext = run_extremes(root, s) if cfg.extremes else None
         if ext is not None:
             load["after extremes"] = os.getloadavg()
@@ -670,6 +744,7 @@ def main(cfg: TradeoffConfig) -> None:
             "scenes": scenes,
             "extremes": ext,
             "scaling": scaling,
+            "overheads": overheads,
             "bench_seconds": time.perf_counter() - t0,
         }
         write_json("tradeoff", result)

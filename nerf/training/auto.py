@@ -3,27 +3,42 @@
 The speed-accuracy trade of the presets is measured by ``bench/tradeoff.py`` on
 the synthetic ``dark-room`` capture and shipped as ``preset_table.json`` beside
 this module. For each preset the table holds the held-out PSNR (against the clean
-truth) reached after given *seconds of training steps* (jit compilation excluded,
-the way ``--minutes`` counts them) on the machine that made it (the reference
-machine), and that preset's measured rays/s there, so a faster or slower machine
-can shift the time axis by its throughput ratio (``speed``).
+truth) reached after given *seconds of training steps* on the machine that made it
+(the reference machine), that preset's measured rays/s there, so a faster or
+slower machine can shift the time axis by its throughput ratio (``speed``), and
+its ``overhead_s``: the seconds the real ``rawnerf-train --minutes`` command spends
+on that capture besides training (load+analysis, probe, compile+timing,
+evaluation, other), measured with the command itself (``bench/tradeoff.py``,
+``--overheads-only`` to measure them alone).
 
-:func:`choose_preset` interpolates each preset's PSNR at the budget (linearly in
-log time between measured points: PSNR grows about linearly in log time; the last
-point holds beyond the longest measured run, a conservative plateau) and picks the
-best, preferring the faster preset when two are within ``tolerance_db``. A budget
-shorter than every preset's first point gets the preset that produced its first
-measurement soonest (``fast``), since nothing is known about the others that early.
+The clock is the command's: ``--minutes M`` bounds the whole command
+(:mod:`.budget`), so a preset gets ``M * 60 - overhead`` seconds of training, and
+its PSNR is read there. A preset that compiles and renders longer (quality) thus
+pays for it in a short budget. The overheads were measured at one budget (see the
+table's ``clock`` field); the probe's part shrinks for shorter budgets (a tenth of
+the budget, none under 100 s), which this leaves out: short budgets are judged a
+little pessimistically, the same for every preset.
+
+:func:`choose_preset` interpolates each preset's PSNR at its training seconds
+(linearly in log time between measured points: PSNR grows about linearly in log
+time; the last point holds beyond the longest measured run, a conservative
+plateau) and picks the best, preferring the faster preset when two are within
+``tolerance_db``. A budget shorter than every preset's first point (overheads
+included) gets the preset that produced its first measurement soonest, since
+nothing is known about the others that early.
 
 Table format (JSON, ``version`` 1)::
 
     {"format": "rawnerf-preset-table", "version": 1, "metric": "raw_psnr",
-     "scene": "...", "made_by": "...", "machine": {...},
+     "scene": "...", "clock": "...", "made_by": "...", "machine": {...},
      "presets": {"fast": {"rays_per_s": 19500.0,
+                          "overhead_s": {"load": 2.0, "probe": 20.0, "compile": 15.0, "evaluation": 12.0, "other": 5.0},
                           "points": [{"seconds": 60.0, "raw_psnr": 36.1, "rays": ..., ...}, ...]}, ...}}
 
-``rays`` (rays trained on by then) and the other fields of a point are for people;
-the choice reads ``seconds``, the metric and ``rays_per_s``.
+A point's ``seconds`` are seconds of training steps; ``overhead_s`` (optional: none
+means 0, a table of training time alone) is summed. ``rays`` (rays trained on by
+then) and the other fields of a point are for people; the choice reads
+``seconds``, ``overhead_s``, the metric and ``rays_per_s``.
 """
 
 from __future__ import annotations
@@ -48,12 +63,14 @@ TOLERANCE_DB = 0.1
 
 @dataclasses.dataclass(frozen=True)
 class PresetCurve:
-    """One preset's measurements: PSNR (dB) after ``seconds`` of training steps, ascending."""
+    """One preset's measurements: PSNR (dB) after ``seconds`` of training steps, ascending;
+    ``overhead_s``: the command's seconds besides training on that capture."""
 
     name: str
     rays_per_s: float
     seconds: tuple[float, ...]
     psnr: tuple[float, ...]
+    overhead_s: float = 0.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,11 +100,15 @@ def table_from_json(record: Mapping[str, Any], source: str | os.PathLike[str] | 
         try:
             rays = float(entry["rays_per_s"])
             points = sorted((float(p["seconds"]), float(p[metric])) for p in entry["points"])
-        except (KeyError, TypeError, ValueError) as exc:
-            raise bad(f"preset {name!r} lacks rays_per_s or points with 'seconds' and {metric!r} ({exc})") from None
+            overhead = sum(float(v) for v in entry.get("overhead_s", {}).values())
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise bad(f"preset {name!r} lacks rays_per_s or points with 'seconds' and {metric!r}, "
+                      f"or has an overhead_s that is not an object of seconds ({exc})") from None  # fmt: skip
         if not points or not all(math.isfinite(s) and s > 0 and math.isfinite(v) for s, v in points) or not rays > 0:
             raise bad(f"preset {name!r} needs positive rays/s and at least one point of positive seconds and finite PSNR")
-        curves.append(PresetCurve(str(name), rays, tuple(s for s, _ in points), tuple(v for _, v in points)))
+        if not (math.isfinite(overhead) and overhead >= 0):
+            raise bad(f"preset {name!r} has overheads that do not sum to a non-negative number of seconds")
+        curves.append(PresetCurve(str(name), rays, tuple(s for s, _ in points), tuple(v for _, v in points), overhead))
     return PresetTable(metric=metric, scene=str(record.get("scene", "")), curves=tuple(curves), source=str(source or ""))
 
 
@@ -144,10 +165,11 @@ def choose_preset(
     names: Sequence[str] | None = None,
     tolerance_db: float = TOLERANCE_DB,
 ) -> tuple[str, str]:
-    """The preset these measurements say is best for ``minutes`` of training, and why.
+    """The preset these measurements say is best for a ``minutes`` command, and why.
 
     Args:
-        minutes: the budget of training steps (compilation excluded), minutes.
+        minutes: the budget of the whole command (``--minutes``), minutes; each preset
+            trains for what its overheads leave of it.
         table: a :class:`PresetTable` or its parsed JSON.
         speed: this machine's throughput over the reference machine's (see
             :func:`speed_ratio`); a budget here is ``speed`` times as long there.
@@ -177,13 +199,15 @@ def choose_preset(
         f"in {_duration(minutes * 60.0)} here ({_duration(seconds)} on the reference machine, {speed:.2g}x its speed)")
     label = t.metric.replace("_psnr", " PSNR").replace("srgb", "sRGB")
     scene = f" ({t.scene})" if t.scene else ""
-    values = {c.name: psnr_at(c, seconds) for c in allowed}
+    values = {c.name: psnr_at(c, seconds - c.overhead_s) for c in allowed}
     known = {n: v for n, v in values.items() if v is not None}
     if not known:
-        first = min(allowed, key=lambda c: c.seconds[0])
+        first = min(allowed, key=lambda c: c.seconds[0] + c.overhead_s)
+        after = _duration(first.seconds[0]) + (f" of training, {_duration(first.seconds[0] + first.overhead_s)} in all"
+                                               if first.overhead_s else "")  # fmt: skip
         return first.name, (
             f"{first.name}: {_duration(seconds)} on the reference machine is shorter than any measured run "
-            f"(the earliest: {first.name} reached {first.psnr[0]:.1f} dB {label} after {_duration(first.seconds[0])}){scene}"
+            f"(the earliest: {first.name} reached {first.psnr[0]:.1f} dB {label} after {after}){scene}"
         )
     best_value = max(known.values())
     name = next(n for n in known if known[n] >= best_value - tolerance_db)
@@ -192,8 +216,12 @@ def choose_preset(
         if c.name == name:
             continue
         v = values[c.name]
-        others.append(f"{c.name} {v:.1f} dB" if v is not None else f"{c.name} not measured that early (first after {_duration(c.seconds[0])})")
-    longest = max(c.seconds[-1] for c in allowed)
+        others.append(f"{c.name} {v:.1f} dB" if v is not None else
+                      f"{c.name} not measured that early (first after {_duration(c.seconds[0] + c.overhead_s)})")  # fmt: skip
+    chosen = next(c for c in allowed if c.name == name)
+    longest = max(c.seconds[-1] + c.overhead_s for c in allowed)
     beyond = f"; beyond the longest measured run ({_duration(longest)}), each preset's last value is assumed to hold" if seconds > longest else ""
     versus = f" vs {', '.join(others)}" if others else ""
-    return name, f"{name} reaches {known[name]:.1f} dB {label} {where}{versus}{scene}{beyond}"
+    split = (f" ({_duration(seconds - chosen.overhead_s)} of training after {_duration(chosen.overhead_s)} of loading, probe, "
+             "compilation and evaluation)" if chosen.overhead_s else "")  # fmt: skip
+    return name, f"{name} reaches {known[name]:.1f} dB {label} {where}{split}{versus}{scene}{beyond}"
