@@ -24,8 +24,8 @@ little pessimistically, the same for every preset.
 time; the last point holds beyond the longest measured run, a conservative
 plateau) and picks the best, preferring the faster preset when two are within
 ``tolerance_db``. A budget shorter than every preset's first point (overheads
-included) gets the preset that produced its first measurement soonest, since
-nothing is known about the others that early.
+included) gets the fastest preset (most rays/s), since nothing is measured that
+early and it trains the most steps.
 
 Table format (JSON, ``version`` 1)::
 
@@ -202,7 +202,8 @@ def choose_preset(
     values = {c.name: psnr_at(c, seconds - c.overhead_s) for c in allowed}
     known = {n: v for n, v in values.items() if v is not None}
     if not known:
-        first = min(allowed, key=lambda c: c.seconds[0] + c.overhead_s)
+        # Nothing is known that early: the fastest preset, which gets the most steps in.
+        first = allowed[0]
         after = _duration(first.seconds[0]) + (f" of training, {_duration(first.seconds[0] + first.overhead_s)} in all"
                                                if first.overhead_s else "")  # fmt: skip
         return first.name, (

@@ -69,15 +69,14 @@ MIN_PROBE_STEPS = 10
 MIN_STEPS = 10
 #: Steps timed (after the compiling one) to size a run to its budget.
 TIMED_STEPS = 5
-#: A held-out pixel's render costs this many times a training step's time per ray:
-#: measured on the fast, balanced and quality presets, on 256x192 and 64x48
-#: dark-room datasets (see :func:`evaluation_seconds`).
-RENDER_PER_TRAIN_RAY = 1.0
-#: The render's jit compilation, as a share of the train step's (same measurements).
-RENDER_COMPILE_SHARE = 0.25
+#: A held-out pixel's render costs this many times a training step's time per ray
+#: (measured 0.8-1.1, see :func:`evaluation_seconds`).
+RENDER_PER_TRAIN_RAY = 0.9
+#: The render's jit compilation, as a share of the train step's (measured 0.12-0.21).
+RENDER_COMPILE_SHARE = 0.15
 #: Evaluation's seconds besides rendering: reading the clean truth, the contact
-#: sheet, the two plots (matplotlib's import) and metrics.json (measured, see above).
-EVALUATION_FIXED_S = 4.0
+#: sheet, the two plots (matplotlib's import) and metrics.json (measured 1.9-3.9 s).
+EVALUATION_FIXED_S = 3.5
 #: The renderer's chunk of pixels (:func:`rawnerf.nerf.model.images.make_image_renderer`'s
 #: default): an image's last chunk is padded, and rendered whole.
 RENDER_CHUNK = 8192
@@ -341,9 +340,16 @@ def evaluation_seconds(timing: StepTiming, model: ModelConfig, dataset: Dataset,
     refined cameras: :class:`AlignConfig`'s steps of its rays, at the train step's
     cost per ray, and a compilation like the step's), plus the transient masks'
     renders of the training views with a transient head, plus
-    :data:`EVALUATION_FIXED_S`. The ratios were measured on 2 loaded cores
-    (load average 5-6): fast 1.0 / 0.21, balanced ... ; the estimate against
-    evaluate_run's own time is in BENCHMARKS.md (``bench/minutes.py``).
+    :data:`EVALUATION_FIXED_S`.
+
+    Measured on 2 cores shared with other work (load average 5-9), the render of a
+    full image against the train step (per padded pixel / per training ray; render
+    compile / step compile): fast 1.02 / 0.21 on 21 training views of 256x192 and
+    0.88 / 0.20 on 8 of 32x24, balanced 1.09 / 0.12 on 32x24; in ``--minutes 3``
+    commands on 14 views of 256x192 the whole evaluation took 22.7 s (fast) and
+    20.5 s (balanced), which these constants estimate as 24.1 and 22.9 s. Alignment
+    is costed like training steps (not measured apart). ``bench/minutes.py``
+    records estimate and actual for each of its runs.
     """
     k = space.intrinsics
     padded = -(-k.width * k.height // RENDER_CHUNK) * RENDER_CHUNK
@@ -435,8 +441,8 @@ def decide_parts(
     stats, steps, probe_s = None, 0, 0.0
     if "auto" in (run.transients, run.appearance):
         # A fraction of a short run, at most probe_steps: the probe must not cost more than the run.
-        # Under a budget the run's length is not known yet: a share of the time bounds it instead.
-        steps = min(run.probe_steps, max(0, total // 5)) if budget is None else run.probe_steps
+        # Under a budget sizing the run, its length is not known yet: a share of the time bounds it instead.
+        steps = run.probe_steps if budget is not None and run.steps is None else min(run.probe_steps, max(0, total // 5))
         if budget is not None and PROBE_SHARE * budget.seconds < MIN_PROBE_SHARE_S and steps:
             on_note(f"probe: none, its share of the time budget ({100 * PROBE_SHARE:.0f} %, {PROBE_SHARE * budget.seconds:.0f} s) "
                     f"is under the {MIN_PROBE_SHARE_S:.0f} s its compilation and renders take")  # fmt: skip
