@@ -22,8 +22,9 @@ with both learning rates cut by ``lr_cut`` and goes on; after ``max_restores``
 such restores it stops with an error. No checkpoint, and no finished run, has
 non-finite parameters.
 
-Time budget: a plan made under one (:mod:`.budget`) has a ``deadline``. If the clock
-passes it before the last step (a machine slower than when the step was timed), the
+Time budget: a plan made under one (:mod:`.budget`) has a ``deadline``, moved earlier
+by as much as the steps run slower than when they were timed (the evaluation after
+it will be slower too). If the clock passes it before the last step, the
 loop stops at that step (not before step :data:`.plan.MIN_STEPS`) as it would at the
 last: health check, log line, checkpoint,
 and an event line ``{"event": "deadline", ...}``; the run is finished and evaluable
@@ -131,10 +132,12 @@ def run_plan(
             pending.append(metrics["skipped"])
             step += 1
             steps_run += 1
-            if plan.deadline is not None and MIN_STEPS <= step < end and _past(plan.deadline, pending, clock):
+            timed_out = plan.deadline is not None and MIN_STEPS <= step < end
+            if timed_out and _past(plan, plan.deadline, pending, clock, t_start, steps_run):  # type: ignore[arg-type]
                 end = step
                 log_record({"event": "deadline", "step": step, "total": total})
-                on_warning(f"time budget reached at step {step} of {total}: training stops here (--resume would go on to {total})")
+                on_warning(f"time budget reached at step {step} of {total}: training stops here "
+                           f"(--resume would go on to {total})")  # fmt: skip
             if step % check_every and step % run.log_every and step % run.checkpoint_every and step != end:
                 continue
             health, reason = _check_health(pending, health, state, step, run, log_record, on_warning)
@@ -179,15 +182,21 @@ def run_plan(
                       rays_per_s=model.rays_per_step * steps_run / max(seconds, 1e-9))  # fmt: skip
 
 
-def _past(deadline: float, pending: list[jax.Array], clock: Callable[[], float]) -> bool:
+def _past(plan: RunPlan, deadline: float, pending: list[jax.Array], clock: Callable[[], float], t_start: float, steps: int) -> bool:
     """Whether the clock has passed ``deadline`` once the step before the newest is done.
 
     Steps are queued ahead of the device; waiting for the one before the newest keeps
-    one step in flight and makes the clock read work done, not work queued.
+    one step in flight and makes the clock read work done, not work queued. When the
+    steps done ran slower than the plan timed them, the deadline comes earlier by as
+    much of the evaluation reserved after it: that will be slower too (a loaded machine).
     """
     if len(pending) > 1:
         jax.block_until_ready(pending[-2])
-    return clock() >= deadline
+    now = clock()
+    if plan.timing is not None and plan.evaluation_reserved_s is not None and steps > 2:
+        slower = (now - t_start) / (steps - 1) / max(plan.timing.step_s, 1e-9)
+        deadline -= plan.evaluation_reserved_s * max(0.0, slower - 1.0)
+    return now >= deadline
 
 
 def _open_log(plan: RunPlan) -> None:

@@ -53,16 +53,17 @@ from .health import Health
 from .presets import fit_to_images, preset
 from .step import StepFn, TrainState, init_state, make_train_step
 
-#: The most of a time budget the analysis probe's training may take. The probe only
+#: The most of a time budget the analysis probe's steps may take. The probe only
 #: tells a static scene from one with transients or varying brightness (its 200 steps
 #: do that on the captures measured); a larger share would cost the run more
-#: training than its decisions can win back. Its compile and its 1/4-resolution
-#: renders come on top (seconds), and are counted when the steps are sized.
+#: training than its decisions can win back. Its compilation (its first step) and
+#: its 1/4-resolution renders come on top, and are counted when the run's steps are
+#: sized; a share that would run out during the compilation would buy no step at all.
 PROBE_SHARE = 0.10
 #: No probe when its share of the budget is shorter than this: its compilation and
-#: renders alone took 15-25 s on 2 loaded cores (the demo's 256x192 dataset), so a
-#: shorter share would be all overhead and a handful of steps.
-MIN_PROBE_SHARE_S = 10.0
+#: renders took 20-30 s on 2 cores at load 6-9 (the demo's 256x192 dataset), so
+#: under this it would cost more than twice its share for a few dozen steps.
+MIN_PROBE_SHARE_S = 20.0
 #: Fewer probe steps than this tell nothing: the decisions then fall back to "no probe".
 MIN_PROBE_STEPS = 10
 #: A run trains at least this many steps, whatever its budget (fewer are no use to evaluate).
@@ -269,7 +270,8 @@ def _new_run(
         if left < MIN_STEPS * timing.step_s:
             on_warning(f"the time budget ({budget.seconds / 60:g} min) is too short for this dataset and machine: "
                        f"{budget.seconds - budget.left():.0f} s went on loading, the probe and compiling, and the "
-                       f"evaluation needs about {reserve:.0f} s; the run trains {MIN_STEPS} steps and ends late")  # fmt: skip
+                       f"evaluation needs about {reserve:.0f} s; the run trains its minimum of {MIN_STEPS} steps and "
+                       "may end late")  # fmt: skip
         times = _Times(spent.plus(compile=time.perf_counter() - t1), budget.deadline - reserve, reserve, timing)
     saved = SavedRun(
         run=run,
@@ -443,19 +445,19 @@ def decide_parts(
         # A fraction of a short run, at most probe_steps: the probe must not cost more than the run.
         # Under a budget sizing the run, its length is not known yet: a share of the time bounds it instead.
         steps = run.probe_steps if budget is not None and run.steps is None else min(run.probe_steps, max(0, total // 5))
-        if budget is not None and PROBE_SHARE * budget.seconds < MIN_PROBE_SHARE_S and steps:
+        if budget is not None and run.steps is None and PROBE_SHARE * budget.seconds < MIN_PROBE_SHARE_S and steps:
             on_note(f"probe: none, its share of the time budget ({100 * PROBE_SHARE:.0f} %, {PROBE_SHARE * budget.seconds:.0f} s) "
-                    f"is under the {MIN_PROBE_SHARE_S:.0f} s its compilation and renders take")  # fmt: skip
+                    f"would not pay for its compilation and renders (under {MIN_PROBE_SHARE_S:.0f} s)")  # fmt: skip
             steps = 0
         if steps >= MIN_PROBE_STEPS:
             key = jax.random.fold_in(jax.random.PRNGKey(run.seed), 7)
             t0 = time.perf_counter()
-            deadline = None if budget is None else t0 + PROBE_SHARE * budget.seconds
+            share = None if budget is None else PROBE_SHARE * budget.seconds
             found, ran = probe_scene(dataset, train_idx, data, space, model, reference_group, radiance, key, steps,
-                                     deadline=deadline)  # fmt: skip
+                                     seconds=share)  # fmt: skip
             probe_s = time.perf_counter() - t0
             if ran < steps:
-                on_note(f"probe: stopped after {ran} of {steps} steps, its share of the time budget "
+                on_note(f"probe: stopped after {ran} of {steps} steps, its steps' share of the time budget "
                         f"({100 * PROBE_SHARE:.0f} %, {PROBE_SHARE * budget.seconds:.0f} s) spent"  # type: ignore[union-attr]
                         + ("" if ran >= MIN_PROBE_STEPS else f"; too few to judge by (under {MIN_PROBE_STEPS})"))  # fmt: skip
             stats, steps = (found, ran) if ran >= MIN_PROBE_STEPS else (None, ran)

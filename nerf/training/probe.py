@@ -55,21 +55,23 @@ def probe_scene(
     steps: int,
     downscale: int = 4,
     *,
-    deadline: float | None = None,
+    seconds: float | None = None,
     clock: Callable[[], float] = time.perf_counter,
 ) -> tuple[ResidualStats, int]:
     """Residual statistics of a static fit of up to ``steps`` steps (see the module docstring),
-    and the steps it ran: fewer when ``clock()`` passes ``deadline`` first (a time budget)."""
+    and the steps it ran: fewer when they take more than ``seconds`` on ``clock()``, counted
+    from the end of the first step (which compiles)."""
     cfg = probe_model(model, steps)
     frames = [dataset.frames[i] for i in indices]  # type: ignore[attr-defined]
     num_groups = len(dataset.manifest.exposure.groups)  # type: ignore[attr-defined]
     step = make_train_step(cfg, space, reference_group)
     state = init_state(key, cfg, num_groups, radiance)
-    ran = 0
-    while ran < steps and (deadline is None or clock() < deadline):
+    ran, until = 0, None
+    while ran < steps and (until is None or clock() < until):
         state, metrics = step(state, data, key)
-        if deadline is not None:  # the clock must see the step done, not just queued
-            jax.block_until_ready(metrics["loss"])
+        if seconds is not None:
+            jax.block_until_ready(metrics["loss"])  # the clock must see the step done, not just queued
+            until = clock() + seconds if ran == 0 else until
         ran += 1
     k = space.intrinsics
     # Block means of f x f pixels, the remainder cropped: the grid shares the top-left corner.
