@@ -132,8 +132,8 @@ def run_plan(
             pending.append(metrics["skipped"])
             step += 1
             steps_run += 1
-            timed_out = plan.deadline is not None and MIN_STEPS <= step < end
-            if timed_out and _past(plan, plan.deadline, pending, clock, t_start, steps_run):  # type: ignore[arg-type]
+            may_stop = plan.deadline is not None and MIN_STEPS <= step < end
+            if may_stop and _past(plan, plan.deadline, pending, clock, t_start, steps_run):  # type: ignore[arg-type]
                 end = step
                 log_record({"event": "deadline", "step": step, "total": total})
                 on_warning(f"time budget reached at step {step} of {total}: training stops here "
