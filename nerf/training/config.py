@@ -33,7 +33,9 @@ class RunConfig:
     steps: int | None = None
     """Training steps (default: the preset's, or what fits in --minutes)."""
     minutes: float | None = None
-    """Train for about this long instead of a step count."""
+    """Bound the whole command to this many minutes (loading, probe, compilation, training
+    and the final evaluation): the steps are what fits, and training stops early if the
+    machine slows down. With --steps, only the early stop applies."""
     seed: int = 0
     """Seed of the initialisation and of the ray sampling."""
     log_every: int = 100
