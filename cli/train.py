@@ -37,7 +37,8 @@ class TrainCommand:
     correction of each camera) force a part on or off.
 
     --minutes M bounds the whole command, from its start to metrics.json: loading,
-    the probe (at most a tenth of M), compiling and timing the step, training and
+    the probe (its steps at most a tenth of M; none under 3.3 minutes, where its
+    compilation would cost more than it is worth), compiling and timing the step, training and
     the final evaluation (its time estimated and set aside). If the machine slows
     down, training stops early at the step the time runs out. The last lines
     ("time: ...") say how the time was spent; metrics.json holds them ("time").
