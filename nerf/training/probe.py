@@ -13,7 +13,8 @@ so a resumed run never depends on the probe.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 
 import jax
 import numpy as np
@@ -54,15 +55,25 @@ def probe_scene(
     key: jax.Array,
     steps: int,
     downscale: int = 4,
+    *,
+    seconds: float | None = None,
+    clock: Callable[[], float] = time.perf_counter,
 ) -> ProbeFit:
-    """A ``steps``-step static fit and its renders of the training views (see the module docstring)."""
+    """A static fit of up to ``steps`` steps and its renders of the training views (see the module
+    docstring); fewer steps (``ProbeFit.steps`` says how many ran) when they take more than
+    ``seconds`` on ``clock()``, counted from the end of the first step (which compiles)."""
     cfg = probe_model(model, steps)
     frames = [dataset.frames[i] for i in indices]  # type: ignore[attr-defined]
     num_groups = len(dataset.manifest.exposure.groups)  # type: ignore[attr-defined]
     step = make_train_step(cfg, space, reference_group)
     state = init_state(key, cfg, num_groups, radiance)
-    for _ in range(steps):
-        state, _ = step(state, data, key)
+    ran, until = 0, None
+    while ran < steps and (until is None or clock() < until):
+        state, metrics = step(state, data, key)
+        if seconds is not None:
+            jax.block_until_ready(metrics["loss"])  # the clock must see the step done, not just queued
+            until = clock() + seconds if ran == 0 else until
+        ran += 1
     k = space.intrinsics
     # Block means of f x f pixels, the remainder cropped: the grid shares the top-left corner.
     f = downscale
@@ -87,4 +98,4 @@ def probe_scene(
         level = np.maximum(renders, 0.0)
         noise_var = (profile[:, None, None, :, 0] * level + profile[:, None, None, :, 1]) / sites
     groups = np.array([f.exposure_group for f in frames])
-    return ProbeFit(images[:, :h, :w], renders, saturated[:, :h, :w], groups, noise_var, poses[:, :4, :4], steps)
+    return ProbeFit(images[:, :h, :w], renders, saturated[:, :h, :w], groups, noise_var, poses[:, :4, :4], ran)
