@@ -139,15 +139,15 @@ def test_the_probe_stops_at_its_deadline_and_the_decisions_say_how_far_it_got(
     idx = d.indices("train")
     radiance = starting_radiance(d, idx, plan.data, lambda m: None)
     ticks = iter(range(1000))
-    stats, ran = probe_scene(d, idx, plan.data, plan.space, plan.model, d.manifest.exposure.reference_group, radiance,
-                             jax.random.PRNGKey(1), 200, seconds=12.0, clock=lambda: float(next(ticks)))  # fmt: skip
-    assert ran == 12  # the first step (compiling) ends at reading 0; readings 1..11 are within its 12 s
+    fit = probe_scene(d, idx, plan.data, plan.space, plan.model, d.manifest.exposure.reference_group, radiance,
+                      jax.random.PRNGKey(1), 200, seconds=12.0, clock=lambda: float(next(ticks)))  # fmt: skip
+    assert fit.steps == 12  # the first step (compiling) ends at reading 0; readings 1..11 are within its 12 s
     # Under a budget the probe gets PROBE_SHARE of it; the decision lines give the steps it ran.
     seen: dict[str, float | None] = {}
 
     def cut_probe(*args, seconds=None, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN202
         seen["seconds"] = seconds
-        return stats, ran
+        return fit
 
     monkeypatch.setattr(probe_module, "probe_scene", cut_probe)
     notes: list[str] = []
