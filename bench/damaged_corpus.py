@@ -1054,7 +1054,8 @@ def listing(folder: str | os.PathLike[str]) -> list[str]:
 
 def _develop_entry(case: dict[str, Any], out_dir: Path) -> dict[str, Any]:
     """What ``rawnerf-develop FILE -o OUT/out.png`` runs, without the progress display."""
-    from rawnerf.cli.develop import DevelopConfig, develop_job, params_from_config, plan_jobs
+    from rawnerf.cli.develop import DevelopConfig, params_from_config, plan_jobs
+    from rawnerf.isp.batch import develop_job
     from rawnerf.isp import load_input
 
     config = DevelopConfig(inputs=(Path(case["path"]),), output=out_dir / "out.png")

@@ -92,7 +92,8 @@ import rawpy
 
 from .common import print_table, write_json
 
-from rawnerf.cli.develop import DevelopConfig, develop_file, params_from_config, plan_jobs
+from rawnerf.cli.develop import DevelopConfig, params_from_config, plan_jobs
+from rawnerf.isp.batch import develop_file
 from rawnerf.isp import (
     DevelopParams,
     OutputOptions,

@@ -249,7 +249,7 @@ def test_stored_png_has_the_same_pixels(tmp_path):
 
 
 def test_worker_count(tmp_path):
-    from rawnerf.cli.develop import choose_workers, largest_input_sites, peak_bytes_per_file
+    from rawnerf.isp.batch import choose_workers, largest_input_sites, peak_bytes_per_file
     from rawnerf.rawio import Limits
 
     gib, arw = 1 << 30, 18_000_000
@@ -283,7 +283,8 @@ def test_the_develop_path_imports_no_jax(tmp_path):
     src = make_dng(tmp_path / "a.dng")
     code = (
         "import sys; from pathlib import Path\n"
-        "from rawnerf.cli.develop import DevelopConfig, develop_file, params_from_config, plan_jobs\n"
+        "from rawnerf.cli.develop import DevelopConfig, params_from_config, plan_jobs\n"
+        "from rawnerf.isp.batch import develop_file\n"
         f"config = DevelopConfig(inputs=(Path({str(src)!r}),), output=Path({str(tmp_path / 'a.png')!r}))\n"
         "params, options = params_from_config(config)\n"
         "assert not develop_file(plan_jobs(config)[0], params, options).error\n"
