@@ -307,11 +307,11 @@ def _live_processes_in_group(pgid: int) -> list[int]:
     return live
 
 
-def _forty_shots(folder: Path) -> Path:
+def _shots(folder: Path, count: int = 40) -> Path:
     folder.mkdir()
-    first = make_dng(folder / "s00.dng", height=256, width=384)
-    for k in range(1, 40):
-        shutil.copy(first, folder / f"s{k:02d}.dng")
+    first = make_dng(folder / "s000.dng", height=256, width=384)
+    for k in range(1, count):
+        shutil.copy(first, folder / f"s{k:03d}.dng")
     return folder
 
 
@@ -339,7 +339,9 @@ needs_proc = pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="re
 
 @needs_proc
 def test_ctrl_c_stops_the_workers_and_leaves_no_temporary_file(tmp_path):
-    shots, out = _forty_shots(tmp_path / "shots"), tmp_path / "dev"
+    # 400 inputs (seconds of work): the interrupt, sent once the first output exists, always
+    # lands before the last (40 finished first on a quiet machine).
+    shots, out = _shots(tmp_path / "shots", 400), tmp_path / "dev"
     with _developing_in_two_workers(shots, out) as proc:
         os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does: the whole process group
         _, err = proc.communicate(timeout=30)
@@ -347,7 +349,7 @@ def test_ctrl_c_stops_the_workers_and_leaves_no_temporary_file(tmp_path):
     assert err.strip().splitlines()[-1] == "rawnerf-develop: interrupted" and "Traceback" not in err
     names = _listing(out)
     assert all(n.endswith(".png") and not n.startswith(".") for n in names), names  # no temporary file
-    assert len(names) < 40  # it stopped early
+    assert len(names) < 400  # it stopped early
     deadline = time.monotonic() + 10
     while _live_processes_in_group(proc.pid) and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -356,7 +358,7 @@ def test_ctrl_c_stops_the_workers_and_leaves_no_temporary_file(tmp_path):
 
 @needs_proc
 def test_a_worker_killed_fails_only_its_file(tmp_path):
-    shots, out = _forty_shots(tmp_path / "shots"), tmp_path / "dev"
+    shots, out = _shots(tmp_path / "shots"), tmp_path / "dev"
     with _developing_in_two_workers(shots, out) as proc:
         children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
         workers = [int(c) for c in children if b"spawn_main" in Path(f"/proc/{c}/cmdline").read_bytes()]
