@@ -12,7 +12,8 @@ ingested with their true poses:
 Cases (24 training frames, 512 x 384 mosaics; the frame's brightness held by scaling
 the shutter with ISO, so only the noise changes):
 
-- **null** (no effect): ISO 100, 800, 25600 and 102400 on each scene; both
+- **null** (no effect): ISO 100, 800, 25600 and 102400 on each scene, and the demo's
+  ``dark-room`` capture as it ships (ISO 12800) with its true and with SfM poses; both
   parts must stay off;
 - **gains**: per-frame, per-channel exposure errors U(1 - a, 1 + a), a = 3, 5 and 10 %
   (the synthetic camera's ``miscalibration``), at ISO 800; appearance must come on;
@@ -65,10 +66,11 @@ class Case:
     gain: float = 0.0  # miscalibration amplitude a
     share: float = 0.0  # transient square's share of its frame
     frames: str = "none"  # which frames show one: none, some (4), every
+    poses: str = "file"  # the true poses ("file") or SfM's from the raws ("sfm")
 
     @property
     def name(self) -> str:
-        parts = [self.label, f"iso{self.iso:g}"]
+        parts = [self.label, f"iso{self.iso:g}"] + (["sfm"] if self.poses == "sfm" else [])
         if self.gain:
             parts.append(f"gain{100 * self.gain:g}")
         if self.frames != "none":
@@ -81,7 +83,8 @@ class Case:
 
 
 def cases(quick: bool) -> list[Case]:
-    out = []
+    # The demo's capture as it ships (its ISO 12800), posed both ways: SfM's pose errors are misfit too.
+    out = [Case("dark-room", "dark-room", iso=12800.0, poses=p) for p in (("sfm",) if quick else ("file", "sfm"))]
     for scene, label in SCENES[:1] if quick else SCENES:
         out += [Case(scene, label, iso=iso) for iso in (ISOS[1:3] if quick else ISOS)]
         out += [Case(scene, label, gain=g) for g in (GAINS[:1] if quick else GAINS)]
@@ -100,11 +103,11 @@ def probe_case(case: Case, work: Path, seed: int) -> tuple[ProbeFit, list[str], 
                        z["world_from_cam"] if "world_from_cam" in z else _train_poses(root), int(z["steps"]))  # fmt: skip
         return fit, [str(n) for n in z["names"]], float(z["seconds"])
     t0 = time.perf_counter()
-    base = {"transients": 1 / 8, "orbit": 1 / 2}[case.scene] * 800.0  # the preset's shutter x ISO
+    base = {"transients": 1 / 8 * 800.0, "orbit": 1 / 2 * 800.0, "dark-room": 1 / 80 * 12800.0}[case.scene]  # the preset's shutter x ISO
     transients = {"none": 0, "some": 4, "every": VIEWS}[case.frames]
-    dataset_dir, _ = make_dataset(root, VIEWS, 512, seed, "file", scene=case.scene, iso=case.iso,
+    dataset_dir, _ = make_dataset(root, VIEWS, 512, seed, case.poses, scene=case.scene, iso=case.iso,
                                   shutter_s=base / case.iso, miscalibration=case.gain, transients=transients,
-                                  transient_share=case.share)  # fmt: skip
+                                  transient_share=case.share, jpeg=case.poses == "sfm")  # fmt: skip
     dataset = load_dataset(dataset_dir)
     idx = dataset.indices("train")
     data = train_data(dataset, idx)
@@ -122,7 +125,7 @@ def probe_case(case: Case, work: Path, seed: int) -> tuple[ProbeFit, list[str], 
 
 def _train_poses(root: Path) -> np.ndarray:
     """(N, 4, 4) the training cameras of a cached case's dataset (caches made before they were stored)."""
-    dataset = load_dataset(root / "dataset_file")
+    dataset = load_dataset(next(root.glob("dataset_*")))
     return np.asarray(train_data(dataset, dataset.indices("train")).world_from_cam)[:, :4, :4]
 
 
@@ -141,6 +144,7 @@ def score(case: Case, fit: ProbeFit, names: list[str]) -> dict[str, Any]:
         "gain": case.gain,
         "share": case.share,
         "frames": case.frames,
+        "poses": case.poses,
         "appearance": app.on,
         "appearance_why": app.reason,
         "transients": tr.on,
@@ -189,7 +193,7 @@ def summary_rows(rows: list[dict[str, Any]]) -> tuple[list[str], list[list[str]]
             return f"gains +-{100 * r['gain']:g} %"
         if r["kind"] == "transients":
             return f"square {100 * r['share']:g} %, {'4 frames' if r['frames'] == 'some' else 'every frame'}"
-        return "none"
+        return "none" + (", SfM poses" if r.get("poses") == "sfm" else "")
 
     table = [[r["scene"], f"{r['iso']:g}", effect(r),
               f"{'on' if r['appearance'] else 'off'} ({100 * r['spread']:.2g} % / {100 * r['null']:.2g} % = {r['spread'] / max(r['null'], 1e-6):.2g}x)",

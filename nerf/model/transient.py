@@ -247,16 +247,16 @@ def masked_raw_loss(
     return jnp.mean(keep[:, None] * jnp.square(weighted_residual(prediction, target, weighting)))
 
 
-#: A region of outliers is a transient when it spans at least this many probe pixels: more than
-#: the 3 x 3 footprint one outlier pixel smears to, so noise (which makes isolated outliers) does
-#: not reach it ...
-MIN_REGION_PX = 12
+#: A region of outliers is a transient when it spans at least this many probe pixels: twice the
+#: 3 x 3 footprint one outlier pixel smears to, so noise (which makes isolated outliers) does not
+#: reach it ...
+MIN_REGION_PX = 18
 #: ... and this share of the frame: the probe's misfit (soft edges, highlights) grows with the
 #: resolution in pixels, not as a share. On the captures without transients of
-#: ``bench/decisions.py`` (ISO 100 to 102400, two scenes) regions no neighbour shares reach
-#: at most 7 of 3072 px; a square of 1 % of the frame leaves 10-44 on the forward-facing room
-#: (BENCHMARKS.md).
-MIN_REGION_SHARE = 0.003
+#: ``bench/decisions.py`` regions no neighbour shares reach at most 7 of 3072 px (ISO 100 to
+#: 102400, room and orbit, true poses) and 14 (the demo's dark room at ISO 12800, SfM poses);
+#: a square of 1 % of the frame leaves 10-44 on the forward-facing room (BENCHMARKS.md).
+MIN_REGION_SHARE = 0.005
 
 
 def min_region_px(frame_px: int) -> int:

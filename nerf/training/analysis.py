@@ -42,7 +42,7 @@ probe's own misfit give alone, estimated from the same frames, not a fixed share
 - **transients** (:func:`transient_evidence`): outliers are pixels whose smoothed relative
   residual is far beyond all frames' (median + :data:`OUTLIER_MADS` MAD: the noise and the
   misfit set the scale). A transient is a connected *region* of them, of
-  :func:`rawnerf.nerf.model.transient.min_region_px` or more (12 pixels and 0.3 % of the
+  :func:`rawnerf.nerf.model.transient.min_region_px` or more (18 pixels and 0.5 % of the
   frame), that the frame's pose neighbours
   do not share (misfit recurs where neighbouring cameras see the same thing). So an object in
   every frame, each its own, counts as much as one in a single frame, and a 1 % one as much
