@@ -168,11 +168,13 @@ def test_the_probe_stops_at_its_deadline_and_the_decisions_say_how_far_it_got(
 
 def test_the_command_prints_and_records_how_its_budget_was_spent(nano: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as info:
-        train_main([str(nano), "-o", str(tmp_path / "run"), "--minutes", "0.75", "--log-every", "5"])
+        # A quarter minute: shorter than the command needs here (it then warns and trains its
+        # minimum), which is enough to see every stage recorded; a longer one only costs time.
+        train_main([str(nano), "-o", str(tmp_path / "run"), "--minutes", "0.25", "--log-every", "5"])
     assert info.value.code == 0
     out = capsys.readouterr().out
     record = json.loads((tmp_path / "run" / "metrics.json").read_text())["time"]
-    assert record["budget_s"] == 45.0 and set(record["stages_s"]) == {"load", "probe", "compile", "training", "evaluation", "other"}
+    assert record["budget_s"] == 15.0 and set(record["stages_s"]) == {"load", "probe", "compile", "training", "evaluation", "other"}
     assert sum(record["stages_s"].values()) == pytest.approx(record["used_s"])
     assert record["evaluation_reserved_s"] > 0 and record["step"]["step_s"] > 0
     for line in time_lines(record)[:2]:

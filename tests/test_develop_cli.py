@@ -318,9 +318,12 @@ def _shots(folder: Path, count: int = 40) -> Path:
 @contextlib.contextmanager
 def _developing_in_two_workers(shots: Path, out: Path) -> Iterator[subprocess.Popen]:
     """``rawnerf-develop SHOTS -o OUT --workers 2`` in its own process group, once its first output is written."""
+    # SIGINT back to its default in the child: a shell starts background jobs with it ignored,
+    # which the command would inherit (and then rightly ignore Ctrl-C, as nohup asks).
     proc = subprocess.Popen(
         [sys.executable, "-m", "rawnerf.cli.develop", str(shots), "-o", str(out), "--workers", "2"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )  # fmt: skip
     try:
         deadline = time.monotonic() + 120
