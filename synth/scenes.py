@@ -390,9 +390,7 @@ def transient_bar(
     ``glow`` is its emitted radiance per unit colour (pick it near the scene's
     diffuse level so the bar is neither invisible nor an HDR light).
     """
-    depth = rng.uniform(0.5, 1.0)
-    half_w_view = depth * np.tan(np.radians(hfov_deg) / 2)
-    half_h_view = half_w_view * aspect
+    depth, half_w_view, half_h_view = _occluder_plane(rng, hfov_deg, aspect)
     vertical = bool(rng.random() < 0.5)
     thickness = rng.uniform(0.10, 0.30) * 2 * half_w_view
     if vertical:
@@ -415,13 +413,19 @@ def transient_patch(
 ) -> SceneObject:
     """A coloured square 0.5-1.0 m in front of one camera, covering ``share`` of its view,
     wholly inside it at a random place (otherwise as :func:`transient_bar`)."""
-    depth = rng.uniform(0.5, 1.0)
-    half_w_view = depth * np.tan(np.radians(hfov_deg) / 2)
-    half_h_view = half_w_view * aspect
+    depth, half_w_view, half_h_view = _occluder_plane(rng, hfov_deg, aspect)
     side = float(np.sqrt(share * 4 * half_w_view * half_h_view))
     x = rng.uniform(-1, 1) * max(half_w_view - side / 2, 0.0)
     y = rng.uniform(-1, 1) * max(half_h_view - side / 2, 0.0)
     return _occluder(rng, world_from_cam, (x, y, -depth), (side, side, 0.02), object_id, glow)
+
+
+def _occluder_plane(rng: np.random.Generator, hfov_deg: float, aspect: float) -> tuple[float, float, float]:
+    """An occluder's distance in front of the camera, 0.5-1.0 m, and the view's half width and
+    half height there (m)."""
+    depth = rng.uniform(0.5, 1.0)
+    half_w_view = depth * np.tan(np.radians(hfov_deg) / 2)
+    return depth, half_w_view, half_w_view * aspect
 
 
 def _occluder(

@@ -96,22 +96,19 @@ NEIGHBOURS = 3
 class AppearanceEvidence:
     """How much frames' brightness varies beyond the exposure, against what noise and misfit give alone.
 
-    ``gains`` (N, 3): each frame's log brightness (observed / rendered) the static probe
-    cannot explain, per channel, each exposure group's median removed and the part shared
-    with its :data:`NEIGHBOURS` nearest cameras taken off. ``spread``: the largest per-channel
-    robust spread (1.4826 x MAD) of ``gains`` over frames, natural log units (0.03 = 3 %).
+    Each frame's gain is its log brightness (observed / rendered) the static probe cannot
+    explain, per channel, each exposure group's median removed and the part shared with its
+    :data:`NEIGHBOURS` nearest cameras taken off. ``spread``: the largest per-channel robust
+    spread (1.4826 x MAD) of the gains over frames, natural log units (0.03 = 3 %).
     ``null``: the spread the same estimate has from noise and the probe's misfit alone, in
     the same channel: the robust spread of the difference of the gains two halves of each
     frame give, halved (a real gain is the same in both halves and cancels), times the
-    neighbour subtraction's factor sqrt(1 + 1 / k); never less than ``noise``, the spread the
-    sensor's noise alone gives (from the NoiseProfile and the pixels each tile sums; 0 without
-    a NoiseProfile).
+    neighbour subtraction's factor sqrt(1 + 1 / k); never less than the spread the sensor's
+    noise alone gives (from the NoiseProfile and the pixels each tile sums, when there is one).
     """
 
-    gains: np.ndarray
     spread: float
     null: float
-    noise: float
 
     @property
     def ratio(self) -> float:
@@ -134,7 +131,7 @@ def _tile_log_ratios(fit: ProbeFit, keep: np.ndarray) -> tuple[np.ndarray, np.nd
     t_h, t_w = h // ty, w // tx
 
     def tile_sums(x: np.ndarray) -> np.ndarray:
-        return x[:, : ty * t_h, : tx * t_w].reshape(n, ty, t_h, tx, t_w, -1).sum(axis=(2, 4))
+        return _block_sums(x, t_h, t_w).reshape(n, ty, tx, -1)
 
     k = keep[..., None].astype(np.float32)
     obs, ren, count = tile_sums(np.nan_to_num(fit.images) * k), tile_sums(fit.renders * k), tile_sums(k)
@@ -169,39 +166,34 @@ def pose_neighbours(world_from_cam: np.ndarray, k: int) -> np.ndarray:
     return np.argsort(d, axis=1)[:, : min(k, len(d) - 1)]
 
 
-def appearance_evidence(fit: ProbeFit, keep: np.ndarray | None = None) -> AppearanceEvidence:
-    """The appearance test's statistic and its null (see :class:`AppearanceEvidence`).
-
-    ``keep``: (N, h, w) bool pixels to use (default: unsaturated, finite); transients'
-    tiles fall out of the medians on their own.
-    """
-    if keep is None:
-        keep = ~np.asarray(fit.saturated, bool) & np.all(np.isfinite(fit.images), axis=-1)
-    ratios, noise = _tile_log_ratios(fit, keep)
+def appearance_evidence(fit: ProbeFit) -> AppearanceEvidence:
+    """The appearance test's statistic and its null (see :class:`AppearanceEvidence`), over the
+    unsaturated, finite pixels; transients' tiles fall out of the medians on their own."""
+    ratios, noise = _tile_log_ratios(fit, _valid(fit))
     n, ty, tx, _ = ratios.shape
     if n < 3:
-        return AppearanceEvidence(np.zeros((n, 3)), 0.0, 0.0, 0.0)
+        return AppearanceEvidence(0.0, 0.0)
     nb = pose_neighbours(np.asarray(fit.world_from_cam, np.float64), NEIGHBOURS)
     factor = np.sqrt(1.0 + 1.0 / nb.shape[1])
-    gains, spreads, nulls, noise_only = np.zeros((n, 3)), np.zeros(3), np.zeros(3), np.zeros(3)
+    spreads, nulls = np.zeros(3), np.zeros(3)
     for c in range(3):
         rows, e = _median_polish(ratios[..., c].reshape(n, -1))
         for g in np.unique(fit.groups):
             rows[fit.groups == g] -= np.median(rows[fit.groups == g])
-        gains[:, c] = rows - rows[nb].mean(axis=1)
+        gains = rows - rows[nb].mean(axis=1)
         e = e.reshape(n, ty, tx)
         with np.errstate(all="ignore"):
             halves = [(e[:, :, : tx // 2], e[:, :, tx // 2 :]), (e[:, : ty // 2], e[:, ty // 2 :])]
             split = [np.nanmedian(a.reshape(n, -1), axis=1) - np.nanmedian(b.reshape(n, -1), axis=1) for a, b in halves]
+        nulls[c] = max(float(np.nan_to_num(_robust_spread(d))) for d in split) / 2 * factor
         if noise is not None:
             # A median of B values has pi / 2 the variance of their mean.
             count = np.maximum(np.sum(np.isfinite(ratios[..., c]), axis=(1, 2)), 1)
-            noise_only[c] = float(np.sqrt(np.pi / 2 * np.nanmedian(np.nanmean(noise[..., c], axis=(1, 2)) / count))) * factor
-        split_null = max(float(np.nan_to_num(_robust_spread(d))) for d in split) / 2 * factor
-        nulls[c] = max(split_null, noise_only[c])
-        spreads[c] = float(np.nan_to_num(_robust_spread(gains[:, c])))
+            floor = float(np.sqrt(np.pi / 2 * np.nanmedian(np.nanmean(noise[..., c], axis=(1, 2)) / count))) * factor
+            nulls[c] = max(nulls[c], floor)
+        spreads[c] = float(np.nan_to_num(_robust_spread(gains)))
     c = int(np.argmax(spreads / np.maximum(nulls, 1e-6)))
-    return AppearanceEvidence(gains, float(spreads[c]), float(nulls[c]), float(noise_only[c]))
+    return AppearanceEvidence(float(spreads[c]), float(nulls[c]))
 
 
 def analyse_dataset(dataset: Any, indices: Sequence[int]) -> list[Decision]:
@@ -224,13 +216,17 @@ def analyse_dataset(dataset: Any, indices: Sequence[int]) -> list[Decision]:
 SFM_POSE_SOURCES = ("sfm", "colmap")
 
 
+def _block_sums(images: np.ndarray, bh: int, bw: int) -> np.ndarray:
+    """(N, H, W, ...) -> (N, H // bh, W // bw, ...) float32 sums of bh x bw blocks (the remainder cropped)."""
+    n, h, w = images.shape[:3]
+    h2, w2 = h // bh, w // bw
+    x = images[:, : h2 * bh, : w2 * bw].astype(np.float32)
+    return x.reshape(n, h2, bh, w2, bw, *images.shape[3:]).sum(axis=(2, 4))
+
+
 def _box_mean(images: np.ndarray, factor: int) -> np.ndarray:
     """(N, H, W, ...) -> (N, H // f, W // f, ...) mean of f x f blocks."""
-    n, h, w = images.shape[:3]
-    h2, w2 = h // factor, w // factor
-    x = images[:, : h2 * factor, : w2 * factor].astype(np.float32)
-    x = x.reshape(n, h2, factor, w2, factor, *images.shape[3:])
-    return x.mean(axis=(2, 4))
+    return _block_sums(images, factor, factor) / np.float32(factor * factor)
 
 
 def downscale_frames(images: np.ndarray, saturated: np.ndarray, factor: int) -> tuple[np.ndarray, np.ndarray]:
@@ -253,22 +249,25 @@ class TransientEvidence:
     """Outlier regions the static probe cannot explain, per training frame.
 
     ``region_px`` (N,) int: the area, in probe pixels, of each frame's largest connected
-    region of outliers that its pose neighbours do not share; ``outlier_px`` (N,) int: all
-    its outlier pixels; ``frame_px``: pixels in a probe frame. A frame has a transient
+    region of outliers that its pose neighbours do not share; ``frame_px``: pixels in a probe frame. A frame has a transient
     when its region reaches :func:`rawnerf.nerf.model.transient.min_region_px`.
     """
 
     region_px: np.ndarray
-    outlier_px: np.ndarray
     frame_px: int
 
 
 
-def outlier_map(fit: ProbeFit) -> tuple[np.ndarray, np.ndarray]:
-    """(N, h, w) bool outliers (see :data:`OUTLIER_MADS`) and (N, h, w) bool valid pixels."""
+def _valid(fit: ProbeFit) -> np.ndarray:
+    """(N, h, w) bool: the pixels that say something (unsaturated, finite)."""
+    return ~np.asarray(fit.saturated, bool) & np.all(np.isfinite(fit.images), axis=-1)
+
+
+def outlier_map(fit: ProbeFit) -> np.ndarray:
+    """(N, h, w) bool outliers (see :data:`OUTLIER_MADS`)."""
     images = np.asarray(fit.images, np.float32)
     renders = np.asarray(fit.renders, np.float32)
-    valid = ~np.asarray(fit.saturated, bool) & np.all(np.isfinite(images), axis=-1)
+    valid = _valid(fit)
     level = np.mean(renders, axis=-1)
     # Relative residual, floored in the shadows (where noise, not content, dominates it).
     floor = np.float32(max(float(np.percentile(level, 25)), 1e-6))
@@ -276,15 +275,15 @@ def outlier_map(fit: ProbeFit) -> tuple[np.ndarray, np.ndarray]:
     rel = np.where(valid, rel, 0.0)
     smooth = ndimage.uniform_filter(rel, size=(1, 3, 3), mode="nearest")
     if not valid.any():
-        return np.zeros_like(valid), valid
+        return np.zeros_like(valid)
     med = float(np.median(smooth[valid]))
     mad = float(np.median(np.abs(smooth[valid] - med))) * 1.4826
-    return (smooth > med + OUTLIER_MADS * max(mad, 1e-6)) & valid, valid
+    return (smooth > med + OUTLIER_MADS * max(mad, 1e-6)) & valid
 
 
 def transient_evidence(fit: ProbeFit) -> TransientEvidence:
     """The transient test's statistic (see :class:`TransientEvidence`)."""
-    outliers, _ = outlier_map(fit)
+    outliers = outlier_map(fit)
     n = outliers.shape[0]
     nb = pose_neighbours(np.asarray(fit.world_from_cam, np.float64), NEIGHBOURS) if n > 1 else np.zeros((n, 0), int)
     near = ndimage.binary_dilation(outliers, structure=np.ones((1, 3, 3), bool))
@@ -301,6 +300,6 @@ def transient_evidence(fit: ProbeFit) -> TransientEvidence:
                 region[i] = int(areas[k])
                 break
     frame_px = int(np.prod(outliers.shape[1:]))
-    return TransientEvidence(region, outliers.reshape(n, -1).sum(axis=1), frame_px)
+    return TransientEvidence(region, frame_px)
 
 
