@@ -116,6 +116,10 @@ class DevelopConfig:
     (a spiral for forward-facing captures, an orbit for 360 ones)."""
     path_frames: int = 60
     """For a trained run with --views path: frames of the path."""
+    path: Path | None = None
+    """For a trained run with --views path: a camera path file (JSON, as rawnerf-view's "save path"
+    writes it) to render instead of the spiral or orbit; its keyframes are interpolated to its
+    own frame count, else to --path-frames."""
     workers: int = 0
     """Files developed at once, each in its own process (0: one per two CPU cores, since one
     develop already keeps two threads busy, fewer when memory is short, none for a few small
@@ -203,6 +207,11 @@ def render_run(config: DevelopConfig) -> int:
     formats = [f for f in config.format if f != "exr"] or ["png"]
     options = ExportOptions(views=config.views, evs=tuple(config.ev), params=params, display_format=formats[0],
                             path_frames=config.path_frames)  # fmt: skip
+    if config.path is not None:
+        if config.views != "path":
+            print(f"{PROG}: error: --path {config.path} needs --views path", file=sys.stderr)
+            return 1
+        options = dataclasses.replace(options, path_file=config.path)
     t0 = time.perf_counter()
     try:
         run_ = load_run(config.inputs[0])

@@ -51,6 +51,7 @@ class ExportOptions:
     display_format: str = "png"
     path_frames: int = 60
     depth: bool = True
+    path_file: Path | None = None  # with views "path": a camera path file (views.read_camera_path)
 
 
 def colour_of(frame: Frame) -> ColourTransform:
@@ -70,7 +71,7 @@ def export_views(
     run: TrainedRun, out_dir: Path, options: ExportOptions = ExportOptions(), progress: Callable[[int, int], None] = lambda d, t: None
 ) -> list[dict[str, Any]]:
     """Renders and writes every view of ``options.views``; returns one record per view (name, files, seconds)."""
-    views = view_list(run, options.views, options.path_frames)
+    views = view_list(run, options.views, options.path_frames, options.path_file)
     render = renderer_for(run)
     out_dir.mkdir(parents=True, exist_ok=True)
     plan: DevelopPlan | None = None

@@ -3,7 +3,8 @@
 - Held-out and training views (:func:`view_list`), at the poses the field is
   registered to (:func:`view_poses`: corrected training cameras, held-out SfM
   cameras aligned to their own frames);
-- camera paths (below), for a flythrough;
+- camera paths (below), for a flythrough, or read from a path file
+  (:func:`read_camera_path`, written by ``rawnerf-view``'s recorder);
 - :func:`renderer_for`: the run's full-image renderer.
 
 What a render becomes (developed like a raw file) is :mod:`.export`'s.
@@ -17,8 +18,10 @@ Paths (``world_from_cam`` (N, 4, 4), OpenGL axes, in the dataset's normalised sc
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
+from pathlib import Path
 from typing import Any, Literal
 
 import jax
@@ -28,6 +31,7 @@ import numpy as np
 from ...dataset.format import Dataset, Frame
 from ...poses.conventions import rotation_angle_deg
 from ...rawio import RawnerfError
+from ...rawio.atomic import write_json
 from ..model.config import ModelConfig
 from ..model.images import align_frames, make_image_renderer
 from ..model.poserefine import AlignConfig, refine_poses
@@ -86,8 +90,15 @@ def orbit_path(world_from_cam: np.ndarray, n: int = 60) -> np.ndarray:
     return np.stack(out)
 
 
-def view_list(run: TrainedRun, views: ViewSet, path_frames: int = 60) -> list[tuple[str, np.ndarray, Frame]]:
-    """(name, world_from_cam (4, 4), reference frame) of each view to render."""
+def view_list(
+    run: TrainedRun, views: ViewSet, path_frames: int = 60, path_file: Path | None = None
+) -> list[tuple[str, np.ndarray, Frame]]:
+    """(name, world_from_cam (4, 4), reference frame) of each view to render.
+
+    ``views == "path"``: the spiral or orbit of ``path_frames`` frames, or with
+    ``path_file`` that file's keyframes interpolated to its frame count (else to
+    ``path_frames``; :func:`read_camera_path`).
+    """
     ds = run.dataset
     poses = ds.world_from_cam()
     frames = ds.frames
@@ -104,7 +115,10 @@ def view_list(run: TrainedRun, views: ViewSet, path_frames: int = 60) -> list[tu
     train = ds.indices("train")
     ref = frames[train[0]]
     cams = poses[train].astype(np.float64)
-    if ds.manifest.rig == "360":
+    if path_file is not None:
+        recorded = read_camera_path(path_file)
+        path = interpolate_keyframes(recorded.keyframes, recorded.frames or path_frames)
+    elif ds.manifest.rig == "360":
         path = orbit_path(cams, path_frames)
     else:
         nf = np.array([frames[i].near_far for i in train if frames[i].near_far], dtype=np.float64)
@@ -170,3 +184,106 @@ def _pose_change(before: np.ndarray, after: np.ndarray) -> tuple[float, float]:
     angle = rotation_angle_deg(before[:, :3, :3], after[:, :3, :3])
     shift = np.linalg.norm(after[:, :3, 3] - before[:, :3, 3], axis=-1)
     return float(np.median(angle)), float(np.median(shift))
+
+
+#: What a camera path file's "convention" must say: its poses are ours (see the module docstring).
+PATH_CONVENTION = "opengl world_from_cam"
+PATH_VERSION = 1
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class CameraPath:
+    """A camera path file's content (:func:`read_camera_path`).
+
+    ``keyframes``: (K, 4, 4) float64 rigid world_from_cam, OpenGL axes, in the
+    dataset's normalised scene; ``frames``: how many frames to interpolate them to
+    (None: the reader's choice); ``fov_deg``: the vertical field of view the path was
+    recorded with (for people and viewers; renders use the dataset's camera).
+    """
+
+    keyframes: np.ndarray
+    frames: int | None = None
+    fov_deg: float | None = None
+
+
+def write_camera_path(path: Path, keyframes: np.ndarray, *, frames: int | None = None, fov_deg: float | None = None) -> None:
+    """Writes a camera path file atomically: JSON ``{"version": 1, "convention":
+    "opengl world_from_cam", "poses": [K 4x4 row-major lists], "frames": N, "fov_deg": F}``
+    (``frames`` and ``fov_deg`` only when given). ``keyframes``: (K, 4, 4) rigid poses."""
+    poses = np.asarray(keyframes, np.float64)
+    _check_path_poses(poses, path)
+    record: dict[str, Any] = {"version": PATH_VERSION, "convention": PATH_CONVENTION, "poses": poses.tolist()}
+    if frames is not None:
+        record["frames"] = int(frames)
+    if fov_deg is not None:
+        record["fov_deg"] = float(fov_deg)
+    write_json(path, record)
+
+
+def read_camera_path(path: Path) -> CameraPath:
+    """A camera path file (:func:`write_camera_path`'s format).
+
+    Raises:
+        RawnerfError: one line naming the file: unreadable, not JSON, another version
+            or convention, poses that are not a list of finite rigid 4x4 matrices, a
+            frame count under 2 or a field of view outside (0, 180) degrees.
+    """
+    try:
+        record = json.loads(Path(path).read_text())
+    except OSError as exc:
+        raise RawnerfError(path, f"unreadable camera path ({exc.strerror or exc})") from None
+    except ValueError as exc:
+        raise RawnerfError(path, f"not a camera path file: not JSON ({exc})") from None
+    if not isinstance(record, dict):
+        raise RawnerfError(path, "not a camera path file: not a JSON object")
+    if record.get("version") != PATH_VERSION:
+        raise RawnerfError(path, f"camera path version {record.get('version')!r} is not {PATH_VERSION}")
+    if record.get("convention") != PATH_CONVENTION:
+        raise RawnerfError(path, f"camera path convention {record.get('convention')!r} is not {PATH_CONVENTION!r}")
+    try:
+        poses = np.asarray(record["poses"], np.float64)
+    except KeyError:
+        raise RawnerfError(path, "camera path has no 'poses'") from None
+    except (TypeError, ValueError):
+        raise RawnerfError(path, "camera path 'poses' is not a list of 4x4 number matrices") from None
+    _check_path_poses(poses, path)
+    frames = record.get("frames")
+    if frames is not None and (isinstance(frames, bool) or not isinstance(frames, int) or frames < 2):
+        raise RawnerfError(path, f"camera path 'frames' {frames!r} must be a whole number of at least 2")
+    fov = record.get("fov_deg")
+    if fov is not None and (isinstance(fov, bool) or not isinstance(fov, (int, float)) or not 0.0 < fov < 180.0):
+        raise RawnerfError(path, f"camera path 'fov_deg' {fov!r} must be a number of degrees in (0, 180)")
+    return CameraPath(poses, frames, None if fov is None else float(fov))
+
+
+def _check_path_poses(poses: np.ndarray, path: Path) -> None:
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4) or len(poses) == 0:
+        raise RawnerfError(path, f"camera path 'poses' must be a non-empty list of 4x4 matrices, got shape {poses.shape}")
+    if not np.all(np.isfinite(poses)):
+        raise RawnerfError(path, "camera path 'poses' hold NaN or Inf")
+    rot = poses[:, :3, :3]
+    ortho = np.abs(np.einsum("kji,kjl->kil", rot, rot) - np.eye(3)).max(axis=(1, 2))
+    bad = np.nonzero((ortho > 1e-4) | (np.linalg.det(rot) < 0.0) | (np.abs(poses[:, 3] - [0, 0, 0, 1]).max(axis=1) > 1e-9))[0]
+    if bad.size:
+        raise RawnerfError(path, f"camera path pose {int(bad[0])} is not a rigid transform (rotation and translation, last row 0 0 0 1)")
+
+
+def interpolate_keyframes(keyframes: np.ndarray, frames: int) -> np.ndarray:
+    """(frames, 4, 4) float64 poses through (K, 4, 4) keyframes: rotations slerped and
+    centres linear between neighbours, the keyframes evenly spaced in time (``frames == K``
+    gives the keyframes back). One keyframe gives ``frames`` copies of it."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    keys = np.asarray(keyframes, np.float64)
+    if len(keys) == 1:
+        return np.repeat(keys, frames, axis=0)
+    t = np.linspace(0.0, len(keys) - 1.0, frames)
+    index = np.arange(len(keys), dtype=np.float64)
+    out = np.tile(np.eye(4), (frames, 1, 1))
+    out[:, :3, :3] = Slerp(index, Rotation.from_matrix(keys[:, :3, :3]))(t).as_matrix()
+    for axis in range(3):
+        out[:, axis, 3] = np.interp(t, index, keys[:, axis, 3])
+    # Exact keyframes where the time lands on one (slerp's round trip is only close).
+    on_key = np.isclose(t, np.round(t))
+    out[on_key] = keys[np.round(t[on_key]).astype(int)]
+    return out
