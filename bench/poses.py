@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tyro
 
 from .common import print_table, write_json
 
@@ -165,7 +166,13 @@ def dark_row(result: Any, truth: CameraPoses, dark: set[str], seconds: float) ->
     }
 
 
-def main() -> None:
+@dataclasses.dataclass(frozen=True)
+class Args:
+    """SfM pose accuracy and dark-frame tolerance on the synthetic captures (no options: the captures are fixed)."""
+
+
+def main(args: Args) -> None:
+    del args
     rows_accuracy: list[dict[str, Any]] = []
     rows_dark: list[dict[str, Any]] = []
     t_start = time.perf_counter()
@@ -224,4 +231,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main(tyro.cli(Args))

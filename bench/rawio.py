@@ -1,7 +1,7 @@
 """Benchmark: open + bin a real camera raw against LibRaw's own floors.
 
 Variants, interleaved, median of several rounds, on ../shared/data/sony_ilce7rm3.arw
-(or the file given as the first argument):
+(or the file given as ``--file``):
 
 - ``decode floor``: ``rawpy.imread`` + copy of ``raw_image_visible`` (what any
   loader must at least do);
@@ -17,12 +17,13 @@ Run: ``.venv/bin/python -m bench.rawio``
 
 from __future__ import annotations
 
-import sys
+import dataclasses
 import tracemalloc
 from pathlib import Path
 
 import numpy as np
 import rawpy
+import tyro
 
 from .common import peak_rss_of, print_table, time_interleaved, write_json
 
@@ -31,8 +32,14 @@ from rawnerf.rawio import bin_bayer, read_raw
 DEFAULT = Path(__file__).resolve().parents[2] / "shared" / "data" / "sony_ilce7rm3.arw"
 
 
-def main() -> None:
-    path = str(Path(sys.argv[1]) if len(sys.argv) > 1 else DEFAULT)
+@dataclasses.dataclass(frozen=True)
+class Args:
+    file: Path = DEFAULT
+    """The raw file to open and bin (default: the shared Sony ARW)."""
+
+
+def main(args: Args) -> None:
+    path = str(args.file)
 
     def floor() -> None:
         with rawpy.imread(path) as r:
@@ -114,4 +121,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main(tyro.cli(Args))

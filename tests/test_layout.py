@@ -99,3 +99,22 @@ def test_one_camera_model_for_numpy_and_jax(white: float | None) -> None:
                                            np.full((4, 16), 2, np.int32), 1, white), rtol=1e-6)  # fmt: skip
     sites = rgb.reshape(4, 4, 4, 3)
     assert expose(sites, np.float32(1.0), calibration, 0, 1, white).shape == (4, 4, 4, 3)
+
+
+def test_every_bench_parses_its_options_so_help_answers() -> None:
+    # A bench reading sys.argv[1] by hand took "--help" for a file name; one with no parser ran a
+    # ten-minute benchmark instead of printing its usage.
+    import ast
+
+    bench = Path(__file__).resolve().parents[1] / "bench"
+    # trade_worker.py is the trade-off bench's worker process (JOB.json RESULT.json), not a bench.
+    for path in sorted(p for p in bench.glob("*.py") if p.name != "trade_worker.py"):
+        tree = ast.parse(path.read_text())
+        mains = [n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == "main"]
+        if not mains:
+            continue
+        source = ast.unparse(tree)
+        assert "tyro.cli(" in source or "ArgumentParser(" in source, f"{path.name} has no option parser"
+        picked = [n for n in ast.walk(tree) if isinstance(n, ast.Subscript) and ast.unparse(n.value) == "sys.argv"
+                  and isinstance(n.slice, ast.Constant)]  # fmt: skip
+        assert not picked, f"{path.name} takes an argument from sys.argv by position"
