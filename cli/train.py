@@ -96,14 +96,14 @@ def run(args: TrainCommand, start: float | None = None) -> int:
         plan = plan_run(args.dataset_dir, args.output, args.run, resume=args.resume, budget=budget,
                         on_note=lambda note: print(f"model: {note}", flush=True), on_warning=warn)  # fmt: skip
         result = run_plan(plan, on_log=show, on_warning=warn)
-        spent = plan.spent.plus(training=result.train_seconds)
+        spent = plan.times.spent.plus(training=result.train_seconds)
         stopped = result.step < plan.saved.total_steps
 
         def record(evaluation_s: float) -> dict:
             return time_record(spent.plus(evaluation=evaluation_s), time.perf_counter() - start, budget,
-                               evaluation_reserved_s=plan.evaluation_reserved_s, planned_steps=plan.saved.total_steps,
+                               evaluation_reserved_s=plan.times.evaluation_reserved_s, planned_steps=plan.saved.total_steps,
                                stopped_at=result.step if stopped else None,
-                               step=None if plan.timing is None else dataclasses.asdict(plan.timing))  # fmt: skip
+                               step=None if plan.times.timing is None else dataclasses.asdict(plan.times.timing))  # fmt: skip
 
         metrics = evaluate_run(result, time_record=record)
     except RawnerfError as exc:

@@ -115,7 +115,7 @@ def test_the_loop_stops_at_its_deadline_a_finished_evaluable_run(nano: Path, tmp
     run = RunConfig(steps=30, probe_steps=0, log_every=10, checkpoint_every=10)
     calls: list[int] = []
     plan = plan_run(nano, tmp_path / "run", run, make_step=_counting(calls))
-    assert plan.deadline is None and plan.budget is None
+    assert plan.times.deadline is None and plan.budget is None
     # The fake clock reads one second a step run: past 14.5 s after the 15th step.
     warnings: list[str] = []
     result = run_plan(dataclasses.replace(plan, deadline=14.5), on_warning=warnings.append, clock=lambda: float(len(calls)))

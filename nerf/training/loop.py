@@ -106,7 +106,7 @@ def run_plan(
     clock: Callable[[], float] = time.perf_counter,
 ) -> TrainedRun:
     """Runs ``plan`` to its last step, ``stop_after``, or the step at which ``clock()``
-    passes ``plan.deadline`` (told to ``on_warning``); see the module docstring."""
+    passes ``plan.times.deadline`` (told to ``on_warning``); see the module docstring."""
     files, run, model, total = plan.files, plan.run, plan.model, plan.saved.total_steps
     _open_log(plan)
     origin = plan.origin
@@ -132,8 +132,8 @@ def run_plan(
             pending.append(metrics["skipped"])
             step += 1
             steps_run += 1
-            may_stop = plan.deadline is not None and MIN_STEPS <= step < end
-            if may_stop and _past(plan, plan.deadline, pending, clock, t_start, steps_run):  # type: ignore[arg-type]
+            may_stop = plan.times.deadline is not None and MIN_STEPS <= step < end
+            if may_stop and _past(plan, plan.times.deadline, pending, clock, t_start, steps_run):  # type: ignore[arg-type]
                 end = step
                 log_record({"event": "deadline", "step": step, "total": total})
                 on_warning(f"time budget reached at step {step} of {total}: training stops here "
@@ -193,9 +193,9 @@ def _past(plan: RunPlan, deadline: float, pending: list[jax.Array], clock: Calla
     if len(pending) > 1:
         jax.block_until_ready(pending[-2])
     now = clock()
-    if plan.timing is not None and plan.evaluation_reserved_s is not None and steps > 2:
-        slower = (now - t_start) / (steps - 1) / max(plan.timing.step_s, 1e-9)
-        deadline -= plan.evaluation_reserved_s * max(0.0, slower - 1.0)
+    if plan.times.timing is not None and plan.times.evaluation_reserved_s is not None and steps > 2:
+        slower = (now - t_start) / (steps - 1) / max(plan.times.timing.step_s, 1e-9)
+        deadline -= plan.times.evaluation_reserved_s * max(0.0, slower - 1.0)
     return now >= deadline
 
 

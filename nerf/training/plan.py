@@ -103,6 +103,22 @@ class StartPoint:
     source: str = "a fresh state"
 
 
+@dataclasses.dataclass(frozen=True)
+class PlanTimes:
+    """What planning spent and, under a time budget, when the loop must stop and what is kept for the evaluation.
+
+    ``spent``: the seconds planning took by stage; ``deadline``: the perf_counter time the
+    loop must stop by (the budget less ``evaluation_reserved_s``, the seconds set aside for
+    the final evaluation); ``timing``: the step's measured cost. Without a budget only
+    ``spent`` is set.
+    """
+
+    spent: Spent
+    deadline: float | None = None
+    evaluation_reserved_s: float | None = None
+    timing: StepTiming | None = None
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class RunPlan:
     """What the loop runs: the saved config, the frames, the step and where it starts.
@@ -110,10 +126,8 @@ class RunPlan:
     ``saved``: the run and model config (every optional part decided), the total steps
     and the decisions with their reasons, as ``config.json`` holds them. ``make_step``
     builds the compiled step of a model config (bound to this scene, reference group
-    and devices). ``origin``: the :class:`StartPoint`. Under a time ``budget``:
-    ``spent``, the seconds planning took by stage; ``deadline``, the perf_counter time
-    the loop must stop by (the budget less ``evaluation_reserved_s``, the seconds set
-    aside for the final evaluation); ``timing``, the step's measured cost.
+    and devices). ``origin``: the :class:`StartPoint`. ``times``: what planning spent and,
+    under a time ``budget``, the loop's deadline (:class:`PlanTimes`).
     """
 
     files: RunDir
@@ -126,10 +140,7 @@ class RunPlan:
     base_key: jax.Array
     origin: StartPoint
     budget: Budget | None = None
-    spent: Spent = Spent()
-    deadline: float | None = None
-    evaluation_reserved_s: float | None = None
-    timing: StepTiming | None = None
+    times: PlanTimes = PlanTimes(Spent())
 
     @property
     def model(self) -> ModelConfig:
@@ -209,23 +220,12 @@ def plan_run(
 
     if resume:
         origin = _resume_point(files, fresh_state(saved.model), mesh, on_warning)
-        times = _Times(Spent(load=time.perf_counter() - t0))
+        times = PlanTimes(Spent(load=time.perf_counter() - t0))
     else:
         saved, origin, times = _new_run(dataset, train_idx, data, space, model, reference_group, radiance, run, size_why,
                                         step_of, fresh_state, step_key, Path(dataset_dir), on_note, on_warning, budget, t0)  # fmt: skip
     return RunPlan(files=files, saved=saved, dataset=dataset, space=space, data=data, mesh=mesh, make_step=step_of,
-                   base_key=step_key, origin=origin, budget=budget, spent=times.spent, deadline=times.deadline,
-                   evaluation_reserved_s=times.evaluation_reserved_s, timing=times.timing)  # fmt: skip
-
-
-@dataclasses.dataclass(frozen=True)
-class _Times:
-    """What planning spent and, under a budget, when the loop must stop and what is kept for the evaluation."""
-
-    spent: Spent
-    deadline: float | None = None
-    evaluation_reserved_s: float | None = None
-    timing: StepTiming | None = None
+                   base_key=step_key, origin=origin, budget=budget, times=times)  # fmt: skip
 
 
 def _new_run(
@@ -246,7 +246,7 @@ def _new_run(
     on_warning: Callable[[str], None],
     budget: Budget | None,
     t0: float,
-) -> tuple[SavedRun, StartPoint, _Times]:
+) -> tuple[SavedRun, StartPoint, PlanTimes]:
     """A new run's saved config (its parts decided, its length set), its fresh start and
     the seconds planning took (with, under a budget, the loop's deadline)."""
     total = run.steps or model.optim.total_steps
@@ -257,7 +257,7 @@ def _new_run(
         on_note(d.line())
     state = fresh_state(model)
     spent = Spent(load=time.perf_counter() - t0 - probe_s, probe=probe_s)
-    times = _Times(spent)
+    times = PlanTimes(spent)
     if budget is not None:
         t1 = time.perf_counter()
         timing = time_step(step_of(model), state, data, step_key, model.rays_per_step)
@@ -272,7 +272,7 @@ def _new_run(
                        f"{budget.seconds - budget.left():.0f} s went on loading, the probe and compiling, and the "
                        f"evaluation needs about {reserve:.0f} s; the run trains its minimum of {MIN_STEPS} steps and "
                        "may end late")  # fmt: skip
-        times = _Times(spent.plus(compile=time.perf_counter() - t1), budget.deadline - reserve, reserve, timing)
+        times = PlanTimes(spent.plus(compile=time.perf_counter() - t1), budget.deadline - reserve, reserve, timing)
     saved = SavedRun(
         run=run,
         model=model,
