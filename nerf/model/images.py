@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .config import ModelConfig
+from .lens import ThinLens, lens_offsets, thin_lens_rays
 from .loss import TrainData, make_loss_fn, pixel_mask
 from .poserefine import AlignConfig, PoseRefineConfig, align_poses, refine_poses
 from .rays import pixel_rays
@@ -82,7 +83,7 @@ def render_in_chunks(
     return {k: np.concatenate(c)[:n].reshape(h, w, *c[0].shape[1:]) for k, c in parts.items()}
 
 
-def make_image_renderer(cfg: ModelConfig, space: SceneSpace, chunk: int = 8192):
+def make_image_renderer(cfg: ModelConfig, space: SceneSpace, chunk: int = 8192, lens: ThinLens | None = None):
     """``render(field_params, world_from_cam (4, 4)) -> dict of (H, W, ...) numpy arrays``.
 
     Renders all pixels of the space's intrinsics in fixed-size chunks (one jit
@@ -91,13 +92,21 @@ def make_image_renderer(cfg: ModelConfig, space: SceneSpace, chunk: int = 8192):
     ``site_rgb`` (H, W, K, 3) holds each site ray's radiance (for clipping each site
     at white, :func:`rawnerf.nerf.outputs.report.exposed_render`); with a mask head ``mask``
     (H, W) is the probability that each pixel sees the object.
+
+    With a ``lens`` (:mod:`.lens`, in normalised scene units) every site ray is traced
+    through the lens's S points (:func:`.lens.lens_offsets`) and ``rgb`` / ``site_rgb``
+    are the means of their radiance in linear HDR (a highlight out of focus spreads into
+    a bokeh disc). Depth, opacity and the mask come from the pinhole (lens centre) rays,
+    one more per site: they describe the scene's geometry at the pixel, not a blur of it
+    (a mean depth at an occluding edge is the depth of no surface), and the depth-aware
+    preview (:mod:`rawnerf.nerf.outputs.defocus`) and auto-focus read them. A chunk then
+    holds ``chunk // (S + 1)`` pixels, so the rays in flight stay at about ``chunk`` x K.
     """
     intr = space.intrinsics
 
     sites = cfg.sites
 
-    @jax.jit
-    def render_chunk(field_params: dict[str, Any], pose: jnp.ndarray, u: jnp.ndarray, v: jnp.ndarray) -> dict[str, jnp.ndarray]:
+    def pinhole(field_params: dict[str, Any], pose: jnp.ndarray, u: jnp.ndarray, v: jnp.ndarray):
         n, k = u.shape[0], sites.count
         uu, vv = sites.site_coordinates(u, v)
         o, d = pixel_rays(intr, jnp.broadcast_to(pose, (n * k, 4, 4)), uu, vv)
@@ -105,15 +114,41 @@ def make_image_renderer(cfg: ModelConfig, space: SceneSpace, chunk: int = 8192):
         site_rgb = out["rgb"].reshape(n, k, 3)
         # Depth and opacity are means over the site rays (a quarter pixel apart).
         result = {key: jnp.mean(out[key].reshape(n, k), axis=1) for key in ("acc", "scene_acc", "depth", "median_depth", "first_depth")}
-        result["rgb"] = sites.bin(site_rgb)
-        if k > 1:
-            result["site_rgb"] = site_rgb
         if cfg.mask is not None:
             result["mask"] = pixel_mask(field_params["mask"], out, k)
+        return result, site_rgb, (o, d)
+
+    def finish(result: dict[str, jnp.ndarray], site_rgb: jnp.ndarray) -> dict[str, jnp.ndarray]:
+        result["rgb"] = sites.bin(site_rgb)
+        if sites.count > 1:
+            result["site_rgb"] = site_rgb
         return result
 
+    if lens is None:
+
+        @jax.jit
+        def render_chunk(field_params: dict[str, Any], pose: jnp.ndarray, u: jnp.ndarray, v: jnp.ndarray) -> dict[str, jnp.ndarray]:
+            result, site_rgb, _ = pinhole(field_params, pose, u, v)
+            return finish(result, site_rgb)
+
+        pixels = chunk
+    else:
+        offsets = jnp.asarray(lens_offsets(lens.samples))  # (S, 2)
+
+        @jax.jit
+        def render_chunk(field_params: dict[str, Any], pose: jnp.ndarray, u: jnp.ndarray, v: jnp.ndarray) -> dict[str, jnp.ndarray]:
+            result, _, (o, d) = pinhole(field_params, pose, u, v)
+            n, k, s = u.shape[0], sites.count, lens.samples
+            # (n K, 1, 3) site rays x (1, S, 2) lens points -> (n K, S, 3), pixel-major then site then lens.
+            o_l, d_l = thin_lens_rays(o[:, None, :], d[:, None, :], pose, offsets[None, :, :], lens)
+            o_l = jnp.broadcast_to(o_l, (n * k, s, 3)).reshape(-1, 3)
+            out = render_rays(field_params, cfg.field, space, cfg.render, o_l, d_l.reshape(-1, 3), None)
+            return finish(result, jnp.mean(out["rgb"].reshape(n, k, s, 3), axis=2))
+
+        pixels = max(1, chunk // (lens.samples + 1))
+
     def render(field_params: dict[str, Any], world_from_cam: np.ndarray) -> dict[str, np.ndarray]:
-        return render_in_chunks(render_chunk, field_params, world_from_cam, intr, chunk)
+        return render_in_chunks(render_chunk, field_params, world_from_cam, intr, pixels)
 
     return render
 
