@@ -101,6 +101,9 @@ def make_image_renderer(cfg: ModelConfig, space: SceneSpace, chunk: int = 8192, 
     (a mean depth at an occluding edge is the depth of no surface), and the depth-aware
     preview (:mod:`rawnerf.nerf.outputs.defocus`) and auto-focus read them. A chunk then
     holds ``chunk // (S + 1)`` pixels, so the rays in flight stay at about ``chunk`` x K.
+    The lens renderer takes an optional third argument, ``render(params, pose, other_lens)``:
+    another focus and aperture with the same ``samples`` reuse the one compilation (the
+    focus and radius are traced, the sample count shapes the arrays).
     """
     intr = space.intrinsics
 
@@ -131,26 +134,38 @@ def make_image_renderer(cfg: ModelConfig, space: SceneSpace, chunk: int = 8192, 
             result, site_rgb, _ = pinhole(field_params, pose, u, v)
             return finish(result, site_rgb)
 
-        pixels = chunk
-    else:
-        offsets = jnp.asarray(lens_offsets(lens.samples))  # (S, 2)
+        def render(field_params: dict[str, Any], world_from_cam: np.ndarray) -> dict[str, np.ndarray]:
+            return render_in_chunks(render_chunk, field_params, world_from_cam, intr, chunk)
 
-        @jax.jit
-        def render_chunk(field_params: dict[str, Any], pose: jnp.ndarray, u: jnp.ndarray, v: jnp.ndarray) -> dict[str, jnp.ndarray]:
-            result, _, (o, d) = pinhole(field_params, pose, u, v)
-            n, k, s = u.shape[0], sites.count, lens.samples
-            # (n K, 1, 3) site rays x (1, S, 2) lens points -> (n K, S, 3), pixel-major then site then lens.
-            o_l, d_l = thin_lens_rays(o[:, None, :], d[:, None, :], pose, offsets[None, :, :], lens)
-            o_l = jnp.broadcast_to(o_l, (n * k, s, 3)).reshape(-1, 3)
-            out = render_rays(field_params, cfg.field, space, cfg.render, o_l, d_l.reshape(-1, 3), None)
-            return finish(result, jnp.mean(out["rgb"].reshape(n, k, s, 3), axis=2))
+        return render
 
-        pixels = max(1, chunk // (lens.samples + 1))
+    offsets = jnp.asarray(lens_offsets(lens.samples))  # (S, 2)
+    s = lens.samples
 
-    def render(field_params: dict[str, Any], world_from_cam: np.ndarray) -> dict[str, np.ndarray]:
-        return render_in_chunks(render_chunk, field_params, world_from_cam, intr, pixels)
+    @jax.jit
+    def render_lens_chunk(field_params: dict[str, Any], pose_lens: tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray],
+                          u: jnp.ndarray, v: jnp.ndarray) -> dict[str, jnp.ndarray]:  # fmt: skip
+        pose, focus, radius = pose_lens
+        result, _, (o, d) = pinhole(field_params, pose, u, v)
+        n, k = u.shape[0], sites.count
+        # (n K, 1, 3) site rays x (1, S, 2) lens points -> (n K, S, 3), pixel-major then site then lens.
+        o_l, d_l = thin_lens_rays(o[:, None, :], d[:, None, :], pose, offsets[None, :, :], focus, radius)
+        o_l = jnp.broadcast_to(o_l, (n * k, s, 3)).reshape(-1, 3)
+        out = render_rays(field_params, cfg.field, space, cfg.render, o_l, d_l.reshape(-1, 3), None)
+        return finish(result, jnp.mean(out["rgb"].reshape(n, k, s, 3), axis=2))
 
-    return render
+    def render_lens(field_params: dict[str, Any], world_from_cam: np.ndarray, other: ThinLens | None = None) -> dict[str, np.ndarray]:
+        used = lens if other is None else other
+        if used.samples != s:
+            raise ValueError(f"this renderer traces {s} lens samples, not {used.samples}")
+        focus, radius = jnp.float32(used.focus_distance), jnp.float32(used.aperture_radius)
+
+        def chunk_fn(p: Any, pose: jnp.ndarray, u: jnp.ndarray, v: jnp.ndarray) -> dict[str, jnp.ndarray]:
+            return render_lens_chunk(p, (pose, focus, radius), u, v)
+
+        return render_in_chunks(chunk_fn, field_params, world_from_cam, intr, max(1, chunk // (s + 1)))
+
+    return render_lens
 
 
 def make_transient_renderer(cfg: ModelConfig, space: SceneSpace, chunk: int = 8192):

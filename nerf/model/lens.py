@@ -89,7 +89,9 @@ def lens_offsets(samples: int) -> np.ndarray:
     return points.astype(np.float32)
 
 
-def thin_lens_rays(origins: Any, directions: Any, world_from_cam: Any, lens_xy: Any, lens: ThinLens) -> tuple[Any, Any]:
+def thin_lens_rays(
+    origins: Any, directions: Any, world_from_cam: Any, lens_xy: Any, focus_distance: Any, aperture_radius: Any
+) -> tuple[Any, Any]:
     """Pinhole rays -> the rays through lens points ``lens_xy`` that meet on the focus plane.
 
     Args:
@@ -99,7 +101,9 @@ def thin_lens_rays(origins: Any, directions: Any, world_from_cam: Any, lens_xy: 
             a single (4, 4) pose serves every ray); only the rotation is used.
         lens_xy: (..., 2) points in the unit disk (:func:`lens_offsets`), broadcast
             against the rays, e.g. rays (N, 1, 3) and lens points (1, S, 2) give (N, S, 3).
-        lens: focus distance and radius, in the rays' units.
+        focus_distance, aperture_radius: scalars (floats, or traced values under jit,
+            so one compilation serves every focus and aperture), in the rays' units
+            (:class:`ThinLens`).
 
     Returns:
         origins, directions: (..., 3) the lens rays; each passes through its pinhole
@@ -110,8 +114,8 @@ def thin_lens_rays(origins: Any, directions: Any, world_from_cam: Any, lens_xy: 
     rot = xp.asarray(world_from_cam)[..., :3, :3]
     lens_xy = xp.asarray(lens_xy, dtype=directions.dtype)
     # Columns 0 and 1 of the rotation are the camera's right and up axes in world coordinates.
-    shift = lens.aperture_radius * (lens_xy[..., 0:1] * rot[..., :, 0] + lens_xy[..., 1:2] * rot[..., :, 1])
+    shift = aperture_radius * (lens_xy[..., 0:1] * rot[..., :, 0] + lens_xy[..., 1:2] * rot[..., :, 1])
     new_origins = origins + shift
     # (o + D d - (o + shift)) / D: through the focus point, and no z change in camera space.
-    new_directions = directions - shift / lens.focus_distance
+    new_directions = directions - shift / focus_distance
     return new_origins, new_directions
