@@ -14,7 +14,7 @@ import pytest
 
 from rawnerf.isp.colour_dng import ColourTransform
 from rawnerf.isp.develop import DevelopPlan
-from rawnerf.nerf.outputs.viewer import Look, RenderWorker, Request, SceneLook, develop_frame, next_free_name
+from rawnerf.nerf.outputs.viewer import Look, RenderWorker, Request, SceneLook, develop_frame, next_free_name, pixel_at
 from rawnerf.nerf.outputs.viewer_camera import (
     look_of,
     matrix_from_wxyz,
@@ -151,6 +151,13 @@ def test_develop_frame_exposure_tonemap_and_depth() -> None:
     assert not develop_frame(out, scene, Look(show="first surface")).any()
     with pytest.raises(RawnerfError, match="no mask head"):
         develop_frame(out, scene, Look(show="object mask"))
+
+
+def test_pixel_at_screen_positions() -> None:
+    assert pixel_at((36, 48, 3), 0.0, 0.0) == (0, 0)
+    assert pixel_at((36, 48), 0.5, 0.5) == (18, 24)
+    assert pixel_at((36, 48), 1.0, 1.0) == (35, 47)
+    assert pixel_at((36, 48), -0.2, 1.7) == (35, 0)
 
 
 def test_next_free_name(tmp_path: Path) -> None:

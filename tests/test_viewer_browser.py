@@ -76,6 +76,22 @@ def test_viewer_renders_a_training_camera_as_the_run_does(served: Viewer) -> Non
     assert np.abs(coarse["rgb"] - blocks).mean() < 0.25 * theirs["rgb"].mean()
 
 
+def test_viewer_lens_renders_as_the_run_lens_renderer(served: Viewer) -> None:
+    """Depth of field: the viewer's lens render of a training camera is make_image_renderer(lens=...)'s."""
+    from rawnerf.nerf.model.images import make_image_renderer
+    from rawnerf.nerf.model.lens import ThinLens
+
+    run = served.run
+    pose = served.cameras[0][1]
+    lens = ThinLens(served.scene.focus, 0.1 * served.scene.focus, samples=2)
+    ours = served.render(run.field_params, pose, run.space.intrinsics, lens=lens)
+    theirs = make_image_renderer(run.model, run.space, lens=lens)(run.field_params, pose)
+    np.testing.assert_allclose(ours["rgb"], theirs["rgb"], rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(ours["depth"], theirs["depth"], rtol=1e-4, atol=1e-5)
+    pinhole = served.render(run.field_params, pose, run.space.intrinsics)
+    assert np.abs(ours["rgb"] - pinhole["rgb"]).mean() > 1e-4 * pinhole["rgb"].mean()
+
+
 def test_develop_renders_a_camera_path_file(served: Viewer, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """``rawnerf-develop RUN --views path --path FILE``: the file's keyframes, interpolated to its frames."""
     from rawnerf.cli.develop import main as develop_main

@@ -21,7 +21,10 @@ What each browser (a viser client) gets:
   settings) of the current full frame into the save folder (default ``RUN/views/``),
   written atomically by :func:`rawnerf.isp.output.write_developed`; a camera path
   recorder (keyframes, "Save path") writing :func:`rawnerf.nerf.outputs.views.write_camera_path`
-  files that ``rawnerf-develop RUN --views path --path FILE`` renders.
+  files that ``rawnerf-develop RUN --views path --path FILE`` renders;
+- depth of field (:class:`rawnerf.nerf.model.lens.ThinLens`): a focus distance (typed, or
+  picked by a click on the view: the cached render's depth there) and an aperture
+  radius, in normalised scene units; the view is re-rendered through the lens.
 
 The server binds 127.0.0.1 unless told otherwise and serves only viser's own client
 (the files of its installed ``viser/client/build``): nothing of the run is served as a file.
@@ -45,6 +48,7 @@ from ...isp.output import write_developed, write_display_image
 from ...poses.cameras import Intrinsics
 from ...rawio import RawnerfError
 from ...dataset.format import Frame
+from ..model.lens import ThinLens
 from ..training.rundir import TrainedRun
 from .export import colour_of
 from .report import depth_to_colour
@@ -107,12 +111,14 @@ class SceneLook:
     """What every client's develop starts from, measured once on the first training view.
 
     ``plan``: the develop of that view (as-shot colour, auto-exposure); ``depth_range``:
-    the inverse-depth range (1st, 99th percentile) its depth is coloured with.
+    the inverse-depth range (1st, 99th percentile) its depth is coloured with;
+    ``focus``: its median depth (the depth of field's first focus distance, scene units).
     """
 
     plan: DevelopPlan
     depth_range: tuple[float, float]
     frame: Frame
+    focus: float = 1.0
 
 
 def neutral_colour(frame: Frame, neutral: np.ndarray, source: str) -> ColourTransform:
@@ -155,6 +161,13 @@ def develop_frame(out: dict[str, np.ndarray], scene: SceneLook, look: Look, sour
     return np.where(found[..., None], codes, np.uint8(0))
 
 
+def pixel_at(shape: tuple[int, ...], x: float, y: float) -> tuple[int, int]:
+    """(row, column) of screen position (``x``, ``y``) (0..1 from the top left, as viser's
+    clicks give it) in an image of ``shape`` (H, W, ...), clamped to the image."""
+    h, w = shape[:2]
+    return min(h - 1, max(0, int(y * h))), min(w - 1, max(0, int(x * w)))
+
+
 def next_free_name(folder: Path, stem: str, suffix: str) -> str:
     """``stem_0000`` ... : the first name whose ``.suffix`` file is not in ``folder`` yet."""
     k = 0
@@ -183,11 +196,13 @@ def save_shot(folder: Path, shot: Shot, scene: SceneLook, look: Look, source: st
 
 @dataclasses.dataclass(frozen=True)
 class Request:
-    """A client's camera: OpenGL world_from_cam (4, 4), vertical fov (radians), canvas aspect."""
+    """A client's camera: OpenGL world_from_cam (4, 4), vertical fov (radians), canvas aspect,
+    and its lens (None: a pinhole)."""
 
     world_from_cam: np.ndarray
     fov: float
     aspect: float
+    lens: ThinLens | None = None
 
 
 class RenderWorker:
@@ -245,7 +260,7 @@ class RenderWorker:
             for level in self._levels:
                 intr = viewer_intrinsics(request.fov, request.aspect, max(1, round(self._height / level)))
                 t0 = time.perf_counter()
-                out = self._render(self._params, request.world_from_cam, intr, lambda: self._current(generation))
+                out = self._render(self._params, request.world_from_cam, intr, lambda: self._current(generation), request.lens)
                 if out is None:
                     break
                 self._on_shot(Shot(out, intr, request.world_from_cam, level, time.perf_counter() - t0), generation)
@@ -257,7 +272,9 @@ def measure_scene(run: TrainedRun, render: Callable[..., Any], pose: np.ndarray,
     rgb = np.ascontiguousarray(out["rgb"], np.float32)
     plan = plan_develop(rgb, frame.camera_metadata, DevelopParams(white_balance="as-shot"), colour=colour_of(frame), source=str(run.run_dir))
     inv = 1.0 / np.maximum(np.nan_to_num(out["depth"].astype(np.float64), nan=1e6), 1e-6)
-    return SceneLook(plan, (float(np.percentile(inv, 1)), float(np.percentile(inv, 99))), frame)
+    depth = out["depth"][np.isfinite(out["depth"]) & (out["depth"] > 0)]
+    focus = float(np.median(depth)) if depth.size else 1.0
+    return SceneLook(plan, (float(np.percentile(inv, 1)), float(np.percentile(inv, 99))), frame, focus)
 
 
 class Viewer:
@@ -368,7 +385,7 @@ class ClientSession:
         self.white = gui.add_dropdown("White balance", ["as shot", "picked neutral"], initial_value="as shot")
         self.white.on_update(lambda _: self.set_look(neutral=None) if self.white.value == "as shot" else None)
         gui.add_button("Pick neutral at centre").on_click(lambda _: self.pick_neutral(0.5, 0.5))
-        gui.add_button("Pick neutral by clicking").on_click(lambda _: self._arm_click())
+        gui.add_button("Pick neutral by clicking").on_click(lambda _: self._arm_click(self.pick_neutral, "click the neutral surface in the view"))
         self.tonemap = gui.add_dropdown("Tone map", ["none", "reinhard", "aces"], initial_value="none")
         self.tonemap.on_update(lambda _: self.set_look(tonemap=self.tonemap.value))
         shows = ["colour", "depth", "median depth", "first surface"] + (["object mask"] if v.run.model.mask is not None else [])
@@ -391,6 +408,15 @@ class ClientSession:
             gui.add_button("Add keyframe").on_click(lambda _: self.add_keyframe())
             gui.add_button("Save path").on_click(lambda _: self.save_path())
             gui.add_button("Clear keyframes").on_click(lambda _: self.keyframes.clear())
+        with gui.add_folder("Depth of field", expand_by_default=False):
+            self.dof = gui.add_checkbox("Thin lens", initial_value=False)
+            self.focus = gui.add_number("Focus distance", initial_value=round(v.scene.focus, 4), min=1e-4, step=1e-3)
+            self.aperture = gui.add_slider("Aperture radius", min=0.0, max=round(0.2 * v.scene.focus, 4),
+                                           step=round(0.2 * v.scene.focus / 100, 6), initial_value=round(0.02 * v.scene.focus, 5))  # fmt: skip
+            self.lens_samples = gui.add_number("Lens samples", initial_value=8, min=1, max=64, step=1)
+            gui.add_button("Focus by clicking").on_click(lambda _: self._arm_click(self.focus_at, "click the surface to focus on"))
+            for handle in (self.dof, self.focus, self.aperture, self.lens_samples):
+                handle.on_update(lambda _: self.camera_moved(None))
         self.message = gui.add_markdown("")
         self.client.camera.on_update(lambda camera: self.camera_moved(camera))
         # viser connects a client after its first camera message: render that camera now.
@@ -401,10 +427,20 @@ class ClientSession:
 
     # -- camera --------------------------------------------------------------------------------
 
+    def lens(self) -> ThinLens | None:
+        """The GUI's thin lens, None when it is off or its numbers are not a lens."""
+        if not self.dof.value:
+            return None
+        try:
+            return ThinLens(float(self.focus.value), float(self.aperture.value), max(1, int(self.lens_samples.value)))
+        except (TypeError, ValueError) as exc:
+            self._say(f"no lens: {exc}")
+            return None
+
     def request(self) -> Request:
         camera = self.client.camera
         aspect = camera.aspect if camera.image_height > 0 else self.viewer.aspect
-        return Request(world_from_viser(camera.wxyz, camera.position), float(camera.fov), float(aspect))
+        return Request(world_from_viser(camera.wxyz, camera.position), float(camera.fov), float(aspect), self.lens())
 
     def camera_moved(self, camera: Any) -> None:
         self.worker.submit(self.request())
@@ -455,8 +491,7 @@ class ClientSession:
         if shot is None:
             return
         rgb = shot.out["rgb"]
-        h, w = rgb.shape[:2]
-        r, c = min(h - 1, max(0, int(y * h))), min(w - 1, max(0, int(x * w)))
+        r, c = pixel_at(rgb.shape, x, y)
         patch = rgb[max(0, r - 1) : r + 2, max(0, c - 1) : c + 2].reshape(-1, 3).astype(np.float64)
         neutral = patch.mean(axis=0)
         try:
@@ -468,12 +503,31 @@ class ClientSession:
         self.set_look(neutral=tuple(float(x) for x in neutral))
         self._say(f"white: neutral camera RGB {np.round(neutral / neutral[1], 3).tolist()}")
 
-    def _arm_click(self) -> None:
-        self._say("click the neutral surface in the view")
+    def focus_at(self, x: float, y: float) -> None:
+        """Focuses the lens on the surface at screen position (``x``, ``y``) (0..1, from the
+        top left): the cached render's (pinhole) depth there, and turns the lens on."""
+        shot = self.shot
+        if shot is None:
+            return
+        depth = shot.out["depth"]
+        z = float(depth[pixel_at(depth.shape, x, y)])
+        if not (math.isfinite(z) and z > 0):
+            self._say("no surface there to focus on")
+            return
+        with self.client.atomic():
+            self.focus.value = round(z, 5)
+            self.dof.value = True
+        self._say(f"focus at depth {z:.4g} (scene units)")
+        self.camera_moved(None)
+
+    def _arm_click(self, then: Callable[[float, float], None], prompt: str) -> None:
+        """The next click on the view calls ``then(x, y)`` (screen position 0..1); viser's
+        click mode is on only until then, so orbiting works as usual otherwise."""
+        self._say(prompt)
 
         def clicked(event: Any) -> None:
             self.client.scene.remove_click_callback()
-            self.pick_neutral(*event.screen_pos)
+            then(*event.screen_pos)
 
         self.client.scene.on_click()(clicked)
 
