@@ -174,7 +174,7 @@ def test_render_worker_cancels_a_stale_render() -> None:
     started, release = threading.Event(), threading.Event()
     chunks: list[tuple[float, int]] = []
 
-    def render(params, pose, intr, keep_going):  # noqa: ANN001, ANN202
+    def render(params, pose, intr, keep_going, lens):  # noqa: ANN001, ANN202
         for chunk in range(4):
             if not keep_going():
                 return None
