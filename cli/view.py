@@ -21,7 +21,7 @@ PROG = "rawnerf-view"
 class ViewCommand:
     """View a trained run in the browser: fly the camera or jump to any training or held-out view,
     and develop the HDR render after the fact (exposure, white balance, tone map), with depth
-    and object-mask views.
+    and object-mask views and depth of field (a thin lens focused by a click).
 
     The view is rendered progressively: a coarse image at once, refined while the camera stays
     still, up to the dataset's resolution; a moved camera cancels the render in progress.
@@ -50,6 +50,8 @@ def run(command: ViewCommand, start: float, on_ready: Callable[[Any], None] | No
 
     config = ViewerConfig(host=command.host, port=command.port, save_dir=command.save_dir, path_frames=command.path_frames)
     try:
+        if command.path_frames < 2:
+            raise RawnerfError(None, f"--path-frames {command.path_frames} must be at least 2")
         viewer = Viewer(load_run(command.run_dir), config, log=lambda m: print(m, flush=True))
         url = viewer.start()
     except RawnerfError as exc:

@@ -203,3 +203,18 @@ def test_render_worker_cancels_a_stale_render() -> None:
     # The first camera's render stopped after its first chunk; the second rendered both levels.
     assert [c for c in chunks if c[0] == 1.0] == [(1.0, 0)]
     assert shots == [(2.0, 4), (2.0, 1)]
+
+
+# -- the command --------------------------------------------------------------------------------------
+
+
+def test_view_command_loads_without_jax_and_refuses_a_non_run(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    code = "import sys, rawnerf.cli.view; print('jax' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+    bad = subprocess.run([sys.executable, "-m", "rawnerf.cli.view", str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 1
+    assert bad.stderr.strip().splitlines() == [f"rawnerf-view: error: {tmp_path}: not a rawnerf run directory (no config.json and checkpoints/)"]

@@ -2,7 +2,8 @@
 real headless Chromium driving the page (Debian's chromium + chromium-driver, with selenium).
 
 The browser test saves its screenshots under $RAWNERF_TEST_ARTEFACTS (default: pytest's tmp
-folder); docs/viewer.png is one of them.
+folder). docs/viewer.png is its viewer.png, taken on a run trained longer for a clearer picture:
+RAWNERF_VIEWER_TEST_STEPS=300 RAWNERF_TEST_ARTEFACTS=shots pytest tests/test_viewer_browser.py
 """
 
 from __future__ import annotations
@@ -37,11 +38,12 @@ SECRET = "rawnerf-viewer-test-secret-3f9a"
 def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Viewer]:
     """``rawnerf-view`` (the command's own ``run``, in a thread) on an 8-view dark room of
     96x72 (48x36 binned) trained for 12 steps (no evaluation: the run stops after its checkpoint),
-    with a secret file beside the run directory."""
+    with a secret file beside the run directory. $RAWNERF_VIEWER_TEST_STEPS trains longer."""
     root = tmp_path_factory.mktemp("viewer")
     dataset = _posed_dark_room(root, views=8, width=96, height=72, seed=5, holdout_every=4)
-    train(dataset, root / "run", RunConfig(preset="fast", steps=12, log_every=12, checkpoint_every=12, seed=3, rays_per_step=512),
-          stop_after=12)  # fmt: skip
+    steps = int(os.environ.get("RAWNERF_VIEWER_TEST_STEPS", "12"))
+    train(dataset, root / "run", RunConfig(preset="fast", steps=steps, log_every=steps, checkpoint_every=steps, seed=3, rays_per_step=512),
+          stop_after=steps)  # fmt: skip
     (root / "secret.txt").write_text(SECRET)
     box: dict[str, Viewer] = {}
     stop = threading.Event()
@@ -212,6 +214,8 @@ def test_browser_shows_develops_jumps_and_saves(served: Viewer, tmp_path: Path) 
         _wait(lambda: served.sessions and next(iter(served.sessions.values())).shot is not None
               and next(iter(served.sessions.values())).shot.level == 1, "the full-resolution image")  # fmt: skip
         session = next(iter(served.sessions.values()))
+        for close in driver.find_elements(By.CSS_SELECTOR, ".mantine-Notification-closeButton"):
+            close.click()  # viser's notice that WebGL runs in software (no GPU here)
         time.sleep(1.0)  # the page draws the image it received
         first = _screenshot(driver, artefacts / "viewer_first.png")
         shown = _expected_on_screen(develop_frame(session.shot.out, served.scene, session.look), first.shape)
@@ -229,7 +233,7 @@ def test_browser_shows_develops_jumps_and_saves(served: Viewer, tmp_path: Path) 
         _wait(lambda: session.shot is not None and session.shot.level == 1
               and np.abs(session.shot.world_from_cam - pose).max() < 1e-3, "the held-out view")  # fmt: skip
         time.sleep(1.0)
-        jumped = _screenshot(driver, artefacts / "viewer_held_out.png")
+        jumped = _screenshot(driver, artefacts / "viewer.png")
         expected = served.render(served.run.field_params, pose, session.shot.intr)
         on_screen = _expected_on_screen(develop_frame(expected, served.scene, session.look), jumped.shape)
         start = served.render(served.run.field_params, served.cameras[0][1], session.shot.intr)
@@ -268,7 +272,6 @@ def test_browser_shows_develops_jumps_and_saves(served: Viewer, tmp_path: Path) 
         assert np.all(np.isfinite(linear)) and linear.mean() > 0
         np.testing.assert_allclose(codes, develop_frame(session.shot.out, served.scene, Look(ev=2.0)), atol=1)
         assert not list(served.save_dir.glob("*.tmp*")) and not list(served.save_dir.glob(".*"))
-        _screenshot(driver, artefacts / "viewer.png")
 
         # The path recorder: a keyframe here, saved as a path file of the browser's camera.
         driver.find_element(By.XPATH, "//button[normalize-space(.)='Add keyframe']").click()
