@@ -71,11 +71,17 @@ def test_viewer_renders_a_training_camera_as_the_run_does(served: Viewer) -> Non
     theirs = renderer_for(run)(run.field_params, pose)
     np.testing.assert_allclose(ours["rgb"], theirs["rgb"], rtol=1e-4, atol=1e-6)
     np.testing.assert_allclose(ours["depth"], theirs["depth"], rtol=1e-4, atol=1e-5)
-    # A coarse level sees the same scene: its blocks average to about the full image's.
-    coarse = served.render(run.field_params, pose, viewer_intrinsics(served.fov, served.aspect, run.space.intrinsics.height // 4))
+    # A coarse level is the dataset's camera on a 4x coarser grid (Intrinsics.scaled), and sees
+    # the same scene: its pixels point-sample the 4x4 blocks the full image averages.
+    intr = run.space.intrinsics
+    coarse_intr = viewer_intrinsics(served.fov, served.aspect, intr.height // 4)
+    expected = intr.scaled(0.25, 0.25, intr.width // 4, intr.height // 4)
+    for name in ("fx", "fy", "cx", "cy", "width", "height"):
+        assert getattr(coarse_intr, name) == pytest.approx(getattr(expected, name)), name
+    coarse = served.render(run.field_params, pose, coarse_intr)
     h, w = coarse["rgb"].shape[:2]
     blocks = theirs["rgb"][: h * 4, : w * 4].reshape(h, 4, w, 4, 3).mean(axis=(1, 3))
-    assert np.abs(coarse["rgb"] - blocks).mean() < 0.25 * theirs["rgb"].mean()
+    assert np.corrcoef(coarse["rgb"].ravel(), blocks.ravel())[0, 1] > 0.8
 
 
 def test_viewer_lens_renders_as_the_run_lens_renderer(served: Viewer) -> None:

@@ -308,9 +308,11 @@ class Viewer:
         self.warmup_s = time.perf_counter() - t0
         centres = np.stack([c[1][:3, 3] for c in self.cameras])
         spread = float(np.median(np.linalg.norm(centres - centres.mean(axis=0), axis=1)))
-        self.frustum_scale = max(0.05 * spread if spread > 0 else 0.1, 1e-3)
-        self.look_distance = max(float(np.median([run.space.start or run.space.near, run.space.near])) * 4.0, 1.0)
-        self.started = time.perf_counter()
+        focus = self.scene.focus
+        # Frustums about half the cameras' spacing, within a fiftieth to a tenth of the scene's depth.
+        self.frustum_scale = min(0.1 * focus, max(0.5 * spread, 0.02 * focus))
+        # viser orbits around a point this far ahead: the scene's median depth.
+        self.look_distance = focus
         self.sessions: dict[int, ClientSession] = {}
         self._lock = threading.Lock()
         self.server: Any = None
