@@ -309,8 +309,8 @@ class Viewer:
         centres = np.stack([c[1][:3, 3] for c in self.cameras])
         spread = float(np.median(np.linalg.norm(centres - centres.mean(axis=0), axis=1)))
         focus = self.scene.focus
-        # Frustums about half the cameras' spacing, within a fiftieth to a tenth of the scene's depth.
-        self.frustum_scale = min(0.1 * focus, max(0.5 * spread, 0.02 * focus))
+        # Frustums about a quarter of the cameras' spacing, within 1 to 5 % of the scene's depth.
+        self.frustum_scale = min(0.05 * focus, max(0.25 * spread, 0.01 * focus))
         # viser orbits around a point this far ahead: the scene's median depth.
         self.look_distance = focus
         self.sessions: dict[int, ClientSession] = {}

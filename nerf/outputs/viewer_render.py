@@ -70,7 +70,7 @@ def make_view_renderer(cfg: ModelConfig, space: SceneSpace, chunk: int = 1024):
             result, _, (o, d) = pinhole(field_params, pose, k, u, v)
             n, count = u.shape[0], sites.count
             # (n K, 1, 3) site rays x (1, S, 2) lens points -> (n K, S, 3): pixel, then site, then lens point.
-            o_l, d_l = thin_lens_rays(o[:, None, :], d[:, None, :], pose, offsets[None, :, :], lens[0], lens[1])
+            o_l, d_l = thin_lens_rays(o[:, None, :], d[:, None, :], pose[None, None], offsets[None, :, :], lens[0], lens[1])
             o_l = jnp.broadcast_to(o_l, (n * count, samples, 3)).reshape(-1, 3)
             out = render_rays(field_params, cfg.field, space, cfg.render, o_l, d_l.reshape(-1, 3), None)
             return {**result, "rgb": sites.bin(jnp.mean(out["rgb"].reshape(n, count, samples, 3), axis=2))}
