@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from rawnerf.cli.view import ViewCommand, run as view_run
-from rawnerf.nerf.outputs.viewer import Look, Viewer, develop_frame
+from rawnerf.nerf.outputs.viewer import Look, Viewer, develop_frame, plan_for
 from rawnerf.nerf.outputs.viewer_camera import look_of, viewer_intrinsics, world_from_viser, viser_from_world
 from rawnerf.nerf.outputs.views import read_camera_path, renderer_for, write_camera_path
 from rawnerf.nerf.training.config import RunConfig
@@ -288,6 +288,21 @@ def test_browser_shows_develops_jumps_and_saves(served: Viewer, tmp_path: Path) 
         recorded = read_camera_path(path_file)
         assert recorded.frames == served.config.path_frames and recorded.fov_deg == pytest.approx(np.degrees(served.fov), rel=1e-3)
         np.testing.assert_allclose(recorded.keyframes[0], pose, atol=1e-3)
+
+        # A neutral picked by a click on the view: the white balance of the cached frame changes.
+        from selenium.webdriver.common.action_chains import ActionChains
+
+        driver.find_element(By.XPATH, "//button[normalize-space(.)='Pick neutral by clicking']").click()
+        _wait(lambda: "click the neutral" in session.message.content, "the click prompt", 20)
+        time.sleep(0.5)
+        canvas = driver.find_element(By.CSS_SELECTOR, "canvas")
+        ActionChains(driver).move_to_element_with_offset(canvas, -canvas.size["width"] // 4, 0).click().perform()
+        _wait(lambda: session.look.neutral is not None, "the picked neutral", 20)
+        assert session.white.value == "picked neutral" and session.shot is not None
+        # Its white balance makes the picked camera RGB neutral (equal after the gains).
+        balanced = plan_for(served.scene, session.look, "").colour.wb_gains * np.asarray(session.look.neutral)
+        np.testing.assert_allclose(balanced / balanced[1], 1.0, rtol=1e-3)
+        assert not np.allclose(plan_for(served.scene, session.look, "").colour.wb_gains, served.scene.plan.colour.wb_gains)
     finally:
         driver.quit()
         shutil.rmtree(user_dir, ignore_errors=True)
