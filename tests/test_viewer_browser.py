@@ -24,7 +24,7 @@ import pytest
 
 from rawnerf.cli.view import ViewCommand, run as view_run
 from rawnerf.nerf.outputs.viewer import Look, Viewer, develop_frame, plan_for
-from rawnerf.nerf.outputs.viewer_camera import look_of, viewer_intrinsics, world_from_viser, viser_from_world
+from rawnerf.nerf.outputs.viewer_camera import viewer_intrinsics, world_from_viser, viser_from_world
 from rawnerf.nerf.outputs.views import read_camera_path, renderer_for, write_camera_path
 from rawnerf.nerf.training.config import RunConfig
 from rawnerf.nerf.training.loop import train
