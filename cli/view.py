@@ -57,15 +57,19 @@ def run(command: ViewCommand, start: float, on_ready: Callable[[Any], None] | No
     except RawnerfError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 1
-    print(f"{PROG}: {command.run_dir} (step {viewer.run.step}) at {url}", flush=True)
-    print(f"{PROG}: ready {time.perf_counter() - start:.1f} s after start (renderer compiled and the first view rendered "
-          f"in {viewer.warmup_s:.1f} s)", flush=True)  # fmt: skip
-    if on_ready is not None:
-        on_ready(viewer)
+    stop = stop or threading.Event()
     try:
-        (stop or threading.Event()).wait()
+        print(f"{PROG}: {command.run_dir} (step {viewer.run.step}) at {url}", flush=True)
+        print(f"{PROG}: ready {time.perf_counter() - start:.1f} s after start (renderer compiled and the first view rendered "
+              f"in {viewer.warmup_s:.1f} s); Ctrl-C stops it", flush=True)  # fmt: skip
+        if on_ready is not None:
+            on_ready(viewer)
+        # Timed waits, so Ctrl-C (SIGINT) is handled between them.
+        while not stop.wait(0.5):
+            pass
     except KeyboardInterrupt:
         print(f"{PROG}: stopped", file=sys.stderr)
+        return 130
     finally:
         viewer.stop()
     return 0
@@ -73,7 +77,13 @@ def run(command: ViewCommand, start: float, on_ready: Callable[[Any], None] | No
 
 def main(argv: list[str] | None = None) -> None:
     start = time.perf_counter()
-    sys.exit(run(tyro.cli(ViewCommand, args=argv, prog=PROG), start))
+    command = tyro.cli(ViewCommand, args=argv, prog=PROG)
+    try:
+        status = run(command, start)
+    except KeyboardInterrupt:  # while the run loads, before there is a server to stop
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        status = 130
+    sys.exit(status)
 
 
 if __name__ == "__main__":

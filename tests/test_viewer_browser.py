@@ -130,6 +130,34 @@ def test_develop_renders_a_camera_path_file(served: Viewer, tmp_path: Path, caps
     assert info.value.code == 1 and "needs --views path" in capsys.readouterr().err
 
 
+def test_view_command_prints_its_url_and_stops_on_ctrl_c(served: Viewer) -> None:
+    """``rawnerf-view RUN`` as a process: the URL it prints answers; SIGINT stops it (exit 130)."""
+    import re
+    import signal
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-m", "rawnerf.cli.view", str(served.run.run_dir), "--save-dir", str(served.save_dir)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
+    try:
+        lines = []
+        for line in proc.stdout:  # type: ignore[union-attr]
+            lines.append(line)
+            if "ready" in line:
+                break
+        url = re.search(r"at (http://127\.0\.0\.1:(\d+)/)", "".join(lines))
+        assert url, lines
+        status, page = _get(int(url.group(2)), "/")
+        assert status == 200 and b"<html" in page.lower()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(60) == 130
+        assert "rawnerf-view: stopped" in proc.stderr.read()  # type: ignore[union-attr]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
 def _get(port: int, target: str) -> tuple[int, bytes]:
     """A raw HTTP GET of ``target`` exactly as written (no client-side normalisation)."""
     conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
