@@ -418,7 +418,7 @@ class ClientSession:
             self.lens_samples = gui.add_number("Lens samples", initial_value=8, min=1, max=64, step=1)
             gui.add_button("Focus by clicking").on_click(lambda _: self._arm_click(self.focus_at, "click the surface to focus on"))
             for handle in (self.dof, self.focus, self.aperture, self.lens_samples):
-                handle.on_update(lambda _: self.camera_moved(None))
+                handle.on_update(lambda _: self.lens_changed())
         self.message = gui.add_markdown("")
         self.client.camera.on_update(lambda camera: self.camera_moved(camera))
         # viser connects a client after its first camera message: render that camera now.
@@ -446,6 +446,12 @@ class ClientSession:
 
     def camera_moved(self, camera: Any) -> None:
         self.worker.submit(self.request())
+
+    def lens_changed(self) -> None:
+        if self.dof.value:
+            # The first render with a sample count compiles its renderer (seconds on a CPU).
+            self.status.content = "rendering through the thin lens"
+        self.camera_moved(None)
 
     def jump(self, k: int) -> None:
         """Puts this client's camera at ``viewer.cameras[k]`` (its vertical field of view too)."""
@@ -520,7 +526,7 @@ class ClientSession:
             self.focus.value = round(z, 5)
             self.dof.value = True
         self._say(f"focus at depth {z:.4g} (scene units)")
-        self.camera_moved(None)
+        self.lens_changed()
 
     def _arm_click(self, then: Callable[[float, float], None], prompt: str) -> None:
         """The next click on the view calls ``then(x, y)`` (screen position 0..1); viser's
