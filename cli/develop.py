@@ -67,7 +67,9 @@ Ctrl-C stops them and leaves no partial file.
 A trained run's directory (from rawnerf-train) as the one INPUT renders the scene instead:
 OUTPUT is a folder that receives, per view, NAME.exr (linear), NAME.png (developed with one
 exposure for all views, so a path does not flicker; NAME_ev+2.png ... for several --ev),
-NAME_depth.exr and NAME_depth.png.
+NAME_depth.exr and NAME_depth.png. --aperture renders them through a thin lens instead of a
+pinhole (synthetic depth of field; rays averaged in linear HDR, so highlights bloom into bokeh
+discs); the depth files stay the pinhole's.
 
 Examples:
 
@@ -76,6 +78,8 @@ Examples:
   rawnerf-develop night.arw -o night.exr --auto-exposure-percentile 0 --exr-pixel float
   rawnerf-develop IMG_0001.dng -o IMG_0001.tif --white-balance custom --wb-gains 2.1 1 1.6
   rawnerf-develop run/ -o renders/ --views path --ev -2 0 2
+  rawnerf-develop run/ -o bokeh/ --aperture 0.03 --focus-distance 2.5 --lens-samples 32
+  rawnerf-develop run/ -o bokeh/ --aperture 0.03 --defocus preview
 """
 
 
@@ -116,6 +120,22 @@ class DevelopConfig:
     (a spiral for forward-facing captures, an orbit for 360 ones)."""
     path_frames: int = 60
     """For a trained run with --views path: frames of the path."""
+    aperture: Annotated[float | None, tyro.conf.arg(help_behavior_hint="(default: none, a pinhole)")] = None
+    """For a trained run: render through a thin lens of this radius, in the normalised scene units of
+    the run (those of the depth EXRs and --focus-distance; a forward-facing capture's nearest content
+    is at about 1). A radius, not an f-number: an f-number needs the scene's size in metres, which a
+    capture posed by structure from motion does not know. The command prints the largest circle of
+    confusion (blur radius in pixels) it gives; blur grows with it linearly."""
+    focus_distance: Annotated[float | None, tyro.conf.arg(help_behavior_hint="(default: auto-focus)")] = None
+    """For a trained run with --aperture: camera depth of the plane in focus, normalised scene units
+    (as in NAME_depth.exr). Left out: the median depth of the first view's centre, kept for every view."""
+    lens_samples: Annotated[int | None, tyro.conf.arg(help_behavior_hint="(default: 16)")] = None
+    """For a trained run with --aperture and --defocus rays: rays per pixel over the lens (more: smoother
+    bokeh, time grows in proportion)."""
+    defocus: Annotated[Literal["rays", "preview"] | None, tyro.conf.arg(help_behavior_hint="(default: rays)")] = None
+    """For a trained run with --aperture: rays (the field traced through the lens, exact, --lens-samples x
+    the time) or preview (the pinhole render blurred by its own depth map: fast, approximate at
+    occlusion edges)."""
     workers: int = 0
     """Files developed at once, each in its own process (0: one per two CPU cores, since one
     develop already keeps two threads busy, fewer when memory is short, none for a few small
@@ -186,7 +206,38 @@ def params_from_config(config: DevelopConfig) -> tuple[DevelopParams, OutputOpti
                             jpeg_quality=config.jpeg_quality, exr_pixel=config.exr_pixel)  # fmt: skip
     if config.workers < 0:
         raise RawnerfError(None, f"--workers {config.workers} must be 0 (one per two CPU cores) or more")
+    lens_flags = [flag for flag, value in (("--aperture", config.aperture), ("--focus-distance", config.focus_distance),
+                  ("--lens-samples", config.lens_samples), ("--defocus", config.defocus)) if value is not None]  # fmt: skip
+    if lens_flags:
+        raise RawnerfError(config.inputs[0] if config.inputs else None,
+                           f"{', '.join(lens_flags)}: a thin lens is for a trained run's renders, and this is not a run directory")  # fmt: skip
     return params, options
+
+
+def defocus_from_config(config: DevelopConfig):  # noqa: ANN201
+    """The thin lens of a trained run's renders (:class:`rawnerf.nerf.outputs.defocus.DefocusOptions`),
+    or None for a pinhole.
+
+    Raises:
+        RawnerfError: lens options without --aperture, or values out of range.
+    """
+    from ..nerf.outputs.defocus import DefocusOptions
+
+    if config.aperture is None:
+        given = [f for f, v in (("--focus-distance", config.focus_distance), ("--lens-samples", config.lens_samples),
+                                ("--defocus", config.defocus)) if v is not None]  # fmt: skip
+        if given:
+            raise RawnerfError(None, f"{', '.join(given)} need --aperture (the lens radius)")
+        return None
+    if not config.aperture > 0:
+        raise RawnerfError(None, f"--aperture {config.aperture} must be a positive lens radius (scene units)")
+    if config.focus_distance is not None and not config.focus_distance > 0:
+        raise RawnerfError(None, f"--focus-distance {config.focus_distance} must be a positive depth (scene units)")
+    samples = 16 if config.lens_samples is None else config.lens_samples
+    if samples < 1:
+        raise RawnerfError(None, f"--lens-samples {samples} must be at least 1")
+    return DefocusOptions(aperture_radius=config.aperture, focus_distance=config.focus_distance, samples=samples,
+                          method=config.defocus or "rays")  # fmt: skip
 
 
 def render_run(config: DevelopConfig) -> int:
@@ -201,10 +252,10 @@ def render_run(config: DevelopConfig) -> int:
         tonemap_white=config.tonemap_white,
     )
     formats = [f for f in config.format if f != "exr"] or ["png"]
-    options = ExportOptions(views=config.views, evs=tuple(config.ev), params=params, display_format=formats[0],
-                            path_frames=config.path_frames)  # fmt: skip
     t0 = time.perf_counter()
     try:
+        options = ExportOptions(views=config.views, evs=tuple(config.ev), params=params, display_format=formats[0],
+                                path_frames=config.path_frames, defocus=defocus_from_config(config))  # fmt: skip
         run_ = load_run(config.inputs[0])
         records = export_views(run_, config.output, options)
     except RawnerfError as exc:
@@ -212,6 +263,13 @@ def render_run(config: DevelopConfig) -> int:
         return 1
     print(f"{PROG}: rendered {config.views} views of {config.inputs[0]} (step {run_.step}) into {config.output}: "
           f"{export_summary(records)}, {time.perf_counter() - t0:.1f} s in all")  # fmt: skip
+    if records and "lens" in records[0]:
+        lens = records[0]["lens"]
+        how = f"{lens['samples']} rays per pixel" if lens["method"] == "rays" else "depth-aware preview"
+        focus = " (auto-focus: the median depth of the first view's centre)" if lens["autofocus"] else ""
+        print(f"{PROG}: thin lens: focus distance {lens['focus_distance']:.4g}{focus}, aperture radius "
+              f"{lens['aperture_radius']:.4g} scene units, {how}; largest circle of confusion "
+              f"{max(r['lens']['largest_coc_px'] for r in records):.1f} px (radius, over each view's 1-99 % depth range)")  # fmt: skip
     return 0
 
 

@@ -2,11 +2,14 @@
 
     rawnerf-synth OUT_DIR --scene dark-room [--views 40 --width 512 --height 384 --seed 1 ...]
     rawnerf-synth OUT_DIR --mask-objects ball crate     # also OUT_DIR/masks/, for rawnerf-ingest --masks
+    rawnerf-synth OUT_DIR --focus-distance 3 --aperture 0.05   # also thin-lens truth, NAME_defocus.exr
 
 A thin wrapper over :func:`rawnerf.synth.make_capture`: the named preset gives
 every default, each option given replaces one field. ``--mask-objects`` then
 writes :func:`rawnerf.synth.capture.write_object_masks`; its names are checked
-against the scene before anything is rendered. Bad input (an unknown
+against the scene before anything is rendered. ``--focus-distance`` and ``--aperture``
+(metres, the scene's units) then write :func:`rawnerf.synth.capture.write_defocus_truth`
+for the held-out views (or all). Bad input (an unknown
 preset, an impossible option, an OUT_DIR in the way) is printed on one line and
 exits with status 1.
 """
@@ -21,6 +24,7 @@ from typing import Annotated, Literal
 
 import tyro
 
+from ..nerf.model.lens import ThinLens
 from ..rawio import RawnerfError
 from ..synth.capture import CapturePlan, check_object_names
 from ..synth.presets import Preset, PresetName, preset_by_name
@@ -83,6 +87,16 @@ class SynthConfig:
     mask_objects: Annotated[tuple[str, ...] | None, tyro.conf.arg(metavar="NAME [NAME ...]")] = None
     """Also write OUT_DIR/masks/IMG_*.png (255 where these objects are seen, e.g. ball crate) for
     rawnerf-ingest --masks."""
+    focus_distance: float | None = None
+    """With --aperture: also write thin-lens (depth of field) truth, ground_truth/*/NAME_defocus.exr,
+    focused at this camera depth, metres (a trained run's renders use the dataset's normalised units:
+    metres x the manifest's normalisation scale)."""
+    aperture: float | None = None
+    """Lens radius in metres for the thin-lens truth (with --focus-distance)."""
+    lens_samples: int = 64
+    """Rays per site over the lens for the thin-lens truth (its cost grows in proportion)."""
+    defocus_views: Literal["test", "all"] = "test"
+    """Views that get thin-lens truth: the held-out test views, or every view."""
 
 
 def preset_from_config(config: SynthConfig) -> Preset:
@@ -118,10 +132,11 @@ def preset_from_config(config: SynthConfig) -> Preset:
 def run(config: SynthConfig) -> int:
     """Writes the capture and prints a summary; returns the exit status."""
     from ..synth import make_capture, plan_capture
-    from ..synth.capture import write_object_masks
+    from ..synth.capture import write_defocus_truth, write_object_masks
 
     try:
         preset = preset_from_config(config)
+        lens = lens_from_config(config)
         start = time.perf_counter()
         scene = None
         if config.mask_objects is not None:
@@ -134,6 +149,11 @@ def run(config: SynthConfig) -> int:
         masks = None
         if config.mask_objects is not None:
             masks = write_object_masks(summary.out_dir, config.mask_objects)
+        defocus: list[Path] = []
+        if lens is not None:
+            plan = plan_capture(preset, config.seed, scene)
+            views = plan.test_frames if config.defocus_views == "test" else plan.frames + plan.test_frames
+            defocus = write_defocus_truth(summary.out_dir, plan, lens, views)
     except RawnerfError as exc:
         print(f"rawnerf-synth: error: {exc}", file=sys.stderr)
         return 1
@@ -145,7 +165,22 @@ def run(config: SynthConfig) -> int:
     print(f"manifest: {summary.manifest}")
     if masks is not None:
         print(f"masks of {', '.join(config.mask_objects or ())}: {masks}")
+    if lens is not None:
+        print(f"thin-lens truth (focus {lens.focus_distance:g} m, aperture radius {lens.aperture_radius:g} m, "
+              f"{lens.samples} rays a site): {len(defocus)} views, ground_truth/*/NAME_defocus.exr")  # fmt: skip
     return 0
+
+
+def lens_from_config(config: SynthConfig) -> ThinLens | None:
+    """The thin lens of the truth (metres), or None; refuses half a lens or impossible values."""
+    if config.focus_distance is None and config.aperture is None:
+        return None
+    if config.focus_distance is None or config.aperture is None:
+        raise RawnerfError(None, "thin-lens truth needs both --focus-distance and --aperture")
+    try:
+        return ThinLens(config.focus_distance, config.aperture, config.lens_samples)
+    except ValueError as exc:
+        raise RawnerfError(None, str(exc)) from None
 
 
 def _check_object_names(plan: CapturePlan, names: tuple[str, ...]) -> None:

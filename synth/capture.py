@@ -42,6 +42,12 @@ resolution of ``bin_bayer(read_raw(dng))``:
   centre; ``capture.json`` "objects" names them (ids >= 200 are transients).
 - ``*_transient_mask.png``: 8-bit 255 where the frame's transient bar is seen;
   only for frames that have one.
+- ``*_defocus.exr``: only when asked for (:func:`write_defocus_truth`,
+  ``rawnerf-synth --focus-distance --aperture``): the view through a thin lens, as
+  ``*_camera_rgb.exr`` is (clean binned camera RGB, unclipped), of the static scene
+  (no transient) at the reference exposure with no miscalibration, whatever the
+  frame's own: the truth a defocused render of a trained run (which renders the
+  static field at the reference exposure) is scored against.
 
 How the radiance is sampled: each mosaic site integrates the light over its own
 footprint (the preset's ``site_samples`` x ``site_samples`` rays, then its lens
@@ -92,6 +98,7 @@ from .files import CaptureFiles, capture_files
 from .geometry import PinholeCamera, binned_camera, camera_from_fov
 from .presets import Preset, check_preset
 from .preview import preview_from_dn, write_jpeg
+from ..nerf.model.lens import ThinLens
 from .render import GeometryImages, render_geometry, render_sensor_radiance
 from .rigs import held_out_poses, train_poses
 from .scenes import FIRST_TRANSIENT_ID, Scene, SceneObject, make_scene, transient_bar, transient_patch, with_objects
@@ -203,7 +210,7 @@ def plan_capture(preset: Preset, seed: int, scene: Scene | None = None) -> Captu
             transient = make(stream_rng(seed, _STREAM_TRANSIENT, i), pose, rig.hfov_deg, preset.height / preset.width,
                              transient_frames[i], glow)  # fmt: skip
         frames.append(FramePlan(f"IMG_{i:04d}", i, False, camera, exposure, transient))
-    reference = Exposure(float(preset.shutter_s), float(preset.iso), float(preset.f_number))
+    reference = reference_exposure(preset)
     tests = [
         FramePlan(f"TEST_{i:04d}", i, True, camera_from_fov(preset.width, preset.height, rig.hfov_deg, pose), reference)
         for i, pose in enumerate(held_out_poses(rig, preset.test_views, preset.views))
@@ -447,6 +454,55 @@ def make_capture(
         _dump_json(files.manifest, _manifest(plan, train, tests))
         count = sum(len(fs) for _, _, fs in os.walk(root))
     return CaptureSummary(out, len(plan.frames), len(plan.test_frames), count, capture_files(out).manifest)
+
+
+def reference_exposure(preset: Preset) -> Exposure:
+    """The exposure every test view is rendered at: the preset's base shutter, ISO and aperture, exact."""
+    return Exposure(float(preset.shutter_s), float(preset.iso), float(preset.f_number))
+
+
+def defocus_truth(plan: CapturePlan, frame: FramePlan, lens: ThinLens) -> np.ndarray:
+    """(H/2, W/2, 3) float32 clean binned camera RGB of ``frame``'s camera through ``lens`` (metres).
+
+    The static scene (the frame's transient left out) at the reference exposure, no
+    miscalibration, unclipped; each site integrates its footprint and lens PSF as the
+    capture's own frames do (:func:`~rawnerf.synth.render.render_sensor_radiance`).
+    """
+    p = plan.preset
+    radiance = render_sensor_radiance(plan.scene, frame.camera, p.site_samples, p.psf_sigma, lens=lens)
+    scale = exposure_scale(p.sensor, reference_exposure(p))
+    return binned_from_mosaic(mosaic_from_radiance(radiance, p.sensor, (scale, scale, scale)), p.sensor.cfa_pattern)
+
+
+def defocus_truth_path(capture_dir: str | os.PathLike[str], frame: FramePlan) -> Path:
+    """``ground_truth/{train,test}/NAME_defocus.exr`` of a view."""
+    view = capture_files(capture_dir).view(frame.name, "test" if frame.held_out else "train")
+    return view.folder / f"{frame.name}_defocus.exr"
+
+
+def write_defocus_truth(
+    capture_dir: str | os.PathLike[str], plan: CapturePlan, lens: ThinLens, frames: Sequence[FramePlan]
+) -> list[Path]:
+    """Writes :func:`defocus_truth` of each of ``frames`` into the capture (atomically, one file a view).
+
+    ``plan`` is the capture's own (:func:`plan_capture` of its preset and seed); the lens
+    (focus distance, radius in metres, samples) is recorded in each file's header.
+    """
+    root = Path(capture_dir)
+    if not capture_files(root).manifest.is_file():
+        raise RawnerfError(root, "is not a rawnerf-synth capture (no capture.json)")
+    written = []
+    for frame in frames:
+        path = defocus_truth_path(root, frame)
+        write_exr(path, defocus_truth(plan, frame, lens), pixel_type="float",
+                  chromaticities=camera_chromaticities(plan.preset.sensor),
+                  attributes={"DateTime": "", "rawnerf:space": "camera RGB, normalised 0 black 1 white (binned raw "
+                              "expectation through a thin lens; reference exposure, static scene)",
+                              "rawnerf:focus_distance_m": float(lens.focus_distance),
+                              "rawnerf:aperture_radius_m": float(lens.aperture_radius),
+                              "rawnerf:lens_samples": int(lens.samples)})  # fmt: skip
+        written.append(path)
+    return written
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

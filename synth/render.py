@@ -10,6 +10,11 @@
   together). Point sampling makes every edge a step one site wide, sharper than
   any camera records, and a bright lamp's edge then costs any smooth
   reconstruction far more than it would on a real capture.
+- a thin lens (:class:`rawnerf.nerf.model.lens.ThinLens`, metres) in front of
+  the pinhole: :func:`render_sensor_radiance` with ``lens`` averages the rays
+  through the lens's points (:func:`rawnerf.nerf.model.lens.lens_offsets`, the
+  pattern the field's renderer uses) in linear radiance: the depth-of-field truth
+  a defocused render of a trained run is scored against.
 - :func:`render_geometry`: per pixel z depth and ray distance (m) and the id of
   the visible object, for the same rays.
 
@@ -26,6 +31,7 @@ import dataclasses
 
 import numpy as np
 
+from ..nerf.model.lens import ThinLens, lens_offsets, thin_lens_rays
 from .geometry import PinholeCamera, camera_rays, cast_nearest, occluded, surface_at
 from .scenes import Scene
 from .textures import sample_texture
@@ -122,7 +128,9 @@ def render_radiance(scene: Scene, camera: PinholeCamera) -> np.ndarray:
     return render_sensor_radiance(scene, camera)
 
 
-def render_sensor_radiance(scene: Scene, camera: PinholeCamera, site_samples: int = 1, psf_sigma: float = 0.0) -> np.ndarray:
+def render_sensor_radiance(
+    scene: Scene, camera: PinholeCamera, site_samples: int = 1, psf_sigma: float = 0.0, lens: ThinLens | None = None
+) -> np.ndarray:
     """(H, W, 3) float32 linear Rec.709 radiance each site of ``camera`` integrates.
 
     Args:
@@ -132,6 +140,9 @@ def render_sensor_radiance(scene: Scene, camera: PinholeCamera, site_samples: in
             the integrated image; 0 = none. The image is rendered with a margin of
             ceil(3 sigma) sites so light from just outside the frame blurs in, as
             it does on a sensor.
+        lens: a thin lens (metres) in front of the pinhole: every site ray is
+            traced through the lens's ``samples`` points, all aimed at the ray's
+            point on the focus plane, and averaged; None (or radius 0) is the pinhole.
     """
     from scipy.ndimage import gaussian_filter
 
@@ -149,12 +160,25 @@ def render_sensor_radiance(scene: Scene, camera: PinholeCamera, site_samples: in
             )
             origins, directions = camera_rays(sub)
             # Each ray stands for 1/s of a site, so textures are read that much finer.
-            total += shade_rays(scene, origins, directions, 1.0 / (camera.fx * s))
+            total += _through_lens(scene, camera, origins, directions, 1.0 / (camera.fx * s), lens)
     image = (total / (s * s)).T.reshape(camera.height + 2 * m, camera.width + 2 * m, 3)
     if m:
         image = gaussian_filter(image, sigma=(psf_sigma, psf_sigma, 0.0), mode="nearest", truncate=3.0)
         image = image[m:-m, m:-m]
     return np.ascontiguousarray(image, dtype=_F32)
+
+
+def _through_lens(scene: Scene, camera: PinholeCamera, origins: np.ndarray, directions: np.ndarray,
+                  pixel_angle: float, lens: ThinLens | None) -> np.ndarray:  # fmt: skip
+    """(3, N) float64 radiance of pinhole rays ((3, 1) origin, (3, N) directions), or their mean over a lens."""
+    if lens is None or lens.aperture_radius == 0:
+        return shade_rays(scene, origins, directions, pixel_angle).astype(np.float64)
+    total = np.zeros(directions.shape, np.float64)
+    for xy in lens_offsets(lens.samples):
+        # One lens point shifts every ray's origin alike: the origin stays shared, (3, 1).
+        o, d = thin_lens_rays(origins.T, directions.T, camera.world_from_cam, xy, lens.focus_distance, lens.aperture_radius)
+        total += shade_rays(scene, o.T.astype(_F32), np.ascontiguousarray(d.T, dtype=_F32), pixel_angle)
+    return total / lens.samples
 
 
 def render_geometry(scene: Scene, camera: PinholeCamera) -> GeometryImages:

@@ -20,6 +20,13 @@ For each view ``NAME`` (a source image's name, or ``path_0007``) in the output f
 
 The exposure is measured once, by auto-exposure on the first view, and reused for
 all views (no flicker along a path).
+
+With ``defocus`` (:mod:`.defocus`) every render is of a thin lens instead of a
+pinhole: traced through the lens (``rays``) or blurred from the pinhole render's
+depth (``preview``); NAME.exr and NAME.png are the defocused image, the depth files
+stay the pinhole's (the scene's geometry). Without a focus distance the lens focuses
+on the first view's centre (:func:`.defocus.autofocus_depth`) and keeps that focus
+for every view, as the exposure is kept (no focus breathing along a path).
 """
 
 from __future__ import annotations
@@ -36,9 +43,11 @@ from ...dataset.format import Frame
 from ...isp.colour_dng import ColourTransform
 from ...isp.develop import DevelopParams, DevelopPlan, plan_develop
 from ...isp.output import OutputOptions, write_developed, write_display_image
-from ...rawio import write_exr
-from ..model.images import make_transient_renderer
+from ...rawio import RawnerfError, write_exr
+from ..model.images import make_image_renderer, make_transient_renderer
+from ..model.lens import ThinLens
 from ..training.rundir import TrainedRun
+from .defocus import DefocusOptions, autofocus_depth, defocus_preview, depth_span, largest_coc
 from .report import depth_to_colour
 from .views import ViewSet, renderer_for, view_list
 
@@ -51,6 +60,7 @@ class ExportOptions:
     display_format: str = "png"
     path_frames: int = 60
     depth: bool = True
+    defocus: DefocusOptions | None = None  # a thin lens instead of the pinhole (see the module docstring)
 
 
 def colour_of(frame: Frame) -> ColourTransform:
@@ -78,9 +88,19 @@ def export_views(
     depth_range: tuple[float, float] | None = None
     train_names = [run.dataset.frames[i].name for i in run.dataset.indices("train")]
     masks = make_transient_renderer(run.model, run.space) if run.model.transient is not None else None
+    lens, first = None, None
+    if options.defocus is not None:
+        t0 = time.perf_counter()
+        lens, first = choose_lens(run, options.defocus, views[0][1], render)
+        lens_seconds = time.perf_counter() - t0
+    if options.defocus is not None and options.defocus.method == "rays":
+        render = make_image_renderer(run.model, run.space, lens=lens)
+        first = None  # the lens render replaces the pinhole one
     for k, (name, pose, frame) in enumerate(views):
         t0 = time.perf_counter()
-        out = render(run.field_params, pose)
+        out = first if k == 0 and first is not None else render(run.field_params, pose)
+        if lens is not None and options.defocus is not None and options.defocus.method == "preview":
+            out = {**out, "rgb": defocus_preview(out["rgb"], out["depth"], lens, run.space.intrinsics)}
         rgb = np.ascontiguousarray(out["rgb"], dtype=np.float32)
         meta = frame.camera_metadata
         if plan is None:
@@ -123,9 +143,33 @@ def export_views(
             mask = np.where(opacity > 0.5, 255, 0).astype(np.uint8)
             write_display_image(out_dir / f"{name}_transient_mask.png", np.repeat(mask[..., None], 3, axis=-1))
             files += [f"{name}_transient_opacity.exr", f"{name}_transient_mask.png"]
-        records.append({"name": name, "files": files, "seconds": time.perf_counter() - t0})
+        record: dict[str, Any] = {"name": name, "files": files, "seconds": time.perf_counter() - t0}
+        if lens is not None:
+            if k == 0:
+                record["seconds"] += lens_seconds
+            near, far = depth_span(np.asarray(out["depth"]))
+            record["lens"] = {"focus_distance": lens.focus_distance, "aperture_radius": lens.aperture_radius,
+                              "samples": lens.samples, "method": options.defocus.method,  # type: ignore[union-attr]
+                              "autofocus": options.defocus.focus_distance is None,  # type: ignore[union-attr]
+                              "largest_coc_px": largest_coc(lens, run.space.intrinsics, near, far)}  # fmt: skip
+        records.append(record)
         progress(k + 1, len(views))
     return records
+
+
+def choose_lens(
+    run: TrainedRun, defocus: DefocusOptions, first_pose: np.ndarray, render: Callable[..., dict[str, np.ndarray]]
+) -> tuple[ThinLens, dict[str, np.ndarray] | None]:
+    """The thin lens of ``defocus`` and, when it had to auto-focus, the pinhole render of the first
+    view it focused on (``render(field_params, first_pose)``), so the preview need not render it twice."""
+    if defocus.focus_distance is not None:
+        return defocus.lens(defocus.focus_distance), None
+    out = render(run.field_params, first_pose)
+    try:
+        focus = autofocus_depth(np.asarray(out["depth"], np.float32))
+    except ValueError as exc:
+        raise RawnerfError(run.run_dir, f"cannot auto-focus: {exc}; give --focus-distance") from None
+    return defocus.lens(focus), out
 
 
 def export_summary(records: Sequence[dict[str, Any]]) -> str:
