@@ -113,9 +113,17 @@ def thin_lens_rays(
     xp = array_namespace(directions)
     rot = xp.asarray(world_from_cam)[..., :3, :3]
     lens_xy = xp.asarray(lens_xy, dtype=directions.dtype)
+    ndim = max(origins.ndim, directions.ndim, lens_xy.ndim, rot.ndim - 1)
+
+    def lift(x: Any) -> Any:
+        # Leading axes made explicit: broadcasting by rank (numpy's) is refused under strict jax.
+        return xp.reshape(x, (1,) * (ndim - x.ndim) + tuple(x.shape))
+
     # Columns 0 and 1 of the rotation are the camera's right and up axes in world coordinates.
-    shift = aperture_radius * (lens_xy[..., 0:1] * rot[..., :, 0] + lens_xy[..., 1:2] * rot[..., :, 1])
-    new_origins = origins + shift
+    right, up = lift(rot[..., :, 0]), lift(rot[..., :, 1])
+    lens_xy = lift(lens_xy)
+    shift = aperture_radius * (lens_xy[..., 0:1] * right + lens_xy[..., 1:2] * up)
+    new_origins = lift(origins) + shift
     # (o + D d - (o + shift)) / D: through the focus point, and no z change in camera space.
-    new_directions = directions - shift / focus_distance
+    new_directions = lift(directions) - shift / focus_distance
     return new_origins, new_directions

@@ -33,7 +33,7 @@ from typing import Literal
 
 import numpy as np
 
-from ...poses.cameras import Intrinsics
+from ...poses.cameras import Intrinsics, Similarity
 from ..model.lens import ThinLens
 
 DefocusMethod = Literal["rays", "preview"]
@@ -164,3 +164,10 @@ def defocus_preview(rgb: np.ndarray, depth: np.ndarray, lens: ThinLens, intrinsi
         out = stack[..., :3] + (1.0 - alpha)[..., None] * out
         cover = alpha + (1.0 - alpha) * cover
     return (out / np.maximum(cover, 1e-6)[..., None]).astype(np.float32)
+
+
+def scene_lens(lens_m: ThinLens, normalisation: Similarity) -> ThinLens:
+    """A lens given in the pose source's units (metres for a synthetic capture's true poses) in the
+    dataset's normalised scene units: the normalisation ``scene_from_source`` scales every length,
+    depths and the lens radius alike, by its ``scale`` (its rotation and shift move no depth)."""
+    return lens_m.scaled(normalisation.scale)
