@@ -17,8 +17,10 @@ confusion of the view's 1-99 % depth range is ``--blur-px`` binned pixels; given
 in metres for the synthetic truth and converted into the dataset's scene units by
 the manifest's normalisation scale (:func:`rawnerf.nerf.outputs.defocus.scene_lens`).
 
-Two scores per mode, linear PSNR (dB) of camera RGB with both images clipped at
-white (1), as a sensor behind that lens would record them:
+Two scores per mode, linear PSNR (dB) of camera RGB, both images scaled by one
+gain that puts the truth's 97th percentile at 1 (the dark room's mean signal is a
+few % of white: unscaled, every error would look small) and clipped there, as an
+exposure that lets the highlights clip records them:
 
 - **vs truth**: against :func:`rawnerf.synth.capture.defocus_truth`, the scene
   itself through the lens (``--truth-samples`` rays a site, the capture's own site
@@ -28,8 +30,10 @@ white (1), as a sensor behind that lens would record them:
   ``--reference-samples`` rays a pixel: the defocus method's error alone.
 
 ``s/view`` is the median of interleaved rounds on the first held-out view, after a
-warm-up render (jit compilation not counted). The note under the table gives the
-pinhole render's PSNR against the pinhole truth (the field's own error).
+warm-up render (jit compilation not counted). The notes under the table give the
+pinhole render's PSNR against the pinhole truth (the field's own error), and the
+preview of the truth's own pinhole image and depth against the thin-lens truth
+(the preview's error with a perfect field).
 
 Run: ``.venv/bin/python -m bench.defocus`` (about 6 minutes on 2 cores);
 ``--workdir DIR`` keeps (and on a second call reuses) the capture and the run.
@@ -67,27 +71,34 @@ from rawnerf.synth.presets import preset_by_name
 class Settings:
     preset: str = "dark-room"
     views: int = 16
-    width: int = 192  # mosaic; binned renders are half
+    width: int = 160  # mosaic; binned renders are half
     steps: int = 400
     seed: int = 0
     blur_px: float = 4.0  # largest circle-of-confusion radius, binned pixels
     samples: tuple[int, ...] = (8, 16, 32)
     reference_samples: int = 64
     truth_samples: int = 64
-    rounds: int = 3
+    rounds: int = 2
     max_views: int = 2
 
 
-def psnr(a: np.ndarray, b: np.ndarray) -> float:
-    """Linear PSNR (dB, peak 1) of two camera-RGB images, each clipped at white first."""
-    mse = float(np.mean((np.minimum(a, 1.0) - np.minimum(b, 1.0)) ** 2, dtype=np.float64))
+def psnr(a: np.ndarray, b: np.ndarray, gain: float) -> float:
+    """Linear PSNR (dB, peak 1) of two camera-RGB images, each times ``gain`` and clipped at 1 first."""
+    mse = float(np.mean((np.minimum(a * gain, 1.0) - np.minimum(b * gain, 1.0)) ** 2, dtype=np.float64))
     return 10.0 * np.log10(1.0 / max(mse, 1e-20))
+
+
+def exposure_gain(truth: np.ndarray) -> float:
+    """The gain that maps the 97th percentile of an image's values to 1."""
+    return float(1.0 / max(np.percentile(truth, 97.0), 1e-6))
 
 
 def prepare(s: Settings, root: Path) -> tuple[Any, Any, float]:
     """The trained run (made, or read back from ``root/run``), the capture's plan and the seconds spent."""
     t0 = time.perf_counter()
-    dataset_dir, _ = make_dataset(root, s.views, s.width, s.seed, "file", scene=s.preset)
+    dataset_dir = root / "dataset_file"  # make_dataset's name for true poses
+    if not dataset_dir.is_dir():
+        dataset_dir, _ = make_dataset(root, s.views, s.width, s.seed, "file", scene=s.preset)
     run_dir = root / "run"
     if is_run_dir(run_dir):
         run = load_run(run_dir)
@@ -148,12 +159,16 @@ def run_bench(s: Settings, root: Path) -> dict[str, Any]:
         times["reference_s"] += time.perf_counter() - t0
         sharp = pinhole(field, pose)["rgb"]
         images = {**{f"rays S={n}": lens_render(n) for n in s.samples}, "preview": preview(), "pinhole": sharp}
+        gain = exposure_gain(truth)
         for m, img in images.items():
-            scores[m]["truth"].append(psnr(img, truth))
-            scores[m]["field"].append(psnr(img, reference))
+            scores[m]["truth"].append(psnr(img, truth, gain))
+            scores[m]["field"].append(psnr(img, reference, gain))
         per_view.append({"name": frame.name, "focus_distance_m": lens_m.focus_distance, "aperture_radius_m": lens_m.aperture_radius,
                          "focus_distance": lens.focus_distance, "aperture_radius": lens.aperture_radius,
-                         "field_psnr_pinhole": psnr(sharp, sharp_truth), "reference_psnr_vs_truth": psnr(reference, truth),
+                         "gain": gain, "field_psnr_pinhole": psnr(sharp, sharp_truth, gain),
+                         "truth_pinhole_psnr": psnr(sharp_truth, truth, gain),
+                         "truth_preview_psnr": psnr(defocus_preview(sharp_truth, truth_depth * norm.scale, lens, intr), truth, gain),  # type: ignore[union-attr]
+                         "reference_psnr_vs_truth": psnr(reference, truth, gain),
                          "psnr": {m: {"truth": scores[m]["truth"][-1], "field": scores[m]["field"][-1]} for m in modes}})  # fmt: skip
         if k == 0:
             variants = {f"rays S={n}": (lambda n=n: lens_render(n)) for n in s.samples}
@@ -200,9 +215,12 @@ def main(argv: list[str] | None = None) -> None:
     rows = [[m, v["psnr_truth"], v["psnr_field"], v["s_per_view"]] for m, v in result["summary"].items()]
     w, h = result["image_size"]
     print_table(f"defocus of {len(result['per_view'])} held-out {w}x{h} views ({result['sites']} site rays a pixel), "
-                f"largest blur radius {s.blur_px:g} px: linear PSNR (clipped at white)",
+                f"largest blur radius {s.blur_px:g} px: linear PSNR (truth's 97th percentile at 1, clipped)",
                 ["mode", "PSNR vs truth dB", f"PSNR vs field S={s.reference_samples} dB", "s/view"], rows)  # fmt: skip
     pv = result["per_view"]
+    print(f"the preview on the truth's own pinhole image and depth (no field error): "
+          f"{np.mean([v['truth_preview_psnr'] for v in pv]):.2f} dB vs truth, the true pinhole image "
+          f"{np.mean([v['truth_pinhole_psnr'] for v in pv]):.2f} dB")
     print(f"{s.preset}: {result['parameterisation']}, fast preset {result['steps']} steps; field error: pinhole render vs "
           f"pinhole truth {np.mean([v['field_psnr_pinhole'] for v in pv]):.2f} dB; field through S={s.reference_samples} "
           f"vs thin-lens truth {np.mean([v['reference_psnr_vs_truth'] for v in pv]):.2f} dB; lens radius "

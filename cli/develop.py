@@ -227,7 +227,7 @@ def defocus_from_config(config: DevelopConfig):  # noqa: ANN201
         given = [f for f, v in (("--focus-distance", config.focus_distance), ("--lens-samples", config.lens_samples),
                                 ("--defocus", config.defocus)) if v is not None]  # fmt: skip
         if given:
-            raise RawnerfError(None, f"{', '.join(given)} need --aperture (the lens radius)")
+            raise RawnerfError(None, f"{', '.join(given)}: only with --aperture (the lens radius)")
         return None
     if not config.aperture > 0:
         raise RawnerfError(None, f"--aperture {config.aperture} must be a positive lens radius (scene units)")
