@@ -88,18 +88,19 @@ def export_views(
     depth_range: tuple[float, float] | None = None
     train_names = [run.dataset.frames[i].name for i in run.dataset.indices("train")]
     masks = make_transient_renderer(run.model, run.space) if run.model.transient is not None else None
-    lens, first = None, None
-    if options.defocus is not None:
+    defocus = options.defocus
+    lens, first, lens_seconds = None, None, 0.0
+    if defocus is not None:
         t0 = time.perf_counter()
-        lens, first = choose_lens(run, options.defocus, views[0][1], render)
+        lens, first = choose_lens(run, defocus, views[0][1], render)
         lens_seconds = time.perf_counter() - t0
-    if options.defocus is not None and options.defocus.method == "rays":
-        render = make_image_renderer(run.model, run.space, lens=lens)
-        first = None  # the lens render replaces the pinhole one
+        if defocus.method == "rays":
+            render = make_image_renderer(run.model, run.space, lens=lens)
+            first = None  # the lens render replaces the pinhole one
     for k, (name, pose, frame) in enumerate(views):
         t0 = time.perf_counter()
         out = first if k == 0 and first is not None else render(run.field_params, pose)
-        if lens is not None and options.defocus is not None and options.defocus.method == "preview":
+        if lens is not None and defocus is not None and defocus.method == "preview":
             out = {**out, "rgb": defocus_preview(out["rgb"], out["depth"], lens, run.space.intrinsics)}
         rgb = np.ascontiguousarray(out["rgb"], dtype=np.float32)
         meta = frame.camera_metadata
@@ -144,13 +145,11 @@ def export_views(
             write_display_image(out_dir / f"{name}_transient_mask.png", np.repeat(mask[..., None], 3, axis=-1))
             files += [f"{name}_transient_opacity.exr", f"{name}_transient_mask.png"]
         record: dict[str, Any] = {"name": name, "files": files, "seconds": time.perf_counter() - t0}
-        if lens is not None:
-            if k == 0:
-                record["seconds"] += lens_seconds
+        if lens is not None and defocus is not None:
+            record["seconds"] += lens_seconds if k == 0 else 0.0  # the auto-focus render
             near, far = depth_span(np.asarray(out["depth"]))
             record["lens"] = {"focus_distance": lens.focus_distance, "aperture_radius": lens.aperture_radius,
-                              "samples": lens.samples, "method": options.defocus.method,  # type: ignore[union-attr]
-                              "autofocus": options.defocus.focus_distance is None,  # type: ignore[union-attr]
+                              "samples": lens.samples, "method": defocus.method, "autofocus": defocus.focus_distance is None,
                               "largest_coc_px": largest_coc(lens, run.space.intrinsics, near, far)}  # fmt: skip
         records.append(record)
         progress(k + 1, len(views))
