@@ -272,3 +272,40 @@ def test_synth_writes_thin_lens_truth(tmp_path: Path, capsys: pytest.CaptureFixt
         synth_main([str(tmp_path / "other"), "--aperture", "0.05"])
     assert info.value.code == 1
     assert "needs both --focus-distance and --aperture" in capsys.readouterr().err
+
+
+def test_develop_renders_a_run_through_a_lens(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from rawnerf.dataset.ingest import IngestConfig, ingest
+    from rawnerf.nerf.training.config import RunConfig
+    from rawnerf.nerf.training.loop import train
+    from rawnerf.synth.capture import make_capture, write_true_poses
+    from rawnerf.synth.presets import preset_by_name
+
+    p = dataclasses.replace(preset_by_name("dark-room"), views=5, test_views=0, width=48, height=36, jpeg=False, transients=0)
+    make_capture(tmp_path / "capture", p, seed=1)
+    write_true_poses(tmp_path / "capture")
+    ingest(tmp_path / "capture", tmp_path / "dataset", IngestConfig(workers=1, holdout_every=5, poses="file"))
+    train(tmp_path / "dataset", tmp_path / "run", RunConfig(steps=4, log_every=4, checkpoint_every=4, rays_per_step=256,
+                                                           sampler="uniform", transients="off", appearance="off"))  # fmt: skip
+    capsys.readouterr()
+    out = tmp_path / "bokeh"
+    with pytest.raises(SystemExit) as info:
+        develop_main([str(tmp_path / "run"), "-o", str(out), "--aperture", "0.05", "--lens-samples", "2", "--defocus", "preview"])
+    assert info.value.code == 0
+    printed = capsys.readouterr().out
+    assert "auto-focus" in printed and "depth-aware preview" in printed and "largest circle of confusion" in printed
+    rgb, _ = read_exr(out / "IMG_0000.exr")
+    depth, _ = read_exr(out / "IMG_0000_depth.exr")
+    assert rgb.shape == (18, 24, 3) and depth.shape[:2] == (18, 24) and np.isfinite(rgb).all()
+    with pytest.raises(SystemExit) as info:
+        develop_main([str(tmp_path / "run"), "-o", str(tmp_path / "rays"), "--aperture", "0.05", "--focus-distance", "2",
+                      "--lens-samples", "2"])  # fmt: skip
+    assert info.value.code == 0
+    printed = capsys.readouterr().out
+    assert "focus distance 2, aperture radius 0.05 scene units, 2 rays per pixel" in printed and "auto-focus" not in printed
+    traced, _ = read_exr(tmp_path / "rays" / "IMG_0000.exr")
+    assert traced.shape == rgb.shape and np.isfinite(traced).all()
+    with pytest.raises(SystemExit) as info:
+        develop_main([str(tmp_path / "run"), "-o", str(out), "--aperture", "-1"])
+    assert info.value.code == 1
+    assert "--aperture -1.0 must be a positive lens radius" in capsys.readouterr().err
