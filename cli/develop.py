@@ -123,7 +123,7 @@ class DevelopConfig:
     aperture: Annotated[float | None, tyro.conf.arg(help_behavior_hint="(default: none, a pinhole)")] = None
     """For a trained run: render through a thin lens of this radius, in the normalised scene units of
     the run (those of the depth EXRs and --focus-distance; a forward-facing capture's nearest content
-    is at about 1). A radius, not an f-number: an f-number needs the scene's size in metres, which a
+    is at depth 1 or beyond, a 360 capture's content fills the unit sphere). A radius, not an f-number: an f-number needs the scene's size in metres, which a
     capture posed by structure from motion does not know. The command prints the largest circle of
     confusion (blur radius in pixels) it gives; blur grows with it linearly."""
     focus_distance: Annotated[float | None, tyro.conf.arg(help_behavior_hint="(default: auto-focus)")] = None
@@ -134,8 +134,8 @@ class DevelopConfig:
     bokeh, time grows in proportion)."""
     defocus: Annotated[Literal["rays", "preview"] | None, tyro.conf.arg(help_behavior_hint="(default: rays)")] = None
     """For a trained run with --aperture: rays (the field traced through the lens, exact, --lens-samples x
-    the time) or preview (the pinhole render blurred by its own depth map: fast, approximate at
-    occlusion edges)."""
+    the time) or preview (the pinhole render blurred by its own depth map: fast, but only as good as
+    the run's depth, and approximate at occlusion edges; for choosing a focus and aperture)."""
     workers: int = 0
     """Files developed at once, each in its own process (0: one per two CPU cores, since one
     develop already keeps two threads busy, fewer when memory is short, none for a few small
