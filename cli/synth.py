@@ -24,7 +24,7 @@ from typing import Annotated, Literal
 
 import tyro
 
-from ..nerf.model.lens import ThinLens
+from ..poses.lens import ThinLens
 from ..rawio import RawnerfError
 from ..synth.capture import CapturePlan, check_object_names
 from ..synth.presets import Preset, PresetName, preset_by_name

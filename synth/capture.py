@@ -98,7 +98,7 @@ from .files import CaptureFiles, capture_files
 from .geometry import PinholeCamera, binned_camera, camera_from_fov
 from .presets import Preset, check_preset
 from .preview import preview_from_dn, write_jpeg
-from ..nerf.model.lens import ThinLens
+from ..poses.lens import ThinLens
 from .render import GeometryImages, render_geometry, render_sensor_radiance
 from .rigs import held_out_poses, train_poses
 from .scenes import FIRST_TRANSIENT_ID, Scene, SceneObject, make_scene, transient_bar, transient_patch, with_objects

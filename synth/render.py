@@ -10,9 +10,9 @@
   together). Point sampling makes every edge a step one site wide, sharper than
   any camera records, and a bright lamp's edge then costs any smooth
   reconstruction far more than it would on a real capture.
-- a thin lens (:class:`rawnerf.nerf.model.lens.ThinLens`, metres) in front of
+- a thin lens (:class:`rawnerf.poses.lens.ThinLens`, metres) in front of
   the pinhole: :func:`render_sensor_radiance` with ``lens`` averages the rays
-  through the lens's points (:func:`rawnerf.nerf.model.lens.lens_offsets`, the
+  through the lens's points (:func:`rawnerf.poses.lens.lens_offsets`, the
   pattern the field's renderer uses) in linear radiance: the depth-of-field truth
   a defocused render of a trained run is scored against.
 - :func:`render_geometry`: per pixel z depth and ray distance (m) and the id of
@@ -31,7 +31,7 @@ import dataclasses
 
 import numpy as np
 
-from ..nerf.model.lens import ThinLens, lens_offsets, thin_lens_rays
+from ..poses.lens import ThinLens, lens_offsets, thin_lens_rays
 from .geometry import PinholeCamera, camera_rays, cast_nearest, occluded, surface_at
 from .scenes import Scene
 from .textures import sample_texture
