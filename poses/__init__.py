@@ -13,6 +13,8 @@
 - :mod:`.formats`: COLMAP models, LLFF ``poses_bounds.npy`` and nerfstudio
   ``transforms.json`` in and out.
 - :mod:`.evaluate`: pose errors against ground truth after similarity alignment.
+- :mod:`.lens`: a thin lens in front of the pinhole (synthetic defocus): its
+  sample pattern and rays, for the field's renderer and the synthetic truth alike.
 """
 
 from .cameras import FULL_FRAME_DIAGONAL_MM, CameraPoses, Intrinsics, KnownFocal, Similarity, focal_from_metadata
