@@ -78,6 +78,7 @@ from typing import Any
 import numpy as np
 
 from ..poses.cameras import Intrinsics
+from ..poses.lens import ThinLens
 from ..rawio import RawnerfError, atomic_directory, atomic_output, write_dng, write_exr
 from .camera import (
     Exposure,
@@ -98,7 +99,6 @@ from .files import CaptureFiles, capture_files
 from .geometry import PinholeCamera, binned_camera, camera_from_fov
 from .presets import Preset, check_preset
 from .preview import preview_from_dn, write_jpeg
-from ..poses.lens import ThinLens
 from .render import GeometryImages, render_geometry, render_sensor_radiance
 from .rigs import held_out_poses, train_poses
 from .scenes import FIRST_TRANSIENT_ID, Scene, SceneObject, make_scene, transient_bar, transient_patch, with_objects
