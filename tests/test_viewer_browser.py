@@ -18,7 +18,6 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
-import jax
 import numpy as np
 import pytest
 
@@ -94,10 +93,7 @@ def test_viewer_lens_renders_as_the_run_lens_renderer(served: Viewer) -> None:
     pose = served.cameras[0][1]
     lens = ThinLens(served.scene.focus, 0.1 * served.scene.focus, samples=2)
     ours = served.render(run.field_params, pose, run.space.intrinsics, lens=lens)
-    # make_image_renderer(lens=...) broadcasts its (4, 4) pose against (1, S, 1) lens points,
-    # which the suite's rank_promotion="raise" refuses; the viewer's renderer ranks them equal.
-    with jax.numpy_rank_promotion("allow"):
-        theirs = make_image_renderer(run.model, run.space, lens=lens)(run.field_params, pose)
+    theirs = make_image_renderer(run.model, run.space, lens=lens)(run.field_params, pose)
     np.testing.assert_allclose(ours["rgb"], theirs["rgb"], rtol=1e-4, atol=1e-6)
     np.testing.assert_allclose(ours["depth"], theirs["depth"], rtol=1e-4, atol=1e-5)
     pinhole = served.render(run.field_params, pose, run.space.intrinsics)

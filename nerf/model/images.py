@@ -149,7 +149,7 @@ def make_image_renderer(cfg: ModelConfig, space: SceneSpace, chunk: int = 8192, 
         result, _, (o, d) = pinhole(field_params, pose, u, v)
         n, k = u.shape[0], sites.count
         # (n K, 1, 3) site rays x (1, S, 2) lens points -> (n K, S, 3), pixel-major then site then lens.
-        o_l, d_l = thin_lens_rays(o[:, None, :], d[:, None, :], pose, offsets[None, :, :], focus, radius)
+        o_l, d_l = thin_lens_rays(o[:, None, :], d[:, None, :], pose[None, None], offsets[None, :, :], focus, radius)
         o_l = jnp.broadcast_to(o_l, (n * k, s, 3)).reshape(-1, 3)
         out = render_rays(field_params, cfg.field, space, cfg.render, o_l, d_l.reshape(-1, 3), None)
         return finish(result, jnp.mean(out["rgb"].reshape(n, k, s, 3), axis=2))
