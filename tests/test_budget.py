@@ -118,7 +118,7 @@ def test_the_loop_stops_at_its_deadline_a_finished_evaluable_run(nano: Path, tmp
     assert plan.times.deadline is None and plan.budget is None
     # The fake clock reads one second a step run: past 14.5 s after the 15th step.
     warnings: list[str] = []
-    result = run_plan(dataclasses.replace(plan, deadline=14.5), on_warning=warnings.append, clock=lambda: float(len(calls)))
+    result = run_plan(dataclasses.replace(plan, times=dataclasses.replace(plan.times, deadline=14.5)), on_warning=warnings.append, clock=lambda: float(len(calls)))
     assert result.step == 15 and len(calls) == 15
     assert warnings == ["time budget reached at step 15 of 30: training stops here (--resume would go on to 30)"]
     log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
@@ -128,7 +128,7 @@ def test_the_loop_stops_at_its_deadline_a_finished_evaluable_run(nano: Path, tmp
     # A deadline already gone still trains the minimum.
     calls.clear()
     again = plan_run(nano, tmp_path / "again", run, make_step=_counting(calls))
-    assert run_plan(dataclasses.replace(again, deadline=0.0), on_warning=lambda m: None, clock=lambda: float(len(calls))).step == MIN_STEPS
+    assert run_plan(dataclasses.replace(again, times=dataclasses.replace(again.times, deadline=0.0)), on_warning=lambda m: None, clock=lambda: float(len(calls))).step == MIN_STEPS
 
 
 def test_the_probe_stops_at_its_deadline_and_the_decisions_say_how_far_it_got(
