@@ -38,13 +38,11 @@ from rawnerf.nerf.training.rundir import load_run
 from rawnerf.nerf.training.step import make_train_step
 from rawnerf.rawio import RawnerfError
 
-from test_train import _posed_dark_room
-
 
 @pytest.fixture(scope="module")
-def nano(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """10 dark-room views of 32x24 binned pixels (2 held out), true poses."""
-    return _posed_dark_room(tmp_path_factory.mktemp("nano"), views=10, width=64, height=48, seed=2, holdout_every=5)
+def nano(nano_dataset: Path) -> Path:
+    """10 dark-room views of 32x24 binned pixels (2 held out), true poses (the session's)."""
+    return nano_dataset
 
 
 def test_budget_arithmetic() -> None:

@@ -60,9 +60,9 @@ def test_ingest_killed_three_times_reruns_to_identical_output(work: Path) -> Non
 
 
 def test_train_killed_three_times_resumes_bit_identical(work: Path, nano_dataset: Path) -> None:
-    # Kills after steps 145 and (while a checkpoint is being written) 188, one in start-up, one in the final
-    # evaluation; the newest checkpoint is damaged after the second.
-    r = crash.train_crash(work, nano_dataset, kills=3, seed=4, steps=200, checkpoint_every=2, corrupt=(2,), mid_write_every=2)
+    # Kills after step 145, during a checkpoint write after step 188 (a checkpoint every 5 steps), one in
+    # start-up and one in the final evaluation; the newest checkpoint is damaged after the second.
+    r = crash.train_crash(work, nano_dataset, kills=3, seed=4, steps=200, checkpoint_every=5, corrupt=(2,), mid_write_every=2)
     assert [(t["phase"], t["target_step"]) for t in r["trials"]] == [("loop", 145), ("write", 188), ("startup", 0), ("finish", 200)]
     assert r["repeat_bit_identical"]
     assert r["kills"] >= 3 and [t["phase"] for t in r["trials"]][-1] == "finish"

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import dataclasses
+import json
 from pathlib import Path
 
 import jax
@@ -34,6 +34,8 @@ from rawnerf.synth.render import render_geometry, render_sensor_radiance
 from rawnerf.synth.rigs import ForwardFacingRig
 from rawnerf.synth.scenes import Material, PointLight, Scene, SceneObject
 from rawnerf.synth.textures import texture_from_image
+
+from conftest import TrainedRun
 
 INTR = Intrinsics(fx=20.0, fy=20.0, cx=8.0, cy=6.0, width=16, height=12)
 
@@ -274,38 +276,32 @@ def test_synth_writes_thin_lens_truth(tmp_path: Path, capsys: pytest.CaptureFixt
     assert "needs both --focus-distance and --aperture" in capsys.readouterr().err
 
 
-def test_develop_renders_a_run_through_a_lens(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from rawnerf.dataset.ingest import IngestConfig, ingest
-    from rawnerf.nerf.training.config import RunConfig
-    from rawnerf.nerf.training.loop import train
-    from rawnerf.synth.capture import make_capture, write_true_poses
-    from rawnerf.synth.presets import preset_by_name
-
-    p = dataclasses.replace(preset_by_name("dark-room"), views=5, test_views=0, width=48, height=36, jpeg=False, transients=0)
-    make_capture(tmp_path / "capture", p, seed=1)
-    write_true_poses(tmp_path / "capture")
-    ingest(tmp_path / "capture", tmp_path / "dataset", IngestConfig(workers=1, holdout_every=5, poses="file"))
-    train(tmp_path / "dataset", tmp_path / "run", RunConfig(steps=4, log_every=4, checkpoint_every=4, rays_per_step=256,
-                                                           sampler="uniform", transients="off", appearance="off"))  # fmt: skip
+def test_develop_renders_a_run_through_a_lens(
+    tiny_dataset: Path, tiny_run: TrainedRun, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert tiny_run.code == 0
+    run = tiny_run.run_dir
+    frames = json.loads((tiny_dataset / "manifest.json").read_text())["images"]
+    name = next(f["name"] for f in frames if f["split"] == "test")
     capsys.readouterr()
     out = tmp_path / "bokeh"
     with pytest.raises(SystemExit) as info:
-        develop_main([str(tmp_path / "run"), "-o", str(out), "--aperture", "0.05", "--lens-samples", "2", "--defocus", "preview"])
+        develop_main([str(run), "-o", str(out), "--aperture", "0.05", "--lens-samples", "2", "--defocus", "preview"])
     assert info.value.code == 0
     printed = capsys.readouterr().out
     assert "auto-focus" in printed and "depth-aware preview" in printed and "largest circle of confusion" in printed
-    rgb, _ = read_exr(out / "IMG_0000.exr")
-    depth, _ = read_exr(out / "IMG_0000_depth.exr")
-    assert rgb.shape == (18, 24, 3) and depth.shape[:2] == (18, 24) and np.isfinite(rgb).all()
+    rgb, _ = read_exr(out / f"{name}.exr")
+    depth, _ = read_exr(out / f"{name}_depth.exr")
+    assert rgb.shape == (72, 96, 3) and depth.shape[:2] == (72, 96) and np.isfinite(rgb).all()
     with pytest.raises(SystemExit) as info:
-        develop_main([str(tmp_path / "run"), "-o", str(tmp_path / "rays"), "--aperture", "0.05", "--focus-distance", "2",
+        develop_main([str(run), "-o", str(tmp_path / "rays"), "--aperture", "0.05", "--focus-distance", "2",
                       "--lens-samples", "2"])  # fmt: skip
     assert info.value.code == 0
     printed = capsys.readouterr().out
     assert "focus distance 2, aperture radius 0.05 scene units, 2 rays per pixel" in printed and "auto-focus" not in printed
-    traced, _ = read_exr(tmp_path / "rays" / "IMG_0000.exr")
+    traced, _ = read_exr(tmp_path / "rays" / f"{name}.exr")
     assert traced.shape == rgb.shape and np.isfinite(traced).all()
     with pytest.raises(SystemExit) as info:
-        develop_main([str(tmp_path / "run"), "-o", str(out), "--aperture", "-1"])
+        develop_main([str(run), "-o", str(out), "--aperture", "-1"])
     assert info.value.code == 1
     assert "--aperture -1.0 must be a positive lens radius" in capsys.readouterr().err

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -15,7 +14,6 @@ import pytest
 from rawnerf.cli.develop import main as develop_main
 from rawnerf.cli.train import main as train_main
 from rawnerf.dataset.format import load_dataset
-from rawnerf.dataset.ingest import IngestConfig, ingest
 from rawnerf.nerf.training.checkpoint import list_checkpoints
 from rawnerf.nerf.model.images import align_frames
 from rawnerf.nerf.training.step import make_train_step
@@ -25,27 +23,13 @@ from rawnerf.nerf.training.health import Health, params_finite
 from rawnerf.nerf.training.config import RunConfig
 from rawnerf.nerf.training.loop import train
 from rawnerf.nerf.training.data import train_data
+from rawnerf.nerf.outputs import views as views_module
 from rawnerf.nerf.outputs.views import view_list
 from rawnerf.nerf.training.rundir import load_run
 from rawnerf.poses import rotation_angle_deg
 from rawnerf.rawio import RawnerfError, read_exr
-from rawnerf.synth.capture import make_capture, write_true_poses
-from rawnerf.synth.presets import preset_by_name
 
-
-def _posed_dark_room(root: Path, *, views: int, width: int, height: int, seed: int, holdout_every: int) -> Path:
-    """A dark-room capture (mosaic ``width`` x ``height``) ingested with its true poses; the dataset path."""
-    preset = dataclasses.replace(preset_by_name("dark-room"), views=views, test_views=1, width=width, height=height, jpeg=False)
-    make_capture(root / "capture", preset, seed=seed)
-    write_true_poses(root / "capture")
-    ingest(root / "capture", root / "dataset", IngestConfig(workers=1, holdout_every=holdout_every))
-    return root / "dataset"
-
-
-@pytest.fixture(scope="module")
-def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A 12-view dark-room capture of 192x144 with its true poses and depth bounds as a transforms.json."""
-    return _posed_dark_room(tmp_path_factory.mktemp("tiny"), views=12, width=192, height=144, seed=5, holdout_every=6)
+from conftest import TrainedRun
 
 
 def _leaves(state) -> list[np.ndarray]:  # noqa: ANN001
@@ -65,12 +49,10 @@ def test_resume_after_interruption_matches_uninterrupted(tiny_dataset: Path, tmp
         train(tiny_dataset, tmp_path / "full", run)
 
 
-def test_train_cli_outputs_and_improves_on_noisy_input(tiny_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    run_dir = tmp_path / "run"
-    with pytest.raises(SystemExit) as info:
-        train_main([str(tiny_dataset), "-o", str(run_dir), "--steps", "300", "--log-every", "100", "--rays-per-step", "1024"])
-    assert info.value.code == 0
-    out = capsys.readouterr().out
+def test_train_cli_outputs_and_improves_on_noisy_input(tiny_dataset: Path, tiny_run: TrainedRun, tmp_path: Path) -> None:
+    run_dir = tiny_run.run_dir
+    assert tiny_run.code == 0
+    out = tiny_run.out
     assert "step    100/300" in out and "model: model size: on (grid" in out and "rays/s" in out and "eta" in out
     # True poses, imported: used as given, not refined and not aligned.
     assert "model: pose refinement: off" in out and "aligned" not in out
@@ -128,9 +110,14 @@ def test_train_cli_outputs_and_improves_on_noisy_input(tiny_dataset: Path, tmp_p
     assert np.all(angle < 0.6), angle
 
 
-def test_refined_cameras_train_align_and_render(nano_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_refined_cameras_train_align_and_render(
+    nano_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
     """--pose-refinement on: the corrections train and checkpoint, evaluation aligns the held-out
     cameras and saves them, and rawnerf-develop renders the held-out views there."""
+    # How well alignment converges is test_poserefine's; here a short one stands in for the
+    # default 150 steps of 4096 rays, which took most of this test's time.
+    monkeypatch.setattr(views_module, "AlignConfig", lambda: AlignConfig(steps=30, rays=1024))
     run_dir = tmp_path / "run"
     with pytest.raises(SystemExit) as info:
         # Stratified samples compile faster; where the samples go is not what this tests.
@@ -153,12 +140,6 @@ def test_refined_cameras_train_align_and_render(nano_dataset: Path, tmp_path: Pa
 
 
 # --- numerical health: non-finite steps are skipped and logged; runs of them restore with a lower learning rate ---
-
-
-@pytest.fixture(scope="module")
-def nano_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """10 dark-room views of 32x24 binned pixels (2 held out) with their true poses: for quick runs."""
-    return _posed_dark_room(tmp_path_factory.mktemp("nano"), views=10, width=64, height=48, seed=2, holdout_every=5)
 
 
 #: The fast preset's initial learning rate: the poisoned steps below are the ones built with it.

@@ -2,8 +2,7 @@
 real headless Chromium driving the page (Debian's chromium + chromium-driver, with selenium).
 
 The browser test saves its screenshots under $RAWNERF_TEST_ARTEFACTS (default: pytest's tmp
-folder). docs/viewer.png is its viewer.png, taken on a run trained longer for a clearer picture:
-RAWNERF_VIEWER_TEST_STEPS=300 RAWNERF_TEST_ARTEFACTS=shots pytest tests/test_viewer_browser.py
+folder); docs/viewer.png is one: RAWNERF_TEST_ARTEFACTS=shots pytest tests/test_viewer_browser.py
 """
 
 from __future__ import annotations
@@ -25,31 +24,25 @@ from rawnerf.cli.view import ViewCommand, run as view_run
 from rawnerf.nerf.outputs.viewer import Look, Viewer, develop_frame, plan_for
 from rawnerf.nerf.outputs.viewer_camera import viewer_intrinsics, world_from_viser, viser_from_world
 from rawnerf.nerf.outputs.views import read_camera_path, renderer_for, write_camera_path
-from rawnerf.nerf.training.config import RunConfig
-from rawnerf.nerf.training.loop import train
 from rawnerf.rawio import read_exr
 
-from test_train import _posed_dark_room
+from conftest import TrainedRun
 
 CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
 SECRET = "rawnerf-viewer-test-secret-3f9a"
 
 
 @pytest.fixture(scope="module")
-def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Viewer]:
-    """``rawnerf-view`` (the command's own ``run``, in a thread) on an 8-view dark room of
-    96x72 (48x36 binned) trained for 12 steps (no evaluation: the run stops after its checkpoint),
-    with a secret file beside the run directory. $RAWNERF_VIEWER_TEST_STEPS trains longer."""
+def served(tiny_run: TrainedRun, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Viewer]:
+    """``rawnerf-view`` (the command's own ``run``, in a thread) on the session's 300-step run
+    of a 12-view dark room (96x72 binned), with a secret file beside the run directory."""
+    assert tiny_run.code == 0
     root = tmp_path_factory.mktemp("viewer")
-    dataset = _posed_dark_room(root, views=8, width=96, height=72, seed=5, holdout_every=4)
-    steps = int(os.environ.get("RAWNERF_VIEWER_TEST_STEPS", "12"))
-    train(dataset, root / "run", RunConfig(preset="fast", steps=steps, log_every=steps, checkpoint_every=steps, seed=3, rays_per_step=512),
-          stop_after=steps)  # fmt: skip
-    (root / "secret.txt").write_text(SECRET)
+    (tiny_run.run_dir.parent / "secret.txt").write_text(SECRET)
     box: dict[str, Viewer] = {}
     stop = threading.Event()
     thread = threading.Thread(
-        target=view_run, args=(ViewCommand(root / "run", save_dir=root / "saved"), time.perf_counter(), lambda v: box.setdefault("v", v), stop),
+        target=view_run, args=(ViewCommand(tiny_run.run_dir, save_dir=root / "saved"), time.perf_counter(), lambda v: box.setdefault("v", v), stop),
         daemon=True,
     )  # fmt: skip
     thread.start()
