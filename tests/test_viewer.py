@@ -205,6 +205,36 @@ def test_render_worker_cancels_a_stale_render() -> None:
     assert shots == [(2.0, 4), (2.0, 1)]
 
 
+def test_render_worker_drops_a_render_the_camera_left_during_its_last_chunk() -> None:
+    """A render that completes after the camera moved (the move came inside its last chunk) is not shown."""
+    in_last, release = threading.Event(), threading.Event()
+
+    def render(params, pose, intr, keep_going, lens):  # noqa: ANN001, ANN202
+        if not keep_going():
+            return None
+        if pose[0, 3] == 1.0:
+            in_last.set()
+            release.wait(5)  # the camera moves now, after the last check
+        return {"rgb": np.zeros((intr.height, intr.width, 3), np.float32)}
+
+    shots: list[float] = []
+    worker = RenderWorker(render, None, 16, (1,), lambda shot, gen: shots.append(float(shot.world_from_cam[0, 3])))
+    try:
+        first, second = np.eye(4), np.eye(4)
+        first[0, 3], second[0, 3] = 1.0, 2.0
+        worker.submit(Request(first, 1.0, 1.5))
+        assert in_last.wait(5)
+        worker.submit(Request(second, 1.0, 1.5))
+        release.set()
+        deadline = time.monotonic() + 10
+        while not shots and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.1)
+    finally:
+        worker.stop()
+    assert shots == [2.0]
+
+
 # -- the command --------------------------------------------------------------------------------------
 
 

@@ -50,6 +50,7 @@ from ...rawio import RawnerfError
 from ...dataset.format import Frame
 from ..model.lens import ThinLens
 from ..training.rundir import TrainedRun
+from .defocus import autofocus_depth
 from .export import colour_of
 from .report import depth_to_colour
 from .viewer_camera import look_of, vertical_fov, viewer_intrinsics, viser_from_world, world_from_viser
@@ -261,8 +262,8 @@ class RenderWorker:
                 intr = viewer_intrinsics(request.fov, request.aspect, max(1, round(self._height / level)))
                 t0 = time.perf_counter()
                 out = self._render(self._params, request.world_from_cam, intr, lambda: self._current(generation), request.lens)
-                if out is None:
-                    break
+                if out is None or not self._current(generation):
+                    break  # cancelled, or the camera moved as its last chunk ran: not this view's image
                 self._on_shot(Shot(out, intr, request.world_from_cam, level, time.perf_counter() - t0), generation)
 
 
@@ -272,8 +273,10 @@ def measure_scene(run: TrainedRun, render: Callable[..., Any], pose: np.ndarray,
     rgb = np.ascontiguousarray(out["rgb"], np.float32)
     plan = plan_develop(rgb, frame.camera_metadata, DevelopParams(white_balance="as-shot"), colour=colour_of(frame), source=str(run.run_dir))
     inv = 1.0 / np.maximum(np.nan_to_num(out["depth"].astype(np.float64), nan=1e6), 1e-6)
-    depth = out["depth"][np.isfinite(out["depth"]) & (out["depth"] > 0)]
-    focus = float(np.median(depth)) if depth.size else 1.0
+    try:
+        focus = autofocus_depth(np.asarray(out["depth"]))  # where rawnerf-develop --aperture focuses
+    except ValueError:
+        focus = 1.0
     return SceneLook(plan, (float(np.percentile(inv, 1)), float(np.percentile(inv, 99))), frame, focus)
 
 
@@ -296,12 +299,11 @@ class Viewer:
         self.fov = vertical_fov(intr)
         self.aspect = intr.width / intr.height
         self.cameras: list[tuple[str, np.ndarray, bool]] = []
-        for views, held_out in (("train", False), ("test", True)):
-            try:
-                for name, pose, _ in view_list(run, views):
-                    self.cameras.append((f"{'held-out' if held_out else 'train'}: {name}", np.asarray(pose, np.float64), held_out))
-            except RawnerfError:
-                pass  # a dataset without held-out views
+        for name, pose, _ in view_list(run, "train"):
+            self.cameras.append((f"train: {name}", np.asarray(pose, np.float64), False))
+        if run.dataset.indices("test"):  # a dataset may hold no held-out views
+            for name, pose, _ in view_list(run, "test"):
+                self.cameras.append((f"held-out: {name}", np.asarray(pose, np.float64), True))
         first_train = run.dataset.frames[run.dataset.indices("train")[0]]
         t0 = time.perf_counter()
         self.scene = measure_scene(run, self.render, self.cameras[0][1], first_train)
@@ -537,6 +539,8 @@ class ClientSession:
             self.client.scene.remove_click_callback()
             then(*event.screen_pos)
 
+        # viser adds click callbacks; an armed pick replaces any other still waiting.
+        self.client.scene.remove_click_callback()
         self.client.scene.on_click()(clicked)
 
     # -- saving --------------------------------------------------------------------------------
@@ -549,6 +553,9 @@ class ClientSession:
             paths = save_shot(self.viewer.save_dir, shot, self.viewer.scene, self.look, self.viewer.source)
         except RawnerfError as exc:
             self._say(str(exc))
+            return []
+        except OSError as exc:
+            self._say(str(RawnerfError(self.viewer.save_dir, f"cannot write the view: {exc.strerror or exc}")))
             return []
         self._say("saved " + ", ".join(p.name for p in paths) + f" in {self.viewer.save_dir}")
         self.viewer.log(f"rawnerf-view: saved {', '.join(str(p) for p in paths)}")
@@ -563,13 +570,16 @@ class ClientSession:
             self._say("no keyframes: add some first")
             return None
         folder = self.viewer.save_dir
-        folder.mkdir(parents=True, exist_ok=True)
-        path = folder / (next_free_name(folder, "path", ".json") + ".json")
         fov = math.degrees(self.request().fov)
         try:
+            folder.mkdir(parents=True, exist_ok=True)
+            path = folder / (next_free_name(folder, "path", ".json") + ".json")
             write_camera_path(path, np.stack(self.keyframes), frames=max(2, int(self.frames.value)), fov_deg=fov)
         except RawnerfError as exc:
             self._say(str(exc))
+            return None
+        except OSError as exc:
+            self._say(str(RawnerfError(folder, f"cannot write the camera path: {exc.strerror or exc}")))
             return None
         self._say(f"saved {path.name} ({len(self.keyframes)} keyframes): rawnerf-develop RUN -o OUT --views path --path {path}")
         self.viewer.log(f"rawnerf-view: saved camera path {path}")
