@@ -48,7 +48,7 @@ from ..model.images import make_image_renderer, make_transient_renderer
 from ..model.lens import ThinLens
 from ..training.rundir import TrainedRun
 from .defocus import DefocusOptions, autofocus_depth, defocus_preview, depth_span, largest_coc
-from .report import depth_to_colour
+from .report import depth_to_colour, inverse_depth_range
 from .views import ViewSet, renderer_for, view_list
 
 
@@ -121,8 +121,7 @@ def export_views(
             depth = np.asarray(out["depth"], np.float32)
             write_exr(out_dir / f"{name}_depth.exr", depth[..., None], pixel_type="float", attributes={"rawnerf:depth": "expected camera z, normalised scene units"})
             if depth_range is None:
-                inv = 1.0 / np.maximum(depth.astype(np.float64), 1e-6)
-                depth_range = (float(np.percentile(inv, 1)), float(np.percentile(inv, 99)))
+                depth_range = inverse_depth_range(depth)
             write_display_image(out_dir / f"{name}_depth.png", depth_to_colour(depth, *depth_range))
             files += [f"{name}_depth.exr", f"{name}_depth.png"]
             for key, suffix, what in (("median_depth", "median", "median"), ("first_depth", "first", "first-surface")):

@@ -146,13 +146,26 @@ def save_figure(fig: Any, path: Path) -> Path:
     return path
 
 
+def _inverse_depth(depth: np.ndarray) -> np.ndarray:
+    # NaN (no surface) counts as far away.
+    return 1.0 / np.maximum(np.nan_to_num(depth.astype(np.float64), nan=1e6), 1e-6)
+
+
+def inverse_depth_range(depth: np.ndarray) -> tuple[float, float]:
+    """The 1st and 99th percentiles of (H, W) depth's inverse: the robust range :func:`depth_to_colour`
+    spans, measured once so that several views share one colour scale."""
+    inv = _inverse_depth(depth)
+    return float(np.percentile(inv, 1)), float(np.percentile(inv, 99))
+
+
 def depth_to_colour(depth: np.ndarray, lo: float | None = None, hi: float | None = None) -> np.ndarray:
     """(H, W) depth -> (H, W, 3) uint8 turbo colours, near = warm (inverse depth, robust range)."""
     import matplotlib
 
-    inv = 1.0 / np.maximum(depth.astype(np.float64), 1e-6)
-    lo = float(np.percentile(inv, 1)) if lo is None else lo
-    hi = float(np.percentile(inv, 99)) if hi is None else hi
+    inv = _inverse_depth(depth)
+    if lo is None or hi is None:
+        auto_lo, auto_hi = inverse_depth_range(depth)
+        lo, hi = auto_lo if lo is None else lo, auto_hi if hi is None else hi
     x = np.clip((inv - lo) / max(hi - lo, 1e-12), 0.0, 1.0)
     return (matplotlib.colormaps["turbo"](x)[..., :3] * 255.0 + 0.5).astype(np.uint8)
 

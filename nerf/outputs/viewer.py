@@ -52,7 +52,7 @@ from ..model.lens import ThinLens
 from ..training.rundir import TrainedRun
 from .defocus import autofocus_depth
 from .export import colour_of
-from .report import depth_to_colour
+from .report import depth_to_colour, inverse_depth_range
 from .viewer_camera import look_of, vertical_fov, viewer_intrinsics, viser_from_world, world_from_viser
 from .viewer_render import make_view_renderer
 from .views import view_list, write_camera_path
@@ -272,12 +272,11 @@ def measure_scene(run: TrainedRun, render: Callable[..., Any], pose: np.ndarray,
     out = render(run.field_params, pose, run.space.intrinsics)
     rgb = np.ascontiguousarray(out["rgb"], np.float32)
     plan = plan_develop(rgb, frame.camera_metadata, DevelopParams(white_balance="as-shot"), colour=colour_of(frame), source=str(run.run_dir))
-    inv = 1.0 / np.maximum(np.nan_to_num(out["depth"].astype(np.float64), nan=1e6), 1e-6)
     try:
         focus = autofocus_depth(np.asarray(out["depth"]))  # where rawnerf-develop --aperture focuses
     except ValueError:
         focus = 1.0
-    return SceneLook(plan, (float(np.percentile(inv, 1)), float(np.percentile(inv, 99))), frame, focus)
+    return SceneLook(plan, inverse_depth_range(np.asarray(out["depth"])), frame, focus)
 
 
 class Viewer:
