@@ -85,12 +85,13 @@ class Attempt:
 
 
 def bench_env(work: Path, marker: str) -> dict[str, str]:
-    """The environment of every subprocess: marked, unbuffered, with a JAX compilation cache in ``work``."""
+    """The environment of every subprocess: marked, unbuffered, with a JAX compilation cache (the
+    caller's, as the test suite's, or one in ``work``)."""
     env = dict(os.environ)
     env.update({
         MARK: marker,
         "PYTHONUNBUFFERED": "1",
-        "JAX_COMPILATION_CACHE_DIR": str(work / "jax-cache"),
+        "JAX_COMPILATION_CACHE_DIR": os.environ.get("JAX_COMPILATION_CACHE_DIR") or str(work / "jax-cache"),
         "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
         "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0",
     })  # fmt: skip
@@ -401,20 +402,26 @@ def train_crash(
     corrupt: Sequence[int] = (),
     mid_write_every: int = 0,
     name: str = "train",
+    references: int = 2,
+    options: Sequence[str] = (),
 ) -> dict[str, Any]:
     """Kills rawnerf-train ``kills`` times, resuming each time (see the module docstring).
 
     ``corrupt``: the kill numbers after which the newest checkpoint is damaged before resuming.
     ``mid_write_every``: every Nth loop kill waits, after its step, for a checkpoint write in
     progress (a temporary checkpoint file) instead of a random time (0: none does).
+    ``references``: uninterrupted runs to compare with; with 2 the result says whether they
+    are bit-identical (``repeat_bit_identical``; None with 1: a killed run identical to its one
+    reference already shows that two processes give the same bits). ``options``: more
+    rawnerf-train options for every attempt.
     """
     marker = uuid.uuid4().hex
     env = bench_env(work, marker)
     cmd = [str(BIN / "rawnerf-train"), str(dataset), "--steps", str(steps), "--seed", "7", "--rays-per-step", str(rays),
-           "--log-every", "25", "--checkpoint-every", str(checkpoint_every), "-o"]  # fmt: skip
-    refs = [work / f"{name}-ref{k}" for k in range(2)]
+           "--log-every", "25", "--checkpoint-every", str(checkpoint_every), *options, "-o"]  # fmt: skip
+    refs = [work / f"{name}-ref{k}" for k in range(references)]
     uninterrupted = [run_ok(cmd + [str(r)], env) for r in refs]
-    timeline = timeline_of(uninterrupted[1])  # the warm-cache one, like the resumed attempts
+    timeline = timeline_of(uninterrupted[-1])  # the warm-cache one, like the resumed attempts, where there are two
     run_dir = work / f"{name}-killed"
     rng = np.random.default_rng(seed)
     interval_s = timeline.loop_s * checkpoint_every / steps  # between two checkpoints
@@ -468,7 +475,7 @@ def train_crash(
         "rays_per_step": rays,
         "uninterrupted_s": [u.seconds for u in uninterrupted],
         "timeline": dataclasses.asdict(timeline),
-        "repeat_bit_identical": all(np.array_equal(x, y) for x, y in zip(final_leaves(refs[0]), final_leaves(refs[1]))),
+        "repeat_bit_identical": None if len(refs) < 2 else all(np.array_equal(x, y) for x, y in zip(final_leaves(refs[0]), final_leaves(refs[1]))),
         "trials": trials,
         "kills": sum(t["killed"] for t in trials),
         "kills_mid_checkpoint_write": sum(bool(t.get("mid_checkpoint_write")) for t in trials),

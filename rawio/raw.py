@@ -38,6 +38,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from .cstderr import catch_c_stderr
 from .dng import COMPRESSION_JPEG_XL, PHOTOMETRIC_CFA, PHOTOMETRIC_LINEAR_RAW, DngTags, RawData, read_dng_tags
 from .errors import RawnerfError
 from .limits import Limits, input_file_size
@@ -400,6 +401,11 @@ def _metadata_from_dng(tags: DngTags, fallback: Metadata) -> Metadata:
     )
 
 
+def _libraw_said(said: list[str]) -> str:
+    """LibRaw's own printed reports, for the end of an error message ("" when it printed none)."""
+    return f"; LibRaw: {'; '.join(said)}" if said else ""
+
+
 def _libraw_message(exc: Exception) -> str:
     """rawpy's messages come as bytes reprs (b'Input/output error'): the text alone."""
     text = str(exc)
@@ -490,13 +496,15 @@ def _read_with_libraw(path: str, dng_tags: DngTags | None, exposure_time_s: floa
     import rawpy
 
     raw = rawpy.RawPy()
+    said: list[str] = []  # what LibRaw printed about the file (its damage reports: see .cstderr)
     try:
         try:
-            raw.open_file(path)
+            with catch_c_stderr(f"{path}: ") as said:
+                raw.open_file(path)
         except rawpy.LibRawFileUnsupportedError:
             raise RawnerfError(path, "not a raw file LibRaw can read (unknown or unsupported format)") from None
         except rawpy.LibRawError as exc:
-            raise RawnerfError(path, f"damaged raw file ({type(exc).__name__}: {_libraw_message(exc)})") from None
+            raise RawnerfError(path, f"damaged raw file ({type(exc).__name__}: {_libraw_message(exc)}{_libraw_said(said)})") from None
         s = raw.sizes
         limits.check_dimensions(path, int(s.raw_width), int(s.raw_height), "raw image")
         dng = dng_tags is not None and dng_tags.is_dng
@@ -507,15 +515,19 @@ def _read_with_libraw(path: str, dng_tags: DngTags | None, exposure_time_s: floa
                 f"{dng_tags.raw_width}x{dng_tags.raw_height}",
             )
         try:
-            letters, pattern = _pattern_of(raw, path)
-            # Accessing the mosaic unpacks (decodes) it; copy before LibRaw frees it.
-            if dng and dng_tags.active_area is not None:
-                top, left, bottom, right = dng_tags.active_area
-                cfa = np.array(raw.raw_image[top:bottom, left:right], dtype=np.uint16, copy=True)
-            else:
-                cfa = np.array(raw.raw_image_visible, dtype=np.uint16, copy=True)
+            with catch_c_stderr(f"{path}: ") as said:
+                letters, pattern = _pattern_of(raw, path)
+                # Accessing the mosaic unpacks (decodes) it; copy before LibRaw frees it.
+                if dng and dng_tags.active_area is not None:
+                    top, left, bottom, right = dng_tags.active_area
+                    cfa = np.array(raw.raw_image[top:bottom, left:right], dtype=np.uint16, copy=True)
+                else:
+                    cfa = np.array(raw.raw_image_visible, dtype=np.uint16, copy=True)
         except rawpy.LibRawError as exc:
-            raise RawnerfError(path, f"damaged or truncated raw data ({type(exc).__name__}: {_libraw_message(exc)})") from None
+            raise RawnerfError(path, f"damaged or truncated raw data ({type(exc).__name__}: {_libraw_message(exc)}{_libraw_said(said)})") from None
+        if said:
+            # LibRaw reports a read past the end or a corrupt block and decodes on, zero-filling: the pixels are not the file's.
+            raise RawnerfError(path, f"pixel data damaged or cut short (LibRaw: {'; '.join(said)})")
         if cfa.ndim != 2 or cfa.shape[0] < 2 or cfa.shape[1] < 2:
             raise RawnerfError(path, f"raw image has unusable shape {cfa.shape}")
         per_colour = np.asarray(raw.black_level_per_channel, dtype=np.float32)

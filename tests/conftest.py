@@ -5,8 +5,9 @@ equinox's suite): an accidental float64 or an implicit broadcast between arrays 
 different rank raises instead of passing silently.
 
 The synthetic datasets and the one trained run that several test files read are made
-once a session (tests only read them): the suite's time goes on simulation, ingest,
-compilation and training, and each of these is paid once.
+once a session in each of the suite's two processes (the trained run in one only: see
+:func:`pytest_collection_modifyitems`), and tests only read them: the suite's time goes on
+simulation, ingest, compilation and training, and each of these is paid once.
 """
 
 from __future__ import annotations
@@ -32,14 +33,29 @@ def pytest_configure(config: pytest.Config) -> None:
     # returns the same executable, so results do not change. It starts empty each session.
     if os.environ.get("RAWNERF_TEST_NO_CACHE"):
         return
-    cache = Path(tempfile.mkdtemp(prefix="rawnerf-test-jax-cache-"))
-    config.add_cleanup(lambda: shutil.rmtree(cache, ignore_errors=True))
+    if "RAWNERF_TEST_JAX_CACHE" in os.environ:  # an xdist worker: the main process made it
+        cache = Path(os.environ["RAWNERF_TEST_JAX_CACHE"])
+    else:
+        cache = Path(tempfile.mkdtemp(prefix="rawnerf-test-jax-cache-"))
+        os.environ["RAWNERF_TEST_JAX_CACHE"] = str(cache)
+        config.add_cleanup(lambda: shutil.rmtree(cache, ignore_errors=True))
     settings = {"JAX_COMPILATION_CACHE_DIR": str(cache), "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
                 "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0"}  # fmt: skip
     os.environ.update(settings)
     jax.config.update("jax_compilation_cache_dir", str(cache))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    # The suite runs in two processes (pytest-xdist, --dist loadgroup: pyproject.toml). Each file's
+    # tests stay in one process, so a module's fixtures are made once; so do all the tests that read
+    # the session's trained run or its dataset, so the run is trained once and its compiled step
+    # serves them all.
+    for item in items:
+        shared = {"tiny_run", "tiny_dataset"} & set(getattr(item, "fixturenames", ()))
+        item.add_marker(pytest.mark.xdist_group("tiny_run" if shared else item.path.stem))
+
 
 #: The real camera file shared with the project (a Sony ILCE-7RM3 ARW).
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"

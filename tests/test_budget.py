@@ -110,7 +110,7 @@ def _counting(calls: list[int]):  # noqa: ANN202
 
 
 def test_the_loop_stops_at_its_deadline_a_finished_evaluable_run(nano: Path, tmp_path: Path) -> None:
-    run = RunConfig(steps=30, probe_steps=0, log_every=10, checkpoint_every=10)
+    run = RunConfig(steps=30, probe_steps=0, log_every=10, checkpoint_every=10, rays_per_step=256)  # the suite's nano runs' step
     calls: list[int] = []
     plan = plan_run(nano, tmp_path / "run", run, make_step=_counting(calls))
     assert plan.times.deadline is None and plan.budget is None
@@ -132,7 +132,7 @@ def test_the_loop_stops_at_its_deadline_a_finished_evaluable_run(nano: Path, tmp
 def test_the_probe_stops_at_its_deadline_and_the_decisions_say_how_far_it_got(
     nano: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    plan = plan_run(nano, tmp_path / "p", RunConfig(steps=20, probe_steps=0))
+    plan = plan_run(nano, tmp_path / "p", RunConfig(steps=20, probe_steps=0, rays_per_step=256))
     d = plan.dataset
     idx = d.indices("train")
     radiance = starting_radiance(d, idx, plan.data, lambda m: None)
@@ -168,7 +168,7 @@ def test_the_command_prints_and_records_how_its_budget_was_spent(nano: Path, tmp
     with pytest.raises(SystemExit) as info:
         # A quarter minute: shorter than the command needs here (it then warns and trains its
         # minimum), which is enough to see every stage recorded; a longer one only costs time.
-        train_main([str(nano), "-o", str(tmp_path / "run"), "--minutes", "0.25", "--log-every", "5"])
+        train_main([str(nano), "-o", str(tmp_path / "run"), "--minutes", "0.25", "--log-every", "5", "--rays-per-step", "256"])
     assert info.value.code == 0
     out = capsys.readouterr().out
     record = json.loads((tmp_path / "run" / "metrics.json").read_text())["time"]

@@ -37,12 +37,6 @@ def work(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tmp_path_factory.mktemp("crash")
 
 
-@pytest.fixture(scope="module")
-def nano_dataset(work: Path) -> Path:
-    """10 views of 32x24 binned pixels, 2 held out, true poses."""
-    return crash.make_tiny_dataset(work)
-
-
 def test_ingest_killed_three_times_reruns_to_identical_output(work: Path) -> None:
     # Kills at 13 %, 50 % and 60 % of an uninterrupted run (seeded).
     result = crash.ingest_crash(work, kills=3, seed=11, views=16, width=128, height=96)
@@ -60,13 +54,15 @@ def test_ingest_killed_three_times_reruns_to_identical_output(work: Path) -> Non
 
 
 def test_train_killed_three_times_resumes_bit_identical(work: Path, nano_dataset: Path) -> None:
-    # Kills after step 145, during a checkpoint write after step 188 (a checkpoint every 5 steps), one in
+    # Kills after step 58, during a checkpoint write after step 75 (a checkpoint every 5 steps), one in
     # start-up and one in the final evaluation; the newest checkpoint is damaged after the second.
-    r = crash.train_crash(work, nano_dataset, kills=3, seed=4, steps=200, checkpoint_every=5, corrupt=(2,), mid_write_every=2)
-    assert [(t["phase"], t["target_step"]) for t in r["trials"]] == [("loop", 145), ("write", 188), ("startup", 0), ("finish", 200)]
-    assert r["repeat_bit_identical"]
+    # One uninterrupted reference: the killed run's bits equal to it show that runs repeat too. No
+    # probe: the step is then the one the suite's other short runs on this dataset compiled.
+    r = crash.train_crash(work, nano_dataset, kills=3, seed=4, steps=80, checkpoint_every=5, corrupt=(2,), mid_write_every=2,
+                          references=1, options=("--probe-steps", "0"))  # fmt: skip
+    assert [(t["phase"], t["target_step"]) for t in r["trials"]] == [("loop", 58), ("write", 75), ("startup", 0), ("finish", 80)]
     assert r["kills"] >= 3 and [t["phase"] for t in r["trials"]][-1] == "finish"
-    assert r["final_rc"] == 0 and r["final_step"] == 200 and r["orphans"] == 0
+    assert r["final_rc"] == 0 and r["final_step"] == 80 and r["orphans"] == 0
     assert r["psnr_difference_db"] < 0.1
     assert r["params_bit_identical"] and r["params_max_abs_difference"] == 0.0
     assert r["log_progress_identical"]

@@ -361,10 +361,12 @@ def test_forced_parts_train_resume_and_render(tiny_transients: Path, tmp_path: P
     assert np.all((out["transient_opacity"] >= 0) & (out["transient_opacity"] <= 1 + 1e-6))
 
 
-def test_parts_off_do_not_exist(tiny_transients: Path, tmp_path: Path) -> None:
+def test_parts_off_do_not_exist(nano_dataset: Path, tmp_path: Path) -> None:
     """Forced off (and too short to probe), the optional parts have no parameters at all."""
     notes: list[str] = []
-    result = train(tiny_transients, tmp_path / "run", RunConfig(steps=20, rays_per_step=1024, transients="off", appearance="auto"), on_note=notes.append)
+    # The session's nano dataset at 256 rays, as the suite's other short runs: their compiled step serves.
+    run = RunConfig(steps=20, rays_per_step=256, transients="off", appearance="auto")
+    result = train(nano_dataset, tmp_path / "run", run, on_note=notes.append)
     assert result.model.transient is None and result.model.appearance is None
     assert set(result.state.params) == {"field", "calibration"}
     assert any(n.startswith("appearance: off (no probe") for n in notes)

@@ -92,9 +92,14 @@ def test_proposal_learns_an_envelope_of_a_surface() -> None:
         params, opt_state, value = step(params, opt_state, jax.random.PRNGKey(i))
         first = float(value) if first is None else first
     assert float(value) < 0.05 * first
-    u_p, pts_p, _ = sample_along_rays(space, origins, directions, proposal.samples, None)
-    weights_p = composite_weights(query_proposal_density(params, proposal, pts_p), u_p)
-    edges = np.asarray(resample_edges(None, u_p, weights_p, 17, proposal.padding))
+
+    @jax.jit
+    def resampled(params: dict) -> jnp.ndarray:
+        u_p, pts_p, _ = sample_along_rays(space, origins, directions, proposal.samples, None)
+        weights_p = composite_weights(query_proposal_density(params, proposal, pts_p), u_p)
+        return resample_edges(None, u_p, weights_p, 17, proposal.padding)
+
+    edges = np.asarray(resampled(params))
     mids = 0.5 * (edges[:, 1:] + edges[:, :-1])
     near = np.mean(np.abs(mids - 0.9 / 1.9) < 0.1, axis=-1)
     assert np.all(near > 0.5), near  # uniform samples: 20 % within 0.1 of the wall
@@ -128,11 +133,12 @@ def test_field_with_proposal_trains_and_saves() -> None:
         out = render_rays(field, cfg.field, space, cfg.render, origins, directions, jax.random.PRNGKey(5))
         return out["proposal_loss"], jnp.mean(jnp.square(out["rgb"] - 0.3))
 
-    # A denser field than the flat proposal expects, so the proposal's loss is not 0.
+    # A denser field than the flat proposal expects, so the proposal's loss is not 0. (One jitted
+    # program: op by op, the render and its gradients compile some 300 small ones.)
     dense = {**start["field"], "bias": start["field"]["bias"].at[0].add(5.0)}
-    assert float(losses(dense)[0]) > 1e-4
-    g_prop = jax.grad(lambda f: losses(f)[0])(dense)
-    g_rgb = jax.grad(lambda f: losses(f)[1])(dense)
+    value, g_prop = jax.jit(jax.value_and_grad(lambda f: losses(f)[0]))(dense)
+    g_rgb = jax.jit(jax.grad(lambda f: losses(f)[1]))(dense)
+    assert float(value) > 1e-4
     for k in g_prop:
         leaves_p, leaves_c = jax.tree_util.tree_leaves(g_prop[k]), jax.tree_util.tree_leaves(g_rgb[k])
         if k == "proposal":
@@ -147,11 +153,11 @@ def test_field_with_proposal_trains_and_saves() -> None:
         state, metrics = step(state, data, key)
     assert not bool(metrics["skipped"])
 
-    out = render_rays(state.params["field"], cfg.field, space, cfg.render, origins, directions, None)
+    out = jax.jit(lambda f: render_rays(f, cfg.field, space, cfg.render, origins, directions, None))(state.params["field"])
     assert float(jnp.max(jnp.abs(out["rgb"] - 0.2))) < 0.02
     assert np.isfinite(float(out["proposal_loss"]))
     uniform = dataclasses.replace(cfg.render, proposal=None)
-    assert "proposal_loss" not in render_rays(state.params["field"], cfg.field, space, uniform, origins, directions, None)
+    assert "proposal_loss" not in jax.eval_shape(lambda f: render_rays(f, cfg.field, space, uniform, origins, directions, None), state.params["field"])
 
 
 def test_every_preset_samples_by_its_proposal_grid_unless_told_otherwise() -> None:

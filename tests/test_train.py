@@ -37,7 +37,8 @@ def _leaves(state) -> list[np.ndarray]:  # noqa: ANN001
 
 
 def test_resume_after_interruption_matches_uninterrupted(tiny_dataset: Path, tmp_path: Path) -> None:
-    run = RunConfig(preset="fast", steps=40, log_every=10, checkpoint_every=10, seed=3)
+    # The rays of the session's 300-step run (tests/conftest.py:tiny_run) on the same dataset: its compiled step serves.
+    run = RunConfig(preset="fast", steps=40, log_every=10, checkpoint_every=10, rays_per_step=1024, seed=3)
     full = train(tiny_dataset, tmp_path / "full", run)
     part = train(tiny_dataset, tmp_path / "part", run, stop_after=20)
     assert part.step == 20
@@ -183,8 +184,9 @@ def _events(run_dir: Path) -> list[dict]:
 
 
 def test_consecutive_non_finite_steps_restore_the_last_good_state_at_half_the_rate(nano_dataset: Path, tmp_path: Path) -> None:
-    # Stratified samples (the sampler is not what this tests) compile in less time.
-    run = RunConfig(steps=80, log_every=10, checkpoint_every=20, rays_per_step=256, seed=1, max_consecutive_skips=10, sampler="uniform")
+    # 256 rays of the default model on the session's nano dataset and no probe, as every short run on it
+    # here (the probe and the sampler are not what they test): one compiled step serves them all.
+    run = RunConfig(steps=80, log_every=10, checkpoint_every=20, rays_per_step=256, seed=1, max_consecutive_skips=10, probe_steps=0)
     built: list[float] = []
     warnings: list[str] = []
     result = train(nano_dataset, tmp_path / "run", run, make_step=_poisoned(30, built), on_warning=warnings.append)
@@ -218,7 +220,7 @@ def test_consecutive_non_finite_steps_restore_the_last_good_state_at_half_the_ra
 
 def test_non_finite_parameters_are_never_checkpointed_and_a_hopeless_run_gives_up(nano_dataset: Path, tmp_path: Path) -> None:
     run = RunConfig(steps=60, log_every=5, checkpoint_every=10, rays_per_step=256, seed=1, max_consecutive_skips=5, max_restores=1,
-                    sampler="uniform")  # the sampler is not what this tests
+                    probe_steps=0)
     built: list[float] = []
     # A step that silently returns NaN parameters from its 13th call on, at every rate: the check after
     # step 15 catches it (nothing was checkpointed since step 10) and goes back to step 10 at half the
@@ -250,7 +252,7 @@ def test_nan_pixels_in_the_dataset_skip_only_the_steps_that_sample_them(nano_dat
     warnings: list[str] = []
     # 256 rays = 64 pixels a step (one ray per CFA site of each); the same model as the tests
     # above, so the step they compiled is reused.
-    run = RunConfig(steps=80, log_every=10, checkpoint_every=80, rays_per_step=256, seed=2, sampler="uniform")  # not what this tests
+    run = RunConfig(steps=80, log_every=10, checkpoint_every=80, rays_per_step=256, seed=2, probe_steps=0)
     result = train(copy, tmp_path / "run", run, on_warning=warnings.append)
     assert result.model.sites.count == 4
     name = load_dataset(copy).frames[frame].name
@@ -268,7 +270,7 @@ def test_auto_preset_needs_minutes_and_says_why(nano_dataset: Path, tmp_path: Pa
     with pytest.raises(RawnerfError, match="give --minutes"):
         train(nano_dataset, tmp_path / "a", RunConfig(preset="auto", steps=5))
     notes: list[str] = []
-    result = train(nano_dataset, tmp_path / "b", RunConfig(preset="auto", minutes=0.05, log_every=5), on_note=notes.append)
+    result = train(nano_dataset, tmp_path / "b", RunConfig(preset="auto", minutes=0.05, log_every=5, rays_per_step=256), on_note=notes.append)
     chosen = json.loads((tmp_path / "b" / "config.json").read_text())["run"]["preset"]
     assert chosen in ("fast", "balanced", "quality") and result.step >= 10
     # The reason cites the shipped measurements, and the resolved preset is what --resume reuses.
