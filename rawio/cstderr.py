@@ -21,7 +21,9 @@ import threading
 from collections.abc import Iterator
 from typing import BinaryIO
 
-#: Descriptor 2 is one per process: two threads must not swap it at once.
+#: Descriptor 2 is one per process: two threads must not swap it at once. (So decodes in threads of
+#: one process take turns; ingest decodes in worker processes, and a folder develop reads ahead on
+#: one thread.)
 _SWAP = threading.Lock()
 
 
