@@ -496,15 +496,15 @@ def _read_with_libraw(path: str, dng_tags: DngTags | None, exposure_time_s: floa
     import rawpy
 
     raw = rawpy.RawPy()
-    said: list[str] = []  # what LibRaw printed about the file (its damage reports: see .cstderr)
+    opening: list[str] = []  # what LibRaw printed about the file (its damage reports: see .cstderr)
     try:
         try:
-            with catch_c_stderr(f"{path}: ") as said:
+            with catch_c_stderr(f"{path}: ") as opening:
                 raw.open_file(path)
         except rawpy.LibRawFileUnsupportedError:
             raise RawnerfError(path, "not a raw file LibRaw can read (unknown or unsupported format)") from None
         except rawpy.LibRawError as exc:
-            raise RawnerfError(path, f"damaged raw file ({type(exc).__name__}: {_libraw_message(exc)}{_libraw_said(said)})") from None
+            raise RawnerfError(path, f"damaged raw file ({type(exc).__name__}: {_libraw_message(exc)}{_libraw_said(opening)})") from None
         s = raw.sizes
         limits.check_dimensions(path, int(s.raw_width), int(s.raw_height), "raw image")
         dng = dng_tags is not None and dng_tags.is_dng
@@ -514,8 +514,9 @@ def _read_with_libraw(path: str, dng_tags: DngTags | None, exposure_time_s: floa
                 f"damaged: LibRaw decodes a {s.raw_width}x{s.raw_height} image, the DNG tags declare "
                 f"{dng_tags.raw_width}x{dng_tags.raw_height}",
             )
+        decoding: list[str] = []
         try:
-            with catch_c_stderr(f"{path}: ") as said:
+            with catch_c_stderr(f"{path}: ") as decoding:
                 letters, pattern = _pattern_of(raw, path)
                 # Accessing the mosaic unpacks (decodes) it; copy before LibRaw frees it.
                 if dng and dng_tags.active_area is not None:
@@ -524,10 +525,11 @@ def _read_with_libraw(path: str, dng_tags: DngTags | None, exposure_time_s: floa
                 else:
                     cfa = np.array(raw.raw_image_visible, dtype=np.uint16, copy=True)
         except rawpy.LibRawError as exc:
+            said = opening + decoding
             raise RawnerfError(path, f"damaged or truncated raw data ({type(exc).__name__}: {_libraw_message(exc)}{_libraw_said(said)})") from None
-        if said:
+        if opening or decoding:
             # LibRaw reports a read past the end or a corrupt block and decodes on, zero-filling: the pixels are not the file's.
-            raise RawnerfError(path, f"pixel data damaged or cut short (LibRaw: {'; '.join(said)})")
+            raise RawnerfError(path, f"pixel data damaged or cut short (LibRaw: {'; '.join(opening + decoding)})")
         if cfa.ndim != 2 or cfa.shape[0] < 2 or cfa.shape[1] < 2:
             raise RawnerfError(path, f"raw image has unusable shape {cfa.shape}")
         per_colour = np.asarray(raw.black_level_per_channel, dtype=np.float32)
