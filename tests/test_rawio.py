@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import os
 import struct
 from pathlib import Path
 
@@ -451,3 +452,25 @@ def test_make_and_model_come_from_a_tiff_like_container(tmp_path: Path) -> None:
     assert container_make_model(str(path)) == (None, None)
     path.write_bytes(b"II*\x00" + data[4:])  # a plain TIFF is tifffile's to read
     assert container_make_model(str(path)) == (None, None)
+
+
+def test_a_file_libraw_reports_damaged_while_decoding_it_is_refused(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """LibRaw zero-fills what it cannot read and says so only on its stderr: that report refuses the file."""
+    path = tmp_path / "IMG_0001.dng"
+    write_dng(path, _raw())
+    real = rawpy.RawPy
+
+    class Reporting:
+        """LibRaw decoding a file with a corrupt block: its printed report, and pixels all the same."""
+
+        def __init__(self) -> None:
+            self._raw = real()
+
+        def __getattr__(self, name: str):  # noqa: ANN204
+            if name in ("raw_image", "raw_image_visible"):
+                os.write(2, f"{path}: data corrupted at 1378\n".encode())
+            return getattr(self._raw, name)
+
+    monkeypatch.setattr(rawpy, "RawPy", Reporting)
+    err = _expect_error(path, "pixel data damaged or cut short")
+    assert "(LibRaw: data corrupted at 1378)" in str(err)
