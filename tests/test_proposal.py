@@ -133,8 +133,8 @@ def test_field_with_proposal_trains_and_saves() -> None:
         out = render_rays(field, cfg.field, space, cfg.render, origins, directions, jax.random.PRNGKey(5))
         return out["proposal_loss"], jnp.mean(jnp.square(out["rgb"] - 0.3))
 
-    # A denser field than the flat proposal expects, so the proposal's loss is not 0. (One jitted
-    # program: op by op, the render and its gradients compile some 300 small ones.)
+    # A denser field than the flat proposal expects, so the proposal's loss is not 0. (Jitted: op by
+    # op, the render and its gradients compile some 300 small programs.)
     dense = {**start["field"], "bias": start["field"]["bias"].at[0].add(5.0)}
     value, g_prop = jax.jit(jax.value_and_grad(lambda f: losses(f)[0]))(dense)
     g_rgb = jax.jit(jax.grad(lambda f: losses(f)[1]))(dense)
