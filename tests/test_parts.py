@@ -251,10 +251,27 @@ def test_analysis_finds_a_region_in_every_frame() -> None:
     of the frame, or 'most frames have outliers', would have called it the probe's misfit)."""
     images, renders = _frames(10, seed=5)
     for i in range(10):
-        y, x = 2 + 3 * i % 26, 3 + 4 * i % 40
+        y, x = 3 + 7 * i % 22, 4 + 13 * i % 36  # neighbouring cameras' squares sit apart
         images[i, y : y + 4, x : x + 5] = [0.1, 0.8, 0.1]
     region, d = _transients(_fit(images, renders), [str(i) for i in range(10)])
     assert (region >= min_region_px(32 * 48)).all() and d.on and "10 of 10" in d.reason
+
+
+def test_analysis_tests_the_signed_residual() -> None:
+    """What the probe paints nearly right but in one colour counts; blur, which is too bright and
+    too dark by turns, and the frame's rim do not."""
+    images, renders = _frames(10, seed=4)
+    # Frame 2: fine texture the probe rendered as its mean (|residual| 0.15, 75 % of the level).
+    checker = (np.indices((12, 12)).sum(axis=0) // 2 % 2 * 2 - 1).astype(np.float32)
+    images[2, 8:20, 8:20] += 0.15 * checker[..., None]
+    # Frame 6: a square the probe painted to within 15 % in red (0.03 on a level of 0.2).
+    images[6, 10:16, 30:36, 0] += 0.03
+    # Frame 8: a bright band on the frame's top rows only.
+    images[8, 0:2, 10:30] += 0.5
+    region, d = _transients(_fit(images, renders), [str(i) for i in range(10)])
+    least = min_region_px(32 * 48)
+    assert region[2] < least and region[6] >= least and region[8] == 0, region
+    assert d.on and "1 of 10" in d.reason
 
 
 def test_analysis_keeps_transients_off_for_noise_and_shared_misfit() -> None:

@@ -39,14 +39,19 @@ probe's own misfit give alone, estimated from the same frames, not a fixed share
   where that is larger. On when the spread is :data:`rawnerf.nerf.model.appearance.APPEARANCE_RATIO`
   times the null and 1 % at least. A slow drift that follows the camera's path cannot be
   told from the misfit: ``--appearance on``.
-- **transients** (:func:`transient_evidence`): outliers are pixels whose smoothed relative
-  residual is far beyond all frames' (median + :data:`OUTLIER_MADS` MAD: the noise and the
-  misfit set the scale). A transient is a connected *region* of them, of
+- **transients** (:func:`transient_evidence`): outliers are pixels where the residual's local
+  mean, signed and per channel (over :data:`SIGNED_BOX` pixels a side), is far beyond all
+  frames' (median + :data:`OUTLIER_MADS` MAD: the noise and the misfit set the scale). An
+  object only this frame shows leaves one colour of residual over its area, even where a short
+  probe has half painted it into the field (as it does on a 360 orbit, whose cameras each see
+  their own square from where no other camera looks); noise and blur change sign and cancel.
+  A transient is a connected *region* of them, of
   :func:`rawnerf.nerf.model.transient.min_region_px` or more (18 pixels and 0.5 % of the
-  frame), that the frame's pose neighbours
+  frame), off the frame's :data:`RIM`, that the frame's pose neighbours
   do not share (misfit recurs where neighbouring cameras see the same thing). So an object in
   every frame, each its own, counts as much as one in a single frame, and a 1 % one as much
-  as a 10 % one.
+  as a 10 % one. What the probe paints all but exactly (a square of 10 % in every frame of the
+  orbit, 4-10 % off) is not found: ``--transients on``.
 
 Shapes: as :class:`ProbeFit` (N training frames at the probe's h x w).
 """
@@ -234,10 +239,20 @@ def downscale_frames(images: np.ndarray, saturated: np.ndarray, factor: int) -> 
     return _box_mean(images, factor), _box_mean(saturated.astype(np.float32), factor) > 0
 
 
-#: A pixel is an outlier when its smoothed relative residual exceeds median + OUTLIER_MADS x MAD
-#: of all frames' (robust: transients are a small share of all pixels, so the median and MAD
-#: are what noise and the probe's misfit give).
-OUTLIER_MADS = 10.0
+#: A pixel is an outlier when the local mean of its signed residual, relative to the local level,
+#: exceeds median + OUTLIER_MADS x MAD of all frames' (robust: transients are a small share of all
+#: pixels, so the median and MAD are what noise and the probe's misfit give).
+OUTLIER_MADS = 12.0
+#: Probe pixels per side of the box the signed residual is averaged over. An object the frame alone
+#: shows leaves one colour of residual over its area, which the mean keeps; noise, and a short
+#: probe's blur (too bright on one side of an edge, too dark on the other), change sign within it
+#: and cancel. On the 360 orbit a 200-step probe paints each camera's own square into the field to
+#: within 3-10 %, which only this mean still sees above the misfit (bench/decisions.py).
+SIGNED_BOX = 7
+#: Probe pixels along the frame's edge that are not tested: content there is seen by fewer
+#: cameras, so the probe fits it worse (on the demo's dark room with SfM poses the largest region
+#: sat on the frame's edge), and the box runs off the frame.
+RIM = 2
 #: A region of outliers is the probe's misfit, not a transient, when at least half of its frame's
 #: pose neighbours have outliers over this share of its pixels: misfit recurs where neighbouring
 #: cameras see the same thing, an object that is in one frame only does not.
@@ -264,21 +279,27 @@ def _valid(fit: ProbeFit) -> np.ndarray:
 
 
 def outlier_map(fit: ProbeFit) -> np.ndarray:
-    """(N, h, w) bool outliers (see :data:`OUTLIER_MADS`)."""
+    """(N, h, w) bool outliers (see :data:`OUTLIER_MADS`, :data:`SIGNED_BOX` and :data:`RIM`)."""
     images = np.asarray(fit.images, np.float32)
     renders = np.asarray(fit.renders, np.float32)
     valid = _valid(fit)
-    level = np.mean(renders, axis=-1)
-    # Relative residual, floored in the shadows (where noise, not content, dominates it).
-    floor = np.float32(max(float(np.percentile(level, 25)), 1e-6))
-    rel = np.mean(np.abs(np.nan_to_num(images) - renders), axis=-1) / (level + floor)
-    rel = np.where(valid, rel, 0.0)
-    smooth = ndimage.uniform_filter(rel, size=(1, 3, 3), mode="nearest")
+    valid[:, :RIM] = valid[:, -RIM:] = False
+    valid[:, :, :RIM] = valid[:, :, -RIM:] = False
     if not valid.any():
-        return np.zeros_like(valid)
-    med = float(np.median(smooth[valid]))
-    mad = float(np.median(np.abs(smooth[valid] - med))) * 1.4826
-    return (smooth > med + OUTLIER_MADS * max(mad, 1e-6)) & valid
+        return valid
+    weight = valid[..., None].astype(np.float32)
+    box = (1, SIGNED_BOX, SIGNED_BOX)
+    # (N, h, w, 3) mean signed residual over the box's valid pixels, and the mean level there.
+    mean_residual = ndimage.uniform_filter((np.nan_to_num(images) - renders) * weight, size=box + (1,), mode="nearest")
+    mean_residual /= np.maximum(ndimage.uniform_filter(weight, size=box + (1,), mode="nearest"), np.float32(1e-6))
+    level = np.mean(renders, axis=-1)
+    local_level = ndimage.uniform_filter(level, size=box, mode="nearest")
+    # Relative to the level, floored in the shadows (where noise, not content, dominates it).
+    floor = np.float32(max(float(np.percentile(level, 25)), 1e-6))
+    stat = np.sqrt(np.mean(np.square(mean_residual), axis=-1)) / (local_level + floor)
+    med = float(np.median(stat[valid]))
+    mad = float(np.median(np.abs(stat[valid] - med))) * 1.4826
+    return (stat > med + OUTLIER_MADS * max(mad, 1e-6)) & valid
 
 
 def transient_evidence(fit: ProbeFit) -> TransientEvidence:
