@@ -253,9 +253,9 @@ def masked_raw_loss(
 MIN_REGION_PX = 18
 #: ... and this share of the frame: the probe's misfit (soft edges, highlights) grows with the
 #: resolution in pixels, not as a share. On the captures without transients of
-#: ``bench/decisions.py`` regions no neighbour shares reach at most 7 of 3072 px (ISO 100 to
-#: 102400, room and orbit, true poses) and 14 (the demo's dark room at ISO 12800, SfM poses);
-#: a square of 1 % of the frame leaves 10-44 on the forward-facing room (BENCHMARKS.md).
+#: ``bench/decisions.py`` regions no neighbour shares reach at most 11 of 3072 px (ISO 100 to
+#: 102400, room and orbit, two seeds; 0 on the demo's dark room at ISO 12800, true and SfM
+#: poses); a square of 1 % of the frame leaves 21-70 on the room and the orbit (BENCHMARKS.md).
 MIN_REGION_SHARE = 0.005
 
 
