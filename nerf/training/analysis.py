@@ -250,8 +250,8 @@ OUTLIER_MADS = 12.0
 #: within 3-10 %, which only this mean still sees above the misfit (bench/decisions.py).
 SIGNED_BOX = 7
 #: Probe pixels along the frame's edge that are not tested: content there is seen by fewer
-#: cameras, so the probe fits it worse (on the demo's dark room with SfM poses the largest region
-#: sat on the frame's edge), and the box runs off the frame.
+#: cameras, so the probe fits it worse (without the rim, the demo's dark room with SfM poses shows
+#: a 20-px region on its right edge: a transient it does not have), and the box runs off the frame.
 RIM = 2
 #: A region of outliers is the probe's misfit, not a transient, when at least half of its frame's
 #: pose neighbours have outliers over this share of its pixels: misfit recurs where neighbouring
