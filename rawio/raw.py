@@ -496,9 +496,9 @@ def _read_with_libraw(path: str, dng_tags: DngTags | None, exposure_time_s: floa
     import rawpy
 
     raw = rawpy.RawPy()
-    opening: list[str] = []  # what LibRaw printed about the file (its damage reports: see .cstderr)
     try:
         try:
+            # What LibRaw prints about the file (its damage reports: see .cstderr) is kept for the error.
             with catch_c_stderr(f"{path}: ") as opening:
                 raw.open_file(path)
         except rawpy.LibRawFileUnsupportedError:
@@ -514,7 +514,6 @@ def _read_with_libraw(path: str, dng_tags: DngTags | None, exposure_time_s: floa
                 f"damaged: LibRaw decodes a {s.raw_width}x{s.raw_height} image, the DNG tags declare "
                 f"{dng_tags.raw_width}x{dng_tags.raw_height}",
             )
-        decoding: list[str] = []
         try:
             with catch_c_stderr(f"{path}: ") as decoding:
                 letters, pattern = _pattern_of(raw, path)
@@ -525,8 +524,8 @@ def _read_with_libraw(path: str, dng_tags: DngTags | None, exposure_time_s: floa
                 else:
                     cfa = np.array(raw.raw_image_visible, dtype=np.uint16, copy=True)
         except rawpy.LibRawError as exc:
-            said = opening + decoding
-            raise RawnerfError(path, f"damaged or truncated raw data ({type(exc).__name__}: {_libraw_message(exc)}{_libraw_said(said)})") from None
+            raise RawnerfError(path, f"damaged or truncated raw data ({type(exc).__name__}: {_libraw_message(exc)}"
+                                     f"{_libraw_said(opening + decoding)})") from None
         if opening or decoding:
             # LibRaw reports a read past the end or a corrupt block and decodes on, zero-filling: the pixels are not the file's.
             raise RawnerfError(path, f"pixel data damaged or cut short (LibRaw: {'; '.join(opening + decoding)})")

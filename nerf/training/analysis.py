@@ -283,8 +283,10 @@ def outlier_map(fit: ProbeFit) -> np.ndarray:
     images = np.asarray(fit.images, np.float32)
     renders = np.asarray(fit.renders, np.float32)
     valid = _valid(fit)
-    valid[:, :RIM] = valid[:, -RIM:] = False
-    valid[:, :, :RIM] = valid[:, :, -RIM:] = False
+    h, w = valid.shape[1:]
+    inner = np.zeros((h, w), bool)
+    inner[RIM : h - RIM, RIM : w - RIM] = True
+    valid &= inner
     if not valid.any():
         return valid
     weight = valid[..., None].astype(np.float32)
